@@ -1,0 +1,221 @@
+//! Counter-based random streams.
+//!
+//! Every random entity (a tracer, a particle insertion slot, a placement
+//! attempt) owns a [`CounterRng`]: a 64-bit key derived from the scene seed, a
+//! stream kind and the entity id, plus a 64-bit counter. The numbers are the
+//! Philox-2×64-10 block cipher applied to the counter under the key (Salmon et
+//! al., SC'11, "Parallel random numbers: as easy as 1, 2, 3"), which passes
+//! BigCrush and makes distinct keys statistically independent streams. So:
+//!
+//! * results do not depend on which thread advances which entity;
+//! * the whole state is 16 bytes (a buffered generator per tracer would cost
+//!   about 300 bytes), and it checkpoints exactly;
+//! * one block gives two 64-bit words, which Box–Muller turns into two normals.
+
+use serde::{Deserialize, Serialize};
+
+/// Stream kinds, so that the same entity id gives independent streams for
+/// different purposes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u64)]
+pub enum StreamKind {
+    Tracer = 1,
+    Insertion = 2,
+    InitialFill = 3,
+    TracerBinding = 4,
+    Analysis = 5,
+    Test = 99,
+}
+
+/// A counter-based Philox-2×64-10 stream: 16 bytes of state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CounterRng {
+    key: u64,
+    counter: u64,
+}
+
+const PHILOX_M: u64 = 0xD2B7_4407_B1CE_6E93;
+const PHILOX_W: u64 = 0x9E37_79B9_7F4A_7C15;
+
+#[inline(always)]
+fn mulhilo(a: u64, b: u64) -> (u64, u64) {
+    let p = (a as u128) * (b as u128);
+    ((p >> 64) as u64, p as u64)
+}
+
+/// SplitMix64 finaliser: a good 64-bit mixing bijection, used to derive keys.
+#[inline]
+pub fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// The Philox-2×64-10 block function.
+#[inline(always)]
+pub fn philox2x64(counter: [u64; 2], key: u64) -> [u64; 2] {
+    let (mut x0, mut x1) = (counter[0], counter[1]);
+    let mut k = key;
+    for _ in 0..10 {
+        let (hi, lo) = mulhilo(PHILOX_M, x0);
+        x0 = hi ^ k ^ x1;
+        x1 = lo;
+        k = k.wrapping_add(PHILOX_W);
+    }
+    [x0, x1]
+}
+
+/// Convert 53 high bits to a uniform in (0, 1] (never zero, so `ln` is finite).
+#[inline(always)]
+fn to_open_unit(w: u64) -> f64 {
+    ((w >> 11) + 1) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// Convert 53 high bits to a uniform in [0, 1).
+#[inline(always)]
+fn to_unit(w: u64) -> f64 {
+    (w >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+impl CounterRng {
+    /// The stream of entity `id` of kind `kind` under the scene `seed`.
+    pub fn new(seed: u64, kind: StreamKind, id: u64) -> Self {
+        let key = mix64(mix64(seed ^ 0x6475_6374_6d69_7800) ^ mix64((kind as u64) << 48 ^ id));
+        Self { key, counter: 0 }
+    }
+
+    /// Number of blocks drawn so far.
+    pub fn position(&self) -> u64 {
+        self.counter
+    }
+
+    /// Jump to block `pos` (a stream can be positioned anywhere in O(1)).
+    pub fn set_position(&mut self, pos: u64) {
+        self.counter = pos;
+    }
+
+    /// Two independent 64-bit words (one Philox block).
+    #[inline(always)]
+    pub fn next_block(&mut self) -> [u64; 2] {
+        let c = self.counter;
+        self.counter = c.wrapping_add(1);
+        philox2x64([c, 0x6475_6374], self.key)
+    }
+
+    /// One 64-bit word (uses a whole block; prefer `next_block` in hot loops).
+    #[inline]
+    pub fn next_u64(&mut self) -> u64 {
+        self.next_block()[0]
+    }
+
+    /// A uniform in [0, 1).
+    #[inline]
+    pub fn uniform(&mut self) -> f64 {
+        to_unit(self.next_block()[0])
+    }
+
+    /// Two uniforms in [0, 1) from one block.
+    #[inline]
+    pub fn uniform_pair(&mut self) -> [f64; 2] {
+        let b = self.next_block();
+        [to_unit(b[0]), to_unit(b[1])]
+    }
+
+    /// An integer uniform in 0..n (n > 0), by multiply-shift (bias < n/2^64).
+    #[inline]
+    pub fn below(&mut self, n: u64) -> u64 {
+        debug_assert!(n > 0);
+        ((self.next_block()[0] as u128 * n as u128) >> 64) as u64
+    }
+
+    /// Two independent standard normals (Box–Muller on one block).
+    #[inline(always)]
+    pub fn normal_pair(&mut self) -> [f64; 2] {
+        let b = self.next_block();
+        let r = (-2.0 * to_open_unit(b[0]).ln()).sqrt();
+        let (s, c) = (std::f64::consts::TAU * to_unit(b[1])).sin_cos();
+        [r * c, r * s]
+    }
+
+    /// One standard normal (discards the second of the pair).
+    #[inline]
+    pub fn normal(&mut self) -> f64 {
+        self.normal_pair()[0]
+    }
+
+    /// Fill `out` with standard normals.
+    #[inline]
+    pub fn fill_normals(&mut self, out: &mut [f64]) {
+        let mut chunks = out.chunks_exact_mut(2);
+        for c in &mut chunks {
+            let p = self.normal_pair();
+            c[0] = p[0];
+            c[1] = p[1];
+        }
+        let rem = chunks.into_remainder();
+        if let Some(x) = rem.first_mut() {
+            *x = self.normal();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn philox_known_answer() {
+        // Random123 known-answer test for philox2x64_10: counter = key = 0.
+        let k0 = {
+            let (mut x0, mut x1) = (0u64, 0u64);
+            let mut k = 0u64;
+            for _ in 0..10 {
+                let (hi, lo) = mulhilo(PHILOX_M, x0);
+                x0 = hi ^ k ^ x1;
+                x1 = lo;
+                k = k.wrapping_add(PHILOX_W);
+            }
+            [x0, x1]
+        };
+        assert_eq!(k0, [0xca00a0459843d731, 0x66c24222c9a845b5]);
+        assert_eq!(philox2x64([0, 0], 0), k0);
+        assert_eq!(
+            philox2x64([0xffffffffffffffff, 0xffffffffffffffff], 0xffffffffffffffff),
+            [0x65b021d60cd8310f, 0x4d02f3222f86df20]
+        );
+    }
+
+    #[test]
+    fn normals_have_unit_moments() {
+        let mut r = CounterRng::new(7, StreamKind::Test, 0);
+        let n = 400_000;
+        let (mut s1, mut s2, mut s4) = (0.0, 0.0, 0.0);
+        for _ in 0..n / 2 {
+            for x in r.normal_pair() {
+                s1 += x;
+                s2 += x * x;
+                s4 += x * x * x * x;
+            }
+        }
+        let nf = n as f64;
+        assert!((s1 / nf).abs() < 5.0 / nf.sqrt(), "mean {}", s1 / nf);
+        assert!((s2 / nf - 1.0).abs() < 5.0 * (2.0 / nf).sqrt(), "var {}", s2 / nf);
+        assert!((s4 / nf - 3.0).abs() < 5.0 * (96.0 / nf).sqrt(), "m4 {}", s4 / nf);
+    }
+
+    #[test]
+    fn streams_are_independent_and_positionable() {
+        let mut a = CounterRng::new(1, StreamKind::Tracer, 0);
+        let mut b = CounterRng::new(1, StreamKind::Tracer, 1);
+        let n = 100_000;
+        let mut c = 0.0;
+        for _ in 0..n {
+            c += a.normal() * b.normal();
+        }
+        assert!((c / n as f64).abs() < 5.0 / (n as f64).sqrt());
+        let mut x = CounterRng::new(3, StreamKind::Tracer, 9);
+        let first: Vec<u64> = (0..10).map(|_| x.next_u64()).collect();
+        x.set_position(5);
+        assert_eq!(x.next_u64(), first[5]);
+    }
+}

@@ -1,0 +1,420 @@
+//! Validation of a parsed scene and its derived parameters.
+//!
+//! Every rule names the key, the value and the reason. Rules that span several
+//! fields (the time step against the contact time, an inflow without an
+//! outflow, ρv against random close packing) live here.
+
+use crate::schema::*;
+use ductmix_core::params::{contact_time, stokes_time};
+use ductmix_core::space::{ball_volume, random_close_packing};
+use ductmix_core::{DuctGeometry, FlowParameters, InputError, ModelConstants};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+/// A validated scene with everything that follows from it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Resolved {
+    pub scene: Scene,
+    /// Parameters from Rλ (or the explicit σ_u, ⟨ε⟩).
+    pub params: FlowParameters,
+    /// Particle mass m [kg] (2D by the scene's convention).
+    pub mass: f64,
+    /// Volume (2D: area) of one particle for ρv [m³ or m²].
+    pub particle_volume: f64,
+    /// Box volume (2D: area) [m³ or m²].
+    pub box_volume: f64,
+    /// Mean particle count at the target ρv.
+    pub mean_particles: f64,
+    /// Pair contact time π√(m_eff/k) with m_eff = m/2 [s], if collisions are on.
+    pub contact_time: Option<f64>,
+    /// DEM time step [s].
+    pub dt: f64,
+    /// Simulated duration [s].
+    pub duration: f64,
+    /// Number of DEM steps.
+    pub steps: u64,
+    /// Mean fluid velocity along x [m/s] (the uniform ⟨u_s⟩).
+    pub mean_velocity: f64,
+    /// Velocity of inserted particles [m/s].
+    pub inflow_velocity: f64,
+    /// Transit time Lx/u_in [s] (∞ without streaming).
+    pub transit_time: f64,
+    /// Tracer pool size (0 with turbulence off).
+    pub pool_size: usize,
+    /// Tracer step [s] (0 with turbulence off).
+    pub tracer_step: f64,
+    /// Stokes relaxation time τ_i [s].
+    pub stokes_time: f64,
+    /// Path of the initial LAMMPS data file, resolved against the scene's folder.
+    pub initial_data: Option<PathBuf>,
+    /// Human-readable list of the effects that are on.
+    pub effects_on: Vec<String>,
+    /// Non-fatal remarks (numbers the user should know).
+    pub warnings: Vec<String>,
+}
+
+fn positive(key: &str, v: f64) -> Result<(), InputError> {
+    if v.is_finite() && v > 0.0 { Ok(()) } else { Err(InputError::new(key, v, "must be a finite number > 0")) }
+}
+
+/// Largest particle count a scene may ask for (memory: about 0.5 kB each).
+pub const MAX_PARTICLES: f64 = 2.0e7;
+/// Largest number of slices or boxes per axis.
+pub const MAX_BINS: usize = 10_000;
+
+/// Validate `scene` and derive its parameters. `base_dir` is the folder of the
+/// scene file (for relative paths).
+pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, InputError> {
+    let s = scene;
+    let mut warnings = Vec::new();
+    if s.version != FORMAT_VERSION {
+        return Err(InputError::new("version", s.version, format!("this program reads scene format version {FORMAT_VERSION}")));
+    }
+    let d = s.dimension;
+    if d != 2 && d != 3 {
+        return Err(InputError::new("dimension", d, "must be 2 (disks) or 3 (spheres)"));
+    }
+    // Particles.
+    let p = &s.particles;
+    positive("particles.radius", p.radius)?;
+    positive("particles.density", p.density)?;
+    let rcp = random_close_packing(d);
+    if !(p.volume_fraction.is_finite() && p.volume_fraction >= 0.0) {
+        return Err(InputError::new("particles.volume_fraction", p.volume_fraction, "must be a finite number >= 0"));
+    }
+    if p.volume_fraction >= rcp {
+        return Err(InputError::new(
+            "particles.volume_fraction",
+            p.volume_fraction,
+            format!("at or above random close packing ({rcp} for {}), which no packing of equal particles can exceed without overlaps", if d == 2 { "disks" } else { "spheres" }),
+        ));
+    }
+    // Domain.
+    if s.domain.length.len() != d {
+        return Err(InputError::new(
+            "domain.length",
+            format!("{:?}", s.domain.length),
+            format!("needs {d} lengths (one per dimension) for dimension = {d}"),
+        ));
+    }
+    for (i, &l) in s.domain.length.iter().enumerate() {
+        let key = format!("domain.length[{i}]");
+        positive(&key, l)?;
+        if l < 2.0 * p.radius {
+            return Err(InputError::new(key, l, format!("the box is smaller than one particle diameter ({:e} m)", 2.0 * p.radius)));
+        }
+    }
+    let f = &s.domain.faces;
+    if d == 2 && (f.z_min.is_some() || f.z_max.is_some()) {
+        return Err(InputError::new("domain.faces.z_min", "set", "z faces exist only in 3D (dimension = 3)"));
+    }
+    let axes = f.per_axis(d);
+    let names = ["x", "y", "z"];
+    for (a, pair) in axes.iter().enumerate() {
+        for (side, face) in pair.iter().enumerate() {
+            let key = format!("domain.faces.{}_{}", names[a], if side == 0 { "min" } else { "max" });
+            if *face == Face::Inflow && !(a == 0 && side == 0) {
+                return Err(InputError::new(key, face.name(), "inflow is only possible at x_min (x is the flow direction)"));
+            }
+            if *face == Face::Outflow && !(a == 0 && side == 1) {
+                return Err(InputError::new(key, face.name(), "outflow is only possible at x_max (x is the flow direction)"));
+            }
+        }
+        if (pair[0] == Face::Periodic) != (pair[1] == Face::Periodic) {
+            return Err(InputError::new(
+                format!("domain.faces.{}_min", names[a]),
+                pair[0].name(),
+                format!("periodic faces come in pairs: {}_min is {} but {}_max is {}", names[a], pair[0].name(), names[a], pair[1].name()),
+            ));
+        }
+    }
+    if f.x_min == Face::Inflow && f.x_max != Face::Outflow {
+        return Err(InputError::new("domain.faces.x_max", f.x_max.name(), "an inflow face needs an outflow face at x_max, or the box fills up"));
+    }
+    if f.x_max == Face::Outflow && f.x_min != Face::Inflow {
+        return Err(InputError::new("domain.faces.x_min", f.x_min.name(), "an outflow face needs an inflow face at x_min, or the box empties"));
+    }
+    // Fluid and flow.
+    positive("fluid.viscosity", s.fluid.viscosity)?;
+    positive("fluid.density", s.fluid.density)?;
+    positive("flow.duct_width", s.flow.duct_width)?;
+    positive("flow.duct_height", s.flow.duct_height)?;
+    positive("flow.c0", s.flow.c0)?;
+    positive("flow.a0", s.flow.a0)?;
+    let constants = ModelConstants { c0: s.flow.c0, a0: s.flow.a0 };
+    let duct = DuctGeometry { width: s.flow.duct_width, height: s.flow.duct_height };
+    let params = match (s.flow.r_lambda, s.flow.velocity_rms, s.flow.mean_dissipation) {
+        (Some(_), Some(_), _) | (Some(_), _, Some(_)) => {
+            return Err(InputError::new("flow.r_lambda", "set", "give either flow.r_lambda or flow.velocity_rms with flow.mean_dissipation, not both"));
+        }
+        (None, Some(u), Some(e)) => {
+            positive("flow.velocity_rms", u)?;
+            positive("flow.mean_dissipation", e)?;
+            FlowParameters::from_explicit(u, e, s.fluid.viscosity, constants)
+        }
+        (None, Some(_), None) => return Err(InputError::new("flow.mean_dissipation", "missing", "flow.velocity_rms needs flow.mean_dissipation")),
+        (None, None, Some(_)) => return Err(InputError::new("flow.velocity_rms", "missing", "flow.mean_dissipation needs flow.velocity_rms")),
+        (rl, None, None) => {
+            let rl = rl.unwrap_or(1000.0);
+            positive("flow.r_lambda", rl)?;
+            FlowParameters::from_r_lambda(rl, s.fluid.viscosity, duct, constants)
+        }
+    };
+    let e = &s.effects;
+    if e.turbulence.is_some() && params.chi_variance <= 0.0 {
+        return Err(InputError::new(
+            "flow.r_lambda",
+            params.r_lambda,
+            format!("σ_χ² = −0.354 + 0.289 ln Rλ = {:.3} ≤ 0: the stochastic model needs Rλ > 3.4", params.chi_variance),
+        ));
+    }
+    if e.turbulence.is_some() && params.lagrangian_time < params.model_t_eta {
+        warnings.push(format!(
+            "Rλ = {} is below about 14.4, where T_L < t_η: the model is at its low-Reynolds limit (handled, but not physical)",
+            params.r_lambda
+        ));
+    }
+    // Mass and volumes.
+    let mass = match (d, p.mass_2d) {
+        (2, Mass2d::Disk) => std::f64::consts::PI * p.radius * p.radius * p.density,
+        _ => 4.0 / 3.0 * std::f64::consts::PI * p.radius.powi(3) * p.density,
+    };
+    let particle_volume = ball_volume(d, p.radius);
+    let box_volume: f64 = s.domain.length.iter().product();
+    let mean_particles = p.volume_fraction * box_volume / particle_volume;
+    if mean_particles > MAX_PARTICLES {
+        return Err(InputError::new(
+            "particles.volume_fraction",
+            p.volume_fraction,
+            format!("gives {mean_particles:.3e} particles in this box, above the limit of {MAX_PARTICLES:e} of one run (about 0.5 kB each)"),
+        ));
+    }
+    // Velocities.
+    let mean_velocity = match &e.mean_flow {
+        Some(MeanFlow::Uniform { velocity: Some(v) }) => {
+            if !v.is_finite() {
+                return Err(InputError::new("effects.mean_flow.velocity", v, "must be finite"));
+            }
+            *v
+        }
+        _ => params.mean_velocity,
+    };
+    let inflow_velocity = p.inflow_velocity.unwrap_or(mean_velocity);
+    if !inflow_velocity.is_finite() {
+        return Err(InputError::new("particles.inflow_velocity", inflow_velocity, "must be finite"));
+    }
+    if f.x_min == Face::Inflow && inflow_velocity <= 0.0 {
+        return Err(InputError::new("particles.inflow_velocity", inflow_velocity, "must be > 0 with an inflow face: particles must enter the box"));
+    }
+    let lx = s.domain.length[0];
+    let transit_time = if inflow_velocity.abs() > 0.0 { lx / inflow_velocity.abs() } else { f64::INFINITY };
+    // Contact and time step.
+    let tau_i = stokes_time(p.radius, p.density, s.fluid.viscosity, s.fluid.density);
+    let mut contact = None;
+    if let Some(c) = &e.collisions {
+        positive("effects.collisions.stiffness", c.stiffness)?;
+        if !(c.damping.is_finite() && c.damping >= 0.0) {
+            return Err(InputError::new("effects.collisions.damping", c.damping, "must be a finite number >= 0"));
+        }
+        if let Some(skin) = c.skin {
+            positive("effects.collisions.skin", skin)?;
+        }
+        contact = Some(contact_time(mass / 2.0, c.stiffness, 0.0));
+    }
+    let dt = match s.time.step {
+        Some(h) => {
+            positive("time.step", h)?;
+            h
+        }
+        None => match contact {
+            Some(tc) => tc / 20.0,
+            None if transit_time.is_finite() => transit_time / 2000.0,
+            None => tau_i.max(1e-6),
+        },
+    };
+    if let Some(tc) = contact {
+        if dt > tc / 5.0 {
+            return Err(InputError::new(
+                "time.step",
+                dt,
+                format!(
+                    "above t_c/5 = {:.4e} s of the contact law (t_c = π√(m_eff/k) = {:.4e} s): contacts would be unstable or inaccurate; use ≤ t_c/20 = {:.4e} s",
+                    tc / 5.0,
+                    tc,
+                    tc / 20.0
+                ),
+            ));
+        }
+    }
+    if f.x_min == Face::Inflow && transit_time < 10.0 * dt {
+        return Err(InputError::new(
+            "time.step",
+            dt,
+            format!("a particle crosses the box in {transit_time:.3e} s, fewer than 10 steps: the inflow and the analysis cannot be resolved (shorten the step or lower the velocity)"),
+        ));
+    }
+    let duration = match (s.time.duration, s.time.transits) {
+        (Some(_), Some(_)) => return Err(InputError::new("time.duration", "set", "give either time.duration or time.transits, not both")),
+        (Some(t), None) => {
+            positive("time.duration", t)?;
+            t
+        }
+        (None, tr) => {
+            let tr = tr.unwrap_or(2.0);
+            positive("time.transits", tr)?;
+            if !transit_time.is_finite() {
+                return Err(InputError::new("time.transits", tr, "there is no streaming velocity, so a transit is undefined: give time.duration"));
+            }
+            tr * transit_time
+        }
+    };
+    let steps_f = (duration / dt).ceil();
+    if steps_f > 1e13 {
+        return Err(InputError::new("time.duration", duration, format!("needs {steps_f:.3e} steps of {dt:.3e} s, beyond what one run can do")));
+    }
+    let steps = steps_f as u64;
+    // Drag.
+    if let Some(Drag::Quadratic { drag_coefficient }) = &e.drag {
+        positive("effects.drag.drag_coefficient", *drag_coefficient)?;
+    }
+    // Turbulence.
+    let (mut pool_size, mut tracer_step) = (0, 0.0);
+    if let Some(t) = &e.turbulence {
+        if e.drag.is_none() {
+            return Err(InputError::new("effects.turbulence", "on", "the turbulence acts on particles only through drag: add [effects.drag] or remove [effects.turbulence]"));
+        }
+        if !(t.step_ratio.is_finite() && t.step_ratio > 0.0 && t.step_ratio <= 100.0) {
+            return Err(InputError::new("effects.turbulence.step_ratio", t.step_ratio, "must be in (0, 100] (tracer step in units of t_η(⟨ε⟩); 0.2 recommended)"));
+        }
+        if t.integrator != Integrator::Exact && t.step_ratio > 0.02 {
+            warnings.push(format!(
+                "integrator {} at h = {} t_η is biased and may diverge (turbulence.md §2.3): it is a reference only",
+                t.integrator.name(),
+                t.step_ratio
+            ));
+        }
+        pool_size = match t.pool_size {
+            Some(0) => return Err(InputError::new("effects.turbulence.pool_size", 0, "must be >= 1")),
+            Some(n) => n,
+            None => ((2.0 * mean_particles).ceil() as usize).max(1),
+        };
+        if pool_size as f64 > 2.0 * MAX_PARTICLES {
+            return Err(InputError::new("effects.turbulence.pool_size", pool_size, format!("above the limit of {:e}", 2.0 * MAX_PARTICLES)));
+        }
+        tracer_step = t.step_ratio * params.model_t_eta;
+    }
+    if let Some(g) = &e.gravity {
+        if g.acceleration.len() != d {
+            return Err(InputError::new("effects.gravity.acceleration", format!("{:?}", g.acceleration), format!("needs {d} components for dimension = {d}")));
+        }
+        if g.acceleration.iter().any(|a| !a.is_finite()) {
+            return Err(InputError::new("effects.gravity.acceleration", format!("{:?}", g.acceleration), "components must be finite"));
+        }
+    }
+    // Analysis.
+    let a = &s.analysis;
+    if a.slices == 0 || a.slices > MAX_BINS {
+        return Err(InputError::new("analysis.slices", a.slices, format!("must be in 1..={MAX_BINS}")));
+    }
+    if a.boxes == 0 || a.boxes > MAX_BINS {
+        return Err(InputError::new("analysis.boxes", a.boxes, format!("must be in 1..={MAX_BINS}")));
+    }
+    if a.boxes_z == 0 || a.boxes_z > MAX_BINS || (d == 2 && a.boxes_z != 1) {
+        return Err(InputError::new("analysis.boxes_z", a.boxes_z, format!("must be 1 in 2D and in 1..={MAX_BINS} in 3D")));
+    }
+    if let Some(xs) = &a.slice_positions {
+        if xs.is_empty() || xs.len() > MAX_BINS {
+            return Err(InputError::new("analysis.slice_positions", xs.len(), format!("needs 1..={MAX_BINS} positions")));
+        }
+        for (i, &x) in xs.iter().enumerate() {
+            if !(x.is_finite() && (0.0..=lx).contains(&x)) {
+                return Err(InputError::new(format!("analysis.slice_positions[{i}]"), x, format!("must lie in [0, Lx = {lx}]")));
+            }
+        }
+    }
+    if let Some(w) = a.slice_width {
+        positive("analysis.slice_width", w)?;
+        if w > lx {
+            return Err(InputError::new("analysis.slice_width", w, format!("wider than the box (Lx = {lx})")));
+        }
+    }
+    if a.sample_every == 0 {
+        return Err(InputError::new("analysis.sample_every", 0, "must be >= 1 step"));
+    }
+    if !(a.warmup_transits.is_finite() && a.warmup_transits >= 0.0) {
+        return Err(InputError::new("analysis.warmup_transits", a.warmup_transits, "must be a finite number >= 0"));
+    }
+    if a.batches < 2 || a.batches > 1000 {
+        return Err(InputError::new("analysis.batches", a.batches, "must be in 2..=1000 (batch means need at least two batches)"));
+    }
+    if s.output.snapshots > 1000 {
+        return Err(InputError::new("output.snapshots", s.output.snapshots, "must be <= 1000"));
+    }
+    if s.output.time_series_rows > 1_000_000 {
+        return Err(InputError::new("output.time_series_rows", s.output.time_series_rows, "must be <= 1e6"));
+    }
+    // Initial state.
+    let initial_data = match (p.initial, &p.initial_data) {
+        (InitialState::LammpsData, None) => {
+            return Err(InputError::new("particles.initial_data", "missing", "initial = \"lammps-data\" needs the path of the data file"));
+        }
+        (InitialState::LammpsData, Some(path)) => {
+            let full = base_dir.map(|b| b.join(path)).unwrap_or_else(|| PathBuf::from(path));
+            if !full.is_file() {
+                return Err(InputError::new("particles.initial_data", path, format!("file not found: {}", full.display())));
+            }
+            Some(full)
+        }
+        (_, Some(path)) => return Err(InputError::new("particles.initial_data", path, "only used with initial = \"lammps-data\"")),
+        _ => None,
+    };
+    let mut effects_on = Vec::new();
+    if let Some(c) = &e.collisions {
+        effects_on.push(format!("collisions: linear spring-dashpot, k = {} N/m, γ0 = {} kg/s", c.stiffness, c.damping));
+    }
+    if let Some(dr) = &e.drag {
+        effects_on.push(match dr {
+            Drag::Quadratic { drag_coefficient } => format!("drag: quadratic, C_D = {drag_coefficient}"),
+            other => format!("drag: {}", other.name()),
+        });
+    }
+    if let Some(t) = &e.turbulence {
+        effects_on.push(format!(
+            "turbulence: reynolds, {} tracers, integrator {}, h = {} t_η = {:.3e} s",
+            pool_size,
+            t.integrator.name(),
+            t.step_ratio,
+            tracer_step
+        ));
+    }
+    if e.mean_flow.is_some() {
+        effects_on.push(format!("mean flow: uniform, {mean_velocity:.5} m/s"));
+    }
+    if let Some(g) = &e.gravity {
+        effects_on.push(format!("gravity: {:?} m/s²", g.acceleration));
+    }
+    if effects_on.is_empty() {
+        warnings.push("no effect is on: particles move ballistically".into());
+    }
+    Ok(Resolved {
+        scene: s.clone(),
+        params,
+        mass,
+        particle_volume,
+        box_volume,
+        mean_particles,
+        contact_time: contact,
+        dt,
+        duration,
+        steps,
+        mean_velocity,
+        inflow_velocity,
+        transit_time,
+        pool_size,
+        tracer_step,
+        stokes_time: tau_i,
+        initial_data,
+        effects_on,
+        warnings,
+    })
+}
