@@ -1,1 +1,12 @@
-//! placeholder
+//! DEM particles (2D disks and 3D spheres from one source, `const D`),
+//! linear spring-dashpot contacts, drag, gravity and the tracer coupling.
+
+pub mod build;
+pub mod drag;
+pub mod lammps;
+pub mod pack;
+pub mod world;
+
+pub use build::world_from_scene;
+pub use drag::DragLaw;
+pub use world::{ContactLaw, FaceKind, World, WorldConfig};

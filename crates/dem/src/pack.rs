@@ -1,0 +1,236 @@
+//! Non-overlapping packings of equal particles: random sequential addition
+//! (RSA) below its jamming limit, a jittered simple lattice above it.
+//!
+//! RSA jams at ρv ≈ 0.547 (disks) and 0.384 (spheres) (MODEL.md §2); the
+//! paper's ρv up to 0.6 (2D) and 0.5 (3D) therefore use a lattice whose sites
+//! are jittered by as much as the spacing allows without contact.
+
+use ductmix_core::rng::CounterRng;
+use ductmix_core::space::{Vect, rsa_jamming};
+
+/// The region to fill: [lo, hi] per axis; centres keep a distance r from
+/// every non-periodic bound.
+#[derive(Debug, Clone, Copy)]
+pub struct Region<const D: usize> {
+    pub lo: [f64; D],
+    pub hi: [f64; D],
+    pub periodic: [bool; D],
+}
+
+/// Fraction of the RSA jamming limit above which the lattice is used.
+pub const RSA_FRACTION: f64 = 0.85;
+
+/// Place `n` particles of radius `r` without overlap. `volume_fraction` tells
+/// which method is used. Deterministic for a given stream.
+pub fn pack<const D: usize>(region: &Region<D>, r: f64, n: usize, volume_fraction: f64, rng: &mut CounterRng) -> Result<Vec<Vect<D>>, String> {
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    if volume_fraction < RSA_FRACTION * rsa_jamming(D) {
+        if let Some(p) = rsa(region, r, n, rng) {
+            return Ok(p);
+        }
+    }
+    lattice(region, r, n, rng)
+}
+
+fn span<const D: usize>(region: &Region<D>, r: f64, k: usize) -> (f64, f64) {
+    if region.periodic[k] { (region.lo[k], region.hi[k] - region.lo[k]) } else { (region.lo[k] + r, region.hi[k] - region.lo[k] - 2.0 * r) }
+}
+
+fn rsa<const D: usize>(region: &Region<D>, r: f64, n: usize, rng: &mut CounterRng) -> Option<Vec<Vect<D>>> {
+    let d = 2.0 * r;
+    let mut ncell = [1usize; D];
+    let mut cs = [0.0; D];
+    let mut total = 1usize;
+    for k in 0..D {
+        let l = region.hi[k] - region.lo[k];
+        ncell[k] = ((l / d).floor() as usize).max(1);
+        cs[k] = l / ncell[k] as f64;
+        total = total.checked_mul(ncell[k])?;
+    }
+    if total > 200_000_000 {
+        return None;
+    }
+    let mut head: Vec<Vec<u32>> = vec![Vec::new(); total];
+    let mut pts: Vec<Vect<D>> = Vec::with_capacity(n);
+    let cell_of = |x: &Vect<D>| -> [usize; D] {
+        let mut c = [0; D];
+        for k in 0..D {
+            c[k] = (((x[k] - region.lo[k]) / cs[k]) as usize).min(ncell[k] - 1);
+        }
+        c
+    };
+    let flat = |c: &[usize; D]| -> usize {
+        let mut f = 0;
+        for k in (0..D).rev() {
+            f = f * ncell[k] + c[k];
+        }
+        f
+    };
+    let mut tries = 0usize;
+    while pts.len() < n {
+        tries += 1;
+        if tries > 200 * n + 1000 {
+            return None;
+        }
+        let mut x = Vect::<D>::zeros();
+        for k in 0..D {
+            let (a, w) = span(region, r, k);
+            if w < 0.0 {
+                return None;
+            }
+            x[k] = a + w * rng.uniform();
+        }
+        let c = cell_of(&x);
+        let mut ok = true;
+        let mut off = [0i64; D];
+        let combos = 3usize.pow(D as u32);
+        'outer: for m in 0..combos {
+            let mut mm = m;
+            let mut cc = [0usize; D];
+            for k in 0..D {
+                off[k] = (mm % 3) as i64 - 1;
+                mm /= 3;
+                let j = c[k] as i64 + off[k];
+                let nk = ncell[k] as i64;
+                if region.periodic[k] {
+                    cc[k] = j.rem_euclid(nk) as usize;
+                } else if j < 0 || j >= nk {
+                    continue 'outer;
+                } else {
+                    cc[k] = j as usize;
+                }
+            }
+            for &q in &head[flat(&cc)] {
+                let mut dd = x - pts[q as usize];
+                for k in 0..D {
+                    if region.periodic[k] {
+                        let l = region.hi[k] - region.lo[k];
+                        dd[k] -= l * (dd[k] / l).round();
+                    }
+                }
+                if dd.norm_squared() < d * d {
+                    ok = false;
+                    break 'outer;
+                }
+            }
+        }
+        if ok {
+            head[flat(&c)].push(pts.len() as u32);
+            pts.push(x);
+        }
+    }
+    Some(pts)
+}
+
+fn lattice<const D: usize>(region: &Region<D>, r: f64, n: usize, rng: &mut CounterRng) -> Result<Vec<Vect<D>>, String> {
+    // Simple lattice with spacing a ≥ 2r: sites per axis m_k, Π m_k ≥ n.
+    let mut w = [0.0; D];
+    for k in 0..D {
+        let (_, wk) = span(region, r, k);
+        w[k] = if region.periodic[k] { wk } else { wk + 2.0 * r };
+    }
+    let vol: f64 = w.iter().product();
+    let mut a = (vol / n as f64).powf(1.0 / D as f64);
+    let mut m = [0usize; D];
+    loop {
+        let mut count = 1usize;
+        for k in 0..D {
+            m[k] = ((w[k] / a).floor() as usize).max(1);
+            count *= m[k];
+        }
+        if count >= n {
+            break;
+        }
+        if a == 2.0 * r {
+            return Err(format!("cannot place {n} particles of radius {r:e} m without overlap in this region (lattice spacing would fall below 2r)"));
+        }
+        a = (a * 0.995).max(2.0 * r);
+    }
+    let mut spacing = [0.0; D];
+    for k in 0..D {
+        spacing[k] = w[k] / m[k] as f64;
+        if spacing[k] < 2.0 * r * (1.0 - 1e-12) {
+            return Err(format!("cannot place {n} particles without overlap: lattice spacing {:e} m < 2r", spacing[k]));
+        }
+    }
+    let total: usize = m.iter().product();
+    // Choose n of the sites by a partial Fisher-Yates shuffle, in site order.
+    let mut sites: Vec<usize> = (0..total).collect();
+    for i in 0..n {
+        let j = i + rng.below((total - i) as u64) as usize;
+        sites.swap(i, j);
+    }
+    let mut chosen = sites[..n].to_vec();
+    chosen.sort_unstable();
+    let mut pts = Vec::with_capacity(n);
+    for s in chosen {
+        let mut rem = s;
+        let mut x = Vect::<D>::zeros();
+        for k in 0..D {
+            let i = rem % m[k];
+            rem /= m[k];
+            let jit = 0.5 * (spacing[k] - 2.0 * r) / (D as f64).sqrt() * 0.999;
+            let base = if region.periodic[k] { region.lo[k] } else { region.lo[k] + r - spacing[k] / 2.0 + r * 0.0 };
+            let centre = if region.periodic[k] {
+                base + (i as f64 + 0.5) * spacing[k]
+            } else {
+                // Sites from lo + r to hi − r.
+                let (a0, wk) = span(region, r, k);
+                if m[k] == 1 { a0 + 0.5 * wk } else { a0 + wk * i as f64 / (m[k] - 1) as f64 }
+            };
+            let _ = base;
+            x[k] = centre + jit * (2.0 * rng.uniform() - 1.0);
+            if !region.periodic[k] {
+                let (a0, wk) = span(region, r, k);
+                x[k] = x[k].clamp(a0, a0 + wk);
+            }
+        }
+        pts.push(x);
+    }
+    Ok(pts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ductmix_core::rng::StreamKind;
+
+    fn min_gap<const D: usize>(p: &[Vect<D>], region: &Region<D>) -> f64 {
+        let mut g = f64::MAX;
+        for i in 0..p.len() {
+            for j in i + 1..p.len() {
+                let mut d = p[i] - p[j];
+                for k in 0..D {
+                    if region.periodic[k] {
+                        let l = region.hi[k] - region.lo[k];
+                        d[k] -= l * (d[k] / l).round();
+                    }
+                }
+                g = g.min(d.norm());
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn rsa_and_lattice_never_overlap() {
+        let r = 1e-5;
+        let region = Region::<2> { lo: [0.0, 0.0], hi: [4e-4, 2e-4], periodic: [true, false] };
+        let area = 4e-4 * 2e-4;
+        for phi in [0.2, 0.45, 0.6, 0.75] {
+            let n = (phi * area / (std::f64::consts::PI * r * r)).round() as usize;
+            let mut rng = CounterRng::new(1, StreamKind::Test, 0);
+            let p = pack(&region, r, n, phi, &mut rng).unwrap();
+            assert_eq!(p.len(), n);
+            assert!(min_gap(&p, &region) >= 2.0 * r * (1.0 - 1e-9), "φ = {phi}");
+            assert!(p.iter().all(|x| x[1] >= r * 0.999999 && x[1] <= 2e-4 - r * 0.999999));
+        }
+        let region3 = Region::<3> { lo: [0.0; 3], hi: [2e-4, 2e-4, 1e-4], periodic: [true, false, true] };
+        let n = (0.5 * 4e-12 / (4.0 / 3.0 * std::f64::consts::PI * r * r * r)).round() as usize;
+        let mut rng = CounterRng::new(2, StreamKind::Test, 0);
+        let p = pack(&region3, r, n, 0.5, &mut rng).unwrap();
+        assert!(min_gap(&p, &region3) >= 2.0 * r * (1.0 - 1e-9));
+    }
+}

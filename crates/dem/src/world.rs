@@ -1,0 +1,923 @@
+//! The particle world: storage (structure of arrays), the neighbour list, the
+//! contact law, boundaries, insertion, drag and the tracer coupling, stepped by
+//! velocity Verlet in LAMMPS's order (MODEL.md §1):
+//!
+//! 1. v += dt/2 F/m; x += dt v;
+//! 2. boundaries (outflow, periodic, reflecting faces), inflow conversion;
+//! 3. neighbour list rebuilt when some particle moved more than skin/2
+//!    relative to the mean displacement (uniform streaming never triggers it);
+//! 4. forces at the new positions with the half-step velocities;
+//! 5. v += dt/2 F/m;
+//! 6. drag: exact update towards the fluid velocity seen at the new time.
+//!
+//! Each effect is selected once from the configuration (an `Option`), outside
+//! the loops; an effect that is off builds nothing (no neighbour list without
+//! collisions, no tracers without turbulence, no fluid without drag).
+//!
+//! Scale-out: particles live in flat arrays with a stable `id`; faces are
+//! handled per axis; the neighbour list is a cell list over the box extended
+//! by a margin, so an x-slab with ghost layers maps onto it without a rewrite.
+
+use crate::drag::DragLaw;
+use crate::pack::{Region, pack};
+use ductmix_core::NumericalFailure;
+use ductmix_core::rng::{CounterRng, StreamKind};
+use ductmix_core::space::Vect;
+use ductmix_turbulence::{Integrator, ModelParams, TracerPool};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// What a face does (mirrors the scene's `Face`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FaceKind {
+    Inflow,
+    Outflow,
+    Periodic,
+    Reflecting,
+    Wall,
+}
+
+/// Linear spring-dashpot normal contact, F = (k δ + γ0 v_n) n (eq. 4), not clipped.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ContactLaw {
+    /// Stiffness k [N/m].
+    pub stiffness: f64,
+    /// Damping γ0 [kg/s] (the same absolute value against walls, m_eff = m).
+    pub damping: f64,
+    /// Neighbour-list skin [m].
+    pub skin: f64,
+}
+
+/// The turbulence coupling: a pool of tracers, each particle bound to one.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TurbulenceConfig {
+    pub model: ModelParams,
+    pub integrator: Integrator,
+    pub pool_size: usize,
+    /// Tracer step [s].
+    pub step: f64,
+}
+
+/// Everything the world needs, resolved from a scene.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct WorldConfig<const D: usize> {
+    #[serde(with = "arr")]
+    pub lengths: [f64; D],
+    /// Faces [min, max] per axis.
+    pub faces: Vec<[FaceKind; 2]>,
+    pub radius: f64,
+    pub mass: f64,
+    /// DEM step [s].
+    pub dt: f64,
+    pub contact: Option<ContactLaw>,
+    pub drag: Option<DragLaw>,
+    pub turbulence: Option<TurbulenceConfig>,
+    /// Uniform mean fluid velocity along x [m/s] (used with drag).
+    pub mean_velocity: f64,
+    /// Gravity [m/s²].
+    pub gravity: Option<Vec<f64>>,
+    /// Velocity of inserted particles along x [m/s].
+    pub inflow_velocity: f64,
+    /// Target volume fraction ρv of the inflow.
+    pub volume_fraction: f64,
+    pub seed: u64,
+}
+
+mod arr {
+    use serde::{Deserialize, Deserializer, Serializer};
+    pub fn serialize<S: Serializer, const D: usize>(a: &[f64; D], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(a.iter())
+    }
+    pub fn deserialize<'de, De: Deserializer<'de>, const D: usize>(d: De) -> Result<[f64; D], De::Error> {
+        let v = Vec::<f64>::deserialize(d)?;
+        v.try_into().map_err(|_| serde::de::Error::custom("wrong length"))
+    }
+}
+
+/// Species tag of reservoir particles (not yet inside the box).
+pub const RESERVOIR: u8 = 0;
+
+/// Particle storage, structure of arrays. Species 1 and 2 are in the box;
+/// species 0 are reservoir particles upstream of the inflow face.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct Particles<const D: usize> {
+    pub id: Vec<u64>,
+    pub species: Vec<u8>,
+    pub x: Vec<Vect<D>>,
+    pub v: Vec<Vect<D>>,
+    pub f: Vec<Vect<D>>,
+    /// Position at the last neighbour-list build (unwrapped displacement base).
+    pub x_build: Vec<Vect<D>>,
+    pub tracer: Vec<u32>,
+    /// Number of tracer bindings so far (position of the binding stream).
+    pub binds: Vec<u32>,
+    /// Time of entry into the box [s].
+    pub entry_time: Vec<f64>,
+    /// Lateral coordinate y at entry [m].
+    pub entry_y: Vec<f64>,
+    pub alive: Vec<bool>,
+}
+
+impl<const D: usize> Particles<D> {
+    pub fn len(&self) -> usize {
+        self.id.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.id.is_empty()
+    }
+    fn push(&mut self, id: u64, species: u8, x: Vect<D>, v: Vect<D>, t: f64) {
+        self.id.push(id);
+        self.species.push(species);
+        self.x.push(x);
+        self.v.push(v);
+        self.f.push(Vect::zeros());
+        self.x_build.push(x);
+        self.tracer.push(0);
+        self.binds.push(0);
+        self.entry_time.push(t);
+        self.entry_y.push(x[1]);
+        self.alive.push(true);
+    }
+    fn permute(&mut self, order: &[usize]) {
+        fn p<T: Clone>(v: &mut Vec<T>, o: &[usize]) {
+            *v = o.iter().map(|&i| v[i].clone()).collect();
+        }
+        p(&mut self.id, order);
+        p(&mut self.species, order);
+        p(&mut self.x, order);
+        p(&mut self.v, order);
+        p(&mut self.f, order);
+        p(&mut self.x_build, order);
+        p(&mut self.tracer, order);
+        p(&mut self.binds, order);
+        p(&mut self.entry_time, order);
+        p(&mut self.entry_y, order);
+        p(&mut self.alive, order);
+    }
+}
+
+/// A full (both directions) Verlet neighbour list in CSR form, so that each
+/// particle sums its own forces in a fixed order: parallel and deterministic.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct NeighborList {
+    pub start: Vec<u32>,
+    pub index: Vec<u32>,
+    pub builds: u64,
+}
+
+/// The reservoir feeding the inflow: a pre-packed periodic slab of length
+/// `length` replayed upstream of x = 0 and moving rigidly at the inflow
+/// velocity. Reservoir particles become box particles when they cross x = 0,
+/// so insertion never overlaps and holds ρv beyond what RSA can reach.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Reservoir<const D: usize> {
+    pub pattern: Vec<Vect<D>>,
+    pub length: f64,
+    /// x of the upstream edge of the upstream-most copy.
+    pub upstream_edge: f64,
+}
+
+/// Running statistics of the contacts.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct ContactStats {
+    /// Σ over force evaluations of contacts (pairs).
+    pub contact_sum: f64,
+    pub particle_sum: f64,
+    pub max_overlap_ratio: f64,
+    /// Histogram of δ/r in 1000 bins over [0, 1].
+    pub overlap_hist: Vec<u64>,
+}
+
+/// The whole state of a particle simulation.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct World<const D: usize> {
+    pub cfg: WorldConfig<D>,
+    pub time: f64,
+    pub step: u64,
+    pub p: Particles<D>,
+    pub nbr: NeighborList,
+    pub pool: Option<TracerPool<D>>,
+    /// Tracer velocities at the previous pool time (for interpolation).
+    pub pool_prev: Vec<f64>,
+    /// Pool time of `pool.u` [s].
+    pub pool_time: f64,
+    pub reservoir: Option<Reservoir<D>>,
+    pub next_id: u64,
+    pub contacts: ContactStats,
+    pub inserted: u64,
+    pub removed: u64,
+    need_rebuild: bool,
+    /// Removed particles still in storage (compacted at the next rebuild).
+    dead: usize,
+}
+
+fn min_image<const D: usize>(d: &mut Vect<D>, lengths: &[f64; D], periodic: &[bool; D]) {
+    for k in 0..D {
+        if periodic[k] {
+            let l = lengths[k];
+            if d[k] > 0.5 * l {
+                d[k] -= l;
+            } else if d[k] < -0.5 * l {
+                d[k] += l;
+            }
+        }
+    }
+}
+
+impl<const D: usize> World<D> {
+    /// An empty world (no particles yet).
+    pub fn new(cfg: WorldConfig<D>) -> Result<Self, String> {
+        let pool = cfg.turbulence.map(|t| TracerPool::<D>::new(t.model, t.integrator, t.step, t.pool_size, cfg.seed));
+        let pool_prev = pool.as_ref().map(|p| p.u.clone()).unwrap_or_default();
+        let mut w = Self {
+            cfg,
+            time: 0.0,
+            step: 0,
+            p: Particles::default(),
+            nbr: NeighborList::default(),
+            pool,
+            pool_prev,
+            pool_time: 0.0,
+            reservoir: None,
+            next_id: 0,
+            contacts: ContactStats { overlap_hist: vec![0; 1000], ..Default::default() },
+            inserted: 0,
+            removed: 0,
+            need_rebuild: true,
+            dead: 0,
+        };
+        if w.cfg.faces[0][0] == FaceKind::Inflow {
+            w.setup_reservoir()?;
+        }
+        Ok(w)
+    }
+
+    fn periodic(&self) -> [bool; D] {
+        let mut p = [false; D];
+        for k in 0..D {
+            p[k] = self.cfg.faces[k][0] == FaceKind::Periodic;
+        }
+        p
+    }
+
+    /// Cutoff of the neighbour list: contact distance plus skin.
+    fn cutoff(&self) -> f64 {
+        2.0 * self.cfg.radius + self.cfg.contact.map(|c| c.skin).unwrap_or(0.0)
+    }
+
+    fn setup_reservoir(&mut self) -> Result<(), String> {
+        let r = self.cfg.radius;
+        let lx = self.cfg.lengths[0];
+        let length = (40.0 * r).max(4.0 * self.cutoff()).min(lx.max(4.0 * r));
+        let mut lo = [0.0; D];
+        let mut hi = self.cfg.lengths;
+        hi[0] = length;
+        lo[0] = 0.0;
+        let mut periodic = self.periodic();
+        periodic[0] = true;
+        let region = Region { lo, hi, periodic };
+        let vol: f64 = (0..D).map(|k| hi[k] - lo[k]).product();
+        let pv = ductmix_core::space::ball_volume(D, r);
+        let n = (self.cfg.volume_fraction * vol / pv).round() as usize;
+        let mut rng = CounterRng::new(self.cfg.seed, StreamKind::Insertion, 0);
+        let mut pattern = pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?;
+        // Enter in order of decreasing x within a copy.
+        pattern.sort_by(|a, b| b[0].total_cmp(&a[0]));
+        self.reservoir = Some(Reservoir { pattern, length, upstream_edge: 0.0 });
+        self.refill_reservoir();
+        Ok(())
+    }
+
+    /// Keep at least one and a half reservoir copies upstream of x = 0.
+    fn refill_reservoir(&mut self) {
+        let u = self.cfg.inflow_velocity;
+        let Some(res) = self.reservoir.as_mut() else { return };
+        while res.upstream_edge > -1.5 * res.length {
+            let origin = res.upstream_edge - res.length;
+            let pat = res.pattern.clone();
+            for q in &pat {
+                let mut x = *q;
+                x[0] += origin;
+                let mut v = Vect::<D>::zeros();
+                v[0] = u;
+                let id = self.next_id;
+                self.next_id += 1;
+                self.p.push(id, RESERVOIR, x, v, f64::NAN);
+            }
+            self.reservoir.as_mut().unwrap().upstream_edge = origin;
+            self.need_rebuild = true;
+            return self.refill_reservoir();
+        }
+    }
+
+    /// Fill the box with particles at the target ρv (random packing),
+    /// velocity `inflow_velocity` along x, species by the half of y.
+    pub fn fill_random(&mut self) -> Result<(), String> {
+        let r = self.cfg.radius;
+        let lo = [0.0; D];
+        let hi = self.cfg.lengths;
+        let mut periodic = self.periodic();
+        if self.cfg.faces[0][0] == FaceKind::Inflow {
+            periodic[0] = false;
+        }
+        let region = Region { lo, hi, periodic };
+        let vol: f64 = self.cfg.lengths.iter().product();
+        let n = (self.cfg.volume_fraction * vol / ductmix_core::space::ball_volume(D, r)).round() as usize;
+        let mut rng = CounterRng::new(self.cfg.seed, StreamKind::InitialFill, 0);
+        let pts = pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?;
+        for x in pts {
+            let mut v = Vect::<D>::zeros();
+            v[0] = self.cfg.inflow_velocity;
+            self.add_particle(x, v, None);
+        }
+        Ok(())
+    }
+
+    /// Add one box particle (species from y unless given) and bind it.
+    pub fn add_particle(&mut self, x: Vect<D>, v: Vect<D>, species: Option<u8>) -> usize {
+        let sp = species.unwrap_or(if x[1] < 0.5 * self.cfg.lengths[1] { 1 } else { 2 });
+        let id = self.next_id;
+        self.next_id += 1;
+        self.p.push(id, sp, x, v, self.time);
+        let i = self.p.len() - 1;
+        self.bind_tracer(i);
+        self.need_rebuild = true;
+        i
+    }
+
+    fn bind_tracer(&mut self, i: usize) {
+        if let Some(pool) = &self.pool {
+            let mut rng = CounterRng::new(self.cfg.seed, StreamKind::TracerBinding, self.p.id[i]);
+            rng.set_position(self.p.binds[i] as u64);
+            self.p.tracer[i] = rng.below(pool.len() as u64) as u32;
+            self.p.binds[i] += 1;
+        }
+    }
+
+    /// Number of particles in the box (species 1 and 2, alive).
+    pub fn box_count(&self) -> usize {
+        self.p.species.iter().zip(&self.p.alive).filter(|(s, a)| **a && **s != RESERVOIR).count()
+    }
+
+    /// Fluid velocity fluctuation seen by particle i at the current time.
+    #[inline]
+    fn tracer_velocity(pool: &TracerPool<D>, prev: &[f64], frac: f64, t: u32) -> Vect<D> {
+        let t = t as usize;
+        let mut u = Vect::<D>::zeros();
+        for k in 0..D {
+            let a = prev[t * D + k];
+            let b = pool.u[t * D + k];
+            u[k] = a + frac * (b - a);
+        }
+        u
+    }
+
+    /// Advance the tracer pool so that its latest time is ≥ the world time.
+    fn advance_pool(&mut self) -> Result<(), NumericalFailure> {
+        let t_now = self.time;
+        if let Some(pool) = self.pool.as_mut() {
+            while self.pool_time < t_now {
+                self.pool_prev.clone_from(&pool.u);
+                pool.advance()?;
+                self.pool_time += pool.step;
+            }
+        }
+        Ok(())
+    }
+
+    /// Rebuild the neighbour list (cell list, then per-particle neighbours in
+    /// cell order); also compacts removed particles and reorders storage by
+    /// cell for locality.
+    pub fn rebuild(&mut self) {
+        // Compact.
+        let keep: Vec<usize> = (0..self.p.len()).filter(|&i| self.p.alive[i]).collect();
+        if keep.len() != self.p.len() {
+            self.p.permute(&keep);
+        }
+        self.dead = 0;
+        if self.cfg.contact.is_none() {
+            for i in 0..self.p.len() {
+                self.p.x_build[i] = self.p.x[i];
+            }
+            self.need_rebuild = false;
+            return;
+        }
+        let rc = self.cutoff();
+        let periodic = self.periodic();
+        let res_len = self.reservoir.as_ref().map(|r| r.length * 3.0).unwrap_or(0.0);
+        let mut lo = [0.0; D];
+        let mut hi = self.cfg.lengths;
+        for k in 0..D {
+            if !periodic[k] {
+                lo[k] -= 2.0 * rc;
+                hi[k] += 2.0 * rc;
+            }
+        }
+        lo[0] -= res_len;
+        let mut nc = [1usize; D];
+        let mut cs = [0.0; D];
+        for k in 0..D {
+            let l = hi[k] - lo[k];
+            nc[k] = ((l / rc).floor() as usize).clamp(1, 1 << 20);
+            if periodic[k] && nc[k] < 3 {
+                nc[k] = 1;
+            }
+            cs[k] = l / nc[k] as f64;
+        }
+        let n = self.p.len();
+        let cell_of = |x: &Vect<D>| -> usize {
+            let mut f = 0usize;
+            for k in (0..D).rev() {
+                let mut c = ((x[k] - lo[k]) / cs[k]).floor() as i64;
+                if periodic[k] {
+                    c = c.rem_euclid(nc[k] as i64);
+                } else {
+                    c = c.clamp(0, nc[k] as i64 - 1);
+                }
+                f = f * nc[k] + c as usize;
+            }
+            f
+        };
+        let cells: Vec<usize> = self.p.x.par_iter().map(cell_of).collect();
+        // Stable order by cell.
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by_key(|&i| (cells[i], i));
+        self.p.permute(&order);
+        let cells: Vec<usize> = order.iter().map(|&i| cells[i]).collect();
+        let total: usize = nc.iter().product();
+        let mut cstart = vec![0u32; total + 1];
+        for &c in &cells {
+            cstart[c + 1] += 1;
+        }
+        for c in 0..total {
+            cstart[c + 1] += cstart[c];
+        }
+        let lengths = self.cfg.lengths;
+        let x = &self.p.x;
+        let rc2 = rc * rc;
+        let combos = 3usize.pow(D as u32);
+        let lists: Vec<Vec<u32>> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let mut out = Vec::new();
+                let mut ci = [0usize; D];
+                let mut rem = cells[i];
+                for k in 0..D {
+                    ci[k] = rem % nc[k];
+                    rem /= nc[k];
+                }
+                let mut seen: [usize; 27] = [usize::MAX; 27];
+                let mut ns = 0;
+                'm: for m in 0..combos {
+                    let mut mm = m;
+                    let mut f = 0usize;
+                    let mut mult = 1usize;
+                    for k in 0..D {
+                        let off = (mm % 3) as i64 - 1;
+                        mm /= 3;
+                        let mut c = ci[k] as i64 + off;
+                        if periodic[k] {
+                            c = c.rem_euclid(nc[k] as i64);
+                        } else if c < 0 || c >= nc[k] as i64 {
+                            continue 'm;
+                        }
+                        f += c as usize * mult;
+                        mult *= nc[k];
+                    }
+                    if seen[..ns].contains(&f) {
+                        continue;
+                    }
+                    seen[ns] = f;
+                    ns += 1;
+                    for j in cstart[f] as usize..cstart[f + 1] as usize {
+                        if j == i {
+                            continue;
+                        }
+                        let mut d = x[i] - x[j];
+                        min_image(&mut d, &lengths, &periodic);
+                        if d.norm_squared() < rc2 {
+                            out.push(j as u32);
+                        }
+                    }
+                }
+                out.sort_unstable();
+                out
+            })
+            .collect();
+        self.nbr.start.clear();
+        self.nbr.index.clear();
+        self.nbr.start.push(0);
+        for l in &lists {
+            self.nbr.index.extend_from_slice(l);
+            self.nbr.start.push(self.nbr.index.len() as u32);
+        }
+        self.nbr.builds += 1;
+        for i in 0..n {
+            self.p.x_build[i] = self.p.x[i];
+        }
+        self.need_rebuild = false;
+    }
+
+    /// Whether some particle moved more than skin/2 relative to the mean
+    /// displacement since the last build.
+    fn displacement_exceeded(&self) -> bool {
+        let Some(c) = self.cfg.contact else { return false };
+        let n = self.p.len();
+        if n == 0 {
+            return false;
+        }
+        let periodic = self.periodic();
+        let lengths = self.cfg.lengths;
+        const CH: usize = 4096;
+        let parts: Vec<Vect<D>> = self
+            .p
+            .x
+            .par_chunks(CH)
+            .zip(self.p.x_build.par_chunks(CH))
+            .map(|(x, b)| {
+                let mut s = Vect::<D>::zeros();
+                for (xi, bi) in x.iter().zip(b) {
+                    let mut d = xi - bi;
+                    min_image(&mut d, &lengths, &periodic);
+                    s += d;
+                }
+                s
+            })
+            .collect();
+        let mut mean = Vect::<D>::zeros();
+        for p in parts {
+            mean += p;
+        }
+        mean /= n as f64;
+        let lim2 = (0.5 * c.skin) * (0.5 * c.skin);
+        self.p.x.par_iter().zip(self.p.x_build.par_iter()).any(|(xi, bi)| {
+            let mut d = xi - bi;
+            min_image(&mut d, &lengths, &periodic);
+            (d - mean).norm_squared() > lim2
+        })
+    }
+
+    /// One DEM step.
+    pub fn step_once(&mut self) -> Result<(), NumericalFailure> {
+        let dt = self.cfg.dt;
+        let m = self.cfg.mass;
+        let uin = self.cfg.inflow_velocity;
+        if self.need_rebuild {
+            self.rebuild();
+            self.compute_forces()?;
+        }
+        // 1. Half kick and drift.
+        self.p.x.par_iter_mut().zip(self.p.v.par_iter_mut()).zip(self.p.f.par_iter()).zip(self.p.species.par_iter()).for_each(|(((x, v), f), s)| {
+            if *s == RESERVOIR {
+                x[0] += dt * uin;
+            } else {
+                *v += (0.5 * dt / m) * f;
+                *x += dt * *v;
+            }
+        });
+        self.time += dt;
+        self.step += 1;
+        if let Some(res) = self.reservoir.as_mut() {
+            res.upstream_edge += dt * uin;
+        }
+        self.advance_pool()?;
+        // 2. Boundaries.
+        self.apply_boundaries()?;
+        self.refill_reservoir();
+        // 3. Neighbour list.
+        if self.need_rebuild || self.dead * 8 > self.p.len() || self.displacement_exceeded() {
+            self.rebuild();
+        }
+        // 4. Forces.
+        self.compute_forces()?;
+        // 5. Half kick.
+        self.p.v.par_iter_mut().zip(self.p.f.par_iter()).zip(self.p.species.par_iter()).for_each(|((v, f), s)| {
+            if *s != RESERVOIR {
+                *v += (0.5 * dt / m) * f;
+            }
+        });
+        // 6. Drag.
+        if let Some(law) = self.cfg.drag {
+            let u_mean = self.cfg.mean_velocity;
+            let frac = match &self.pool {
+                Some(p) => 1.0 - (self.pool_time - self.time) / p.step,
+                None => 0.0,
+            };
+            let pool = self.pool.as_ref();
+            let prev = &self.pool_prev;
+            self.p.v.par_iter_mut().zip(self.p.species.par_iter()).zip(self.p.tracer.par_iter()).zip(self.p.alive.par_iter()).for_each(|(((v, s), t), a)| {
+                if *s == RESERVOIR || !*a {
+                    return;
+                }
+                let mut us = Vect::<D>::zeros();
+                us[0] = u_mean;
+                if let Some(pool) = pool {
+                    us += Self::tracer_velocity(pool, prev, frac, *t);
+                }
+                let slip = us - *v;
+                let s = slip.norm();
+                let f = law.slip_factor(s, dt);
+                *v = us - f * slip;
+            });
+        }
+        self.check_finite()
+    }
+
+    fn apply_boundaries(&mut self) -> Result<(), NumericalFailure> {
+        let r = self.cfg.radius;
+        let lengths = self.cfg.lengths;
+        let faces = self.cfg.faces.clone();
+        let t = self.time;
+        let uin = self.cfg.inflow_velocity;
+        let mut rebind = Vec::new();
+        let mut entered = Vec::new();
+        for i in 0..self.p.len() {
+            if !self.p.alive[i] {
+                continue;
+            }
+            let sp = self.p.species[i];
+            if sp == RESERVOIR {
+                if self.p.x[i][0] >= 0.0 {
+                    entered.push(i);
+                }
+                continue;
+            }
+            for k in 0..D {
+                let [fmin, fmax] = faces[k];
+                let l = lengths[k];
+                let x = &mut self.p.x[i];
+                let v = &mut self.p.v[i];
+                match (fmin, fmax) {
+                    (FaceKind::Periodic, _) => {
+                        if x[k] < 0.0 {
+                            x[k] += l;
+                        } else if x[k] >= l {
+                            x[k] -= l;
+                        }
+                    }
+                    _ => {
+                        let (lo, hi) = if k == 0 { (0.0, l) } else { (r, l - r) };
+                        if x[k] < lo {
+                            match fmin {
+                                FaceKind::Reflecting | FaceKind::Inflow => {
+                                    x[k] = 2.0 * lo - x[k];
+                                    v[k] = -v[k];
+                                    if fmin == FaceKind::Reflecting {
+                                        rebind.push(i);
+                                    }
+                                }
+                                FaceKind::Wall => {
+                                    if x[k] < 0.0 {
+                                        return Err(self.escape(i, k, "min"));
+                                    }
+                                }
+                                _ => {}
+                            }
+                        }
+                        let x = &mut self.p.x[i];
+                        let v = &mut self.p.v[i];
+                        if x[k] > hi {
+                            match fmax {
+                                FaceKind::Outflow => {
+                                    self.p.alive[i] = false;
+                                    self.removed += 1;
+                                    self.dead += 1;
+                                }
+                                FaceKind::Reflecting => {
+                                    x[k] = 2.0 * hi - x[k];
+                                    v[k] = -v[k];
+                                    rebind.push(i);
+                                }
+                                FaceKind::Wall => {
+                                    if x[k] > l {
+                                        return Err(self.escape(i, k, "max"));
+                                    }
+                                }
+                                _ => {}
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        for i in rebind {
+            self.bind_tracer(i);
+        }
+        for i in entered {
+            let y = self.p.x[i][1];
+            self.p.species[i] = if y < 0.5 * lengths[1] { 1 } else { 2 };
+            self.p.entry_time[i] = t - self.p.x[i][0] / uin;
+            self.p.entry_y[i] = y;
+            self.bind_tracer(i);
+            self.inserted += 1;
+        }
+        Ok(())
+    }
+
+    fn escape(&self, i: usize, k: usize, side: &str) -> NumericalFailure {
+        NumericalFailure {
+            step: self.step,
+            time: self.time,
+            entity: format!("particle {}", self.p.id[i]),
+            quantity: format!("position component {k} = {:e} m is outside the wall at {side}", self.p.x[i][k]),
+            cause: "the particle went through a contact wall: the wall stiffness is too low for its speed (raise effects.collisions.stiffness) or the step too large".into(),
+        }
+    }
+
+    fn check_finite(&self) -> Result<(), NumericalFailure> {
+        let bad = self.p.x.par_iter().zip(self.p.v.par_iter()).position_first(|(x, v)| !(x.iter().all(|c| c.is_finite()) && v.iter().all(|c| c.is_finite())));
+        if let Some(i) = bad {
+            return Err(NumericalFailure {
+                step: self.step,
+                time: self.time,
+                entity: format!("particle {}", self.p.id[i]),
+                quantity: format!("non-finite state x = {:?}, v = {:?}", self.p.x[i].as_slice(), self.p.v[i].as_slice()),
+                cause: "a force or velocity overflowed: the time step is too large for the contact law or the drag (see `ductmix check`)".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Contact forces (and gravity) at the current positions and velocities.
+    fn compute_forces(&mut self) -> Result<(), NumericalFailure> {
+        let m = self.cfg.mass;
+        let g: Vect<D> = match &self.cfg.gravity {
+            Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
+            None => Vect::zeros(),
+        };
+        let Some(c) = self.cfg.contact else {
+            let mg = m * g;
+            self.p.f.par_iter_mut().for_each(|f| *f = mg);
+            return Ok(());
+        };
+        let r = self.cfg.radius;
+        let d2 = 4.0 * r * r;
+        let periodic = self.periodic();
+        let lengths = self.cfg.lengths;
+        let walls: Vec<[bool; 2]> = (0..D).map(|k| [self.cfg.faces[k][0] == FaceKind::Wall, self.cfg.faces[k][1] == FaceKind::Wall]).collect();
+        let x = &self.p.x;
+        let v = &self.p.v;
+        let alive = &self.p.alive;
+        let species = &self.p.species;
+        let start = &self.nbr.start;
+        let index = &self.nbr.index;
+        const CH: usize = 2048;
+        // Per chunk: contacts, max overlap, first pass-through (i, j, δ/r).
+        let results: Vec<(f64, f64, Option<(usize, usize, f64)>)> = self
+            .p
+            .f
+            .par_chunks_mut(CH)
+            .enumerate()
+            .map(|(ci, fc)| {
+                let mut contacts = 0.0;
+                let mut maxo: f64 = 0.0;
+                let mut bad = None;
+                for (li, fi) in fc.iter_mut().enumerate() {
+                    let i = ci * CH + li;
+                    *fi = m * g;
+                    if species[i] == RESERVOIR || !alive[i] {
+                        continue;
+                    }
+                    let xi = x[i];
+                    let vi = v[i];
+                    for &j in &index[start[i] as usize..start[i + 1] as usize] {
+                        let j = j as usize;
+                        if !alive[j] {
+                            continue;
+                        }
+                        let mut d = xi - x[j];
+                        min_image(&mut d, &lengths, &periodic);
+                        let rr = d.norm_squared();
+                        if rr < d2 {
+                            let dist = rr.sqrt();
+                            let delta = 2.0 * r - dist;
+                            if delta > r && bad.is_none() {
+                                bad = Some((i, j, delta / r));
+                            }
+                            let n = d / dist.max(1e-300);
+                            let vn = -(vi - v[j]).dot(&n);
+                            *fi += (c.stiffness * delta + c.damping * vn) * n;
+                            contacts += 0.5;
+                            maxo = maxo.max(delta / r);
+                        }
+                    }
+                    for k in 0..D {
+                        if walls[k][0] && xi[k] < r {
+                            let delta = r - xi[k];
+                            let vn = -vi[k];
+                            fi[k] += c.stiffness * delta + c.damping * vn;
+                            maxo = maxo.max(delta / r);
+                        }
+                        if walls[k][1] && xi[k] > lengths[k] - r {
+                            let delta = xi[k] - (lengths[k] - r);
+                            let vn = vi[k];
+                            fi[k] -= c.stiffness * delta + c.damping * vn;
+                            maxo = maxo.max(delta / r);
+                        }
+                    }
+                }
+                (contacts, maxo, bad)
+            })
+            .collect();
+        let mut contacts = 0.0;
+        for (cn, mo, bad) in results {
+            contacts += cn;
+            self.contacts.max_overlap_ratio = self.contacts.max_overlap_ratio.max(mo);
+            if let Some((i, j, o)) = bad {
+                return Err(NumericalFailure {
+                    step: self.step,
+                    time: self.time,
+                    entity: format!("particles {} and {}", self.p.id[i], self.p.id[j]),
+                    quantity: format!("overlap δ/r = {o:.3}: centres closer than one radius"),
+                    cause: format!(
+                        "the particles pass through each other: the contact is too soft for their relative speed (δ_max = v_n √(m_eff/k)); raise effects.collisions.stiffness (now {} N/m) and lower time.step accordingly",
+                        c.stiffness
+                    ),
+                });
+            }
+        }
+        self.contacts.contact_sum += contacts;
+        self.contacts.particle_sum += self.p.len() as f64;
+        Ok(())
+    }
+
+    /// Record the overlap distribution of the current contacts (for the summary).
+    pub fn sample_overlaps(&mut self) {
+        let Some(_) = self.cfg.contact else { return };
+        let r = self.cfg.radius;
+        let periodic = self.periodic();
+        let lengths = self.cfg.lengths;
+        for i in 0..self.p.len() {
+            if !self.p.alive[i] || self.p.species[i] == RESERVOIR {
+                continue;
+            }
+            for &j in &self.nbr.index[self.nbr.start[i] as usize..self.nbr.start[i + 1] as usize] {
+                let j = j as usize;
+                if j < i || !self.p.alive[j] {
+                    continue;
+                }
+                let mut d = self.p.x[i] - self.p.x[j];
+                min_image(&mut d, &lengths, &periodic);
+                let dist = d.norm();
+                if dist < 2.0 * r {
+                    let o = ((2.0 * r - dist) / r).min(0.9999);
+                    self.contacts.overlap_hist[(o * 1000.0) as usize] += 1;
+                }
+            }
+        }
+    }
+
+    /// Kinetic energy of the box particles [J].
+    pub fn kinetic_energy(&self) -> f64 {
+        let m = self.cfg.mass;
+        let parts: Vec<f64> = self
+            .p
+            .v
+            .par_chunks(4096)
+            .zip(self.p.species.par_chunks(4096))
+            .zip(self.p.alive.par_chunks(4096))
+            .map(|((v, s), a)| v.iter().zip(s).zip(a).filter(|((_, s), a)| **a && **s != RESERVOIR).map(|((v, _), _)| 0.5 * m * v.norm_squared()).sum::<f64>())
+            .collect();
+        parts.iter().sum()
+    }
+
+    /// Elastic energy stored in the contacts and walls, Σ ½ k δ² [J].
+    pub fn potential_energy(&self) -> f64 {
+        let Some(c) = self.cfg.contact else { return 0.0 };
+        let r = self.cfg.radius;
+        let periodic = self.periodic();
+        let lengths = self.cfg.lengths;
+        let mut e = 0.0;
+        for i in 0..self.p.len() {
+            if !self.p.alive[i] || self.p.species[i] == RESERVOIR {
+                continue;
+            }
+            for &j in &self.nbr.index[self.nbr.start[i] as usize..self.nbr.start[i + 1] as usize] {
+                let j = j as usize;
+                if j <= i || !self.p.alive[j] {
+                    continue;
+                }
+                let mut d = self.p.x[i] - self.p.x[j];
+                min_image(&mut d, &lengths, &periodic);
+                let delta = 2.0 * r - d.norm();
+                if delta > 0.0 {
+                    e += 0.5 * c.stiffness * delta * delta;
+                }
+            }
+            for k in 0..D {
+                if self.cfg.faces[k][0] == FaceKind::Wall && self.p.x[i][k] < r {
+                    e += 0.5 * c.stiffness * (r - self.p.x[i][k]).powi(2);
+                }
+                if self.cfg.faces[k][1] == FaceKind::Wall && self.p.x[i][k] > lengths[k] - r {
+                    e += 0.5 * c.stiffness * (self.p.x[i][k] - lengths[k] + r).powi(2);
+                }
+            }
+        }
+        e
+    }
+
+    /// Mean number of contacts per particle over all force evaluations.
+    pub fn contacts_per_particle(&self) -> f64 {
+        if self.contacts.particle_sum > 0.0 { 2.0 * self.contacts.contact_sum / self.contacts.particle_sum } else { 0.0 }
+    }
+}

@@ -1,0 +1,274 @@
+//! Physics of the particle core, in 2D and 3D: restitution, energy and
+//! momentum conservation, Galilean invariance, insertion, thread independence
+//! and the effects that are off.
+
+use ductmix_core::params::restitution;
+use ductmix_core::space::Vect;
+use ductmix_dem::world::{ContactLaw, FaceKind, World, WorldConfig};
+
+const R: f64 = 1e-5;
+const RHO: f64 = 3000.0;
+
+fn mass() -> f64 {
+    4.0 / 3.0 * std::f64::consts::PI * R * R * R * RHO
+}
+
+fn periodic_cfg<const D: usize>(l: f64, dt: f64, k: f64, gamma: f64) -> WorldConfig<D> {
+    WorldConfig {
+        lengths: [l; D],
+        faces: vec![[FaceKind::Periodic; 2]; D],
+        radius: R,
+        mass: mass(),
+        dt,
+        contact: Some(ContactLaw { stiffness: k, damping: gamma, skin: 0.25 * R }),
+        drag: None,
+        turbulence: None,
+        mean_velocity: 0.0,
+        gravity: None,
+        inflow_velocity: 0.0,
+        volume_fraction: 0.0,
+        seed: 1,
+    }
+}
+
+fn contact_time() -> f64 {
+    std::f64::consts::PI * (mass() / 2.0 / 1.0f64).sqrt()
+}
+
+fn head_on<const D: usize>(gamma: f64, dt: f64) -> f64 {
+    let mut w = World::<D>::new(periodic_cfg::<D>(20.0 * R, dt, 1.0, gamma)).unwrap();
+    let mut x = Vect::<D>::repeat(10.0 * R);
+    x[0] = 10.0 * R - 1.05 * R;
+    let mut v = Vect::<D>::zeros();
+    v[0] = 0.1;
+    w.add_particle(x, v, Some(1));
+    x[0] = 10.0 * R + 1.05 * R;
+    v[0] = -0.1;
+    w.add_particle(x, v, Some(2));
+    for _ in 0..((3.0 * contact_time() + 0.2 * R / 0.1) / dt) as usize {
+        w.step_once().unwrap();
+    }
+    let (a, b) = if w.p.id[0] == 0 { (0, 1) } else { (1, 0) };
+    (w.p.v[b][0] - w.p.v[a][0]) / 0.2
+}
+
+/// Head-on restitution e = exp(−πζ/√(1−ζ²)), ζ = γ0/(2√(m_eff k)), at a fine step.
+#[test]
+fn head_on_restitution_matches_analytic() {
+    let dt = contact_time() / 2000.0;
+    for gamma in [1e-6, 3e-6] {
+        let e = restitution(mass() / 2.0, 1.0, gamma);
+        let e2 = head_on::<2>(gamma, dt);
+        let e3 = head_on::<3>(gamma, dt);
+        assert!((e2 - e).abs() < 1e-3, "2D: {e2} vs {e}");
+        assert!((e3 - e).abs() < 1e-3, "3D: {e3} vs {e}");
+    }
+}
+
+fn random_gas<const D: usize>(phi: f64, l: f64, dt: f64, gamma: f64, seed: u64) -> World<D> {
+    let mut cfg = periodic_cfg::<D>(l, dt, 1.0, gamma);
+    cfg.volume_fraction = phi;
+    cfg.seed = seed;
+    cfg.inflow_velocity = 0.0;
+    let mut w = World::<D>::new(cfg).unwrap();
+    w.fill_random().unwrap();
+    // Random velocities, 0.05 m/s per component, zero total momentum.
+    let mut rng = ductmix_core::CounterRng::new(seed, ductmix_core::rng::StreamKind::Test, 0);
+    let n = w.p.len();
+    let mut mean = Vect::<D>::zeros();
+    for i in 0..n {
+        for k in 0..D {
+            w.p.v[i][k] = 0.05 * rng.normal();
+        }
+        mean += w.p.v[i];
+    }
+    mean /= n as f64;
+    for i in 0..n {
+        w.p.v[i] -= mean;
+    }
+    w
+}
+
+/// Without damping the total energy (kinetic + elastic) is conserved: velocity
+/// Verlet is symplectic, so the error stays bounded at O((ω dt)²) of the
+/// energy held in contacts; at dt = t_c/20 that is below 1e-3 of the total.
+#[test]
+fn energy_is_conserved_without_damping() {
+    let dt = contact_time() / 20.0;
+    fn run<const D: usize>(dt: f64) {
+        let mut w = random_gas::<D>(0.3, 30.0 * R, dt, 0.0, 3);
+        w.step_once().unwrap();
+        let e0 = w.kinetic_energy() + w.potential_energy();
+        let mut worst: f64 = 0.0;
+        for s in 0..6000 {
+            w.step_once().unwrap();
+            if s % 50 == 0 {
+                let e = w.kinetic_energy() + w.potential_energy();
+                worst = worst.max((e / e0 - 1.0).abs());
+            }
+        }
+        assert!(w.contacts_per_particle() > 0.01, "{D}D: the test needs collisions");
+        assert!(worst < 1e-3, "{D}D: energy error {worst}");
+    }
+    run::<2>(dt);
+    run::<3>(dt);
+}
+
+/// Pair forces are equal and opposite: total momentum is conserved to round-off.
+#[test]
+fn momentum_is_conserved() {
+    let dt = contact_time() / 20.0;
+    fn run<const D: usize>(dt: f64) {
+        let mut w = random_gas::<D>(0.35, 25.0 * R, dt, 1e-6, 4);
+        let scale: f64 = w.p.v.iter().map(|v| v.norm()).sum::<f64>();
+        for _ in 0..3000 {
+            w.step_once().unwrap();
+        }
+        let p: Vect<D> = w.p.v.iter().fold(Vect::<D>::zeros(), |a, v| a + v);
+        assert!(p.norm() < 1e-12 * scale, "{D}D: total momentum {} (scale {scale})", p.norm());
+    }
+    run::<2>(dt);
+    run::<3>(dt);
+}
+
+/// Adding a uniform velocity U changes nothing relative to the moving frame;
+/// the neighbour list is not rebuilt more often because of it.
+#[test]
+fn galilean_invariance() {
+    let dt = contact_time() / 20.0;
+    fn run<const D: usize>(dt: f64) {
+        let mut a = random_gas::<D>(0.3, 25.0 * R, dt, 1e-6, 5);
+        let mut b = a.clone();
+        let mut u = Vect::<D>::zeros();
+        u[0] = 4.0;
+        for v in b.p.v.iter_mut() {
+            *v += u;
+        }
+        let steps = 2000;
+        for _ in 0..steps {
+            a.step_once().unwrap();
+            b.step_once().unwrap();
+        }
+        let l = 25.0 * R;
+        let t = steps as f64 * dt;
+        for ia in 0..a.p.len() {
+            let ib = b.p.id.iter().position(|&id| id == a.p.id[ia]).unwrap();
+            let mut d = b.p.x[ib] - u * t - a.p.x[ia];
+            for k in 0..D {
+                d[k] -= l * (d[k] / l).round();
+            }
+            assert!(d.norm() < 1e-6 * R, "{D}D: position differs by {:e} m", d.norm());
+            assert!((b.p.v[ib] - u - a.p.v[ia]).norm() < 1e-9, "{D}D velocity");
+        }
+        assert!(b.nbr.builds <= a.nbr.builds + 2, "{D}D: streaming triggered rebuilds: {} vs {}", b.nbr.builds, a.nbr.builds);
+    }
+    run::<2>(dt);
+    run::<3>(dt);
+}
+
+/// The same run gives bit-identical results on 1 and 2 threads.
+#[test]
+fn thread_count_does_not_change_results() {
+    let dt = contact_time() / 20.0;
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| {
+            let mut w = random_gas::<3>(0.3, 30.0 * R, dt, 1e-6, 6);
+            for _ in 0..500 {
+                w.step_once().unwrap();
+            }
+            let mut v: Vec<(u64, [f64; 3], [f64; 3])> = (0..w.p.len()).map(|i| (w.p.id[i], w.p.x[i].into(), w.p.v[i].into())).collect();
+            v.sort_by_key(|e| e.0);
+            v
+        })
+    };
+    let a = run(1);
+    let b = run(2);
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.1.map(f64::to_bits), y.1.map(f64::to_bits));
+        assert_eq!(x.2.map(f64::to_bits), y.2.map(f64::to_bits));
+    }
+}
+
+fn channel_cfg<const D: usize>(phi: f64, contact: bool) -> WorldConfig<D> {
+    let mut lengths = [0.0; D];
+    lengths[0] = 1.0e-3;
+    lengths[1] = 4.0e-4;
+    if D == 3 {
+        lengths[2] = 1.0e-4;
+    }
+    let mut faces = vec![[FaceKind::Inflow, FaceKind::Outflow], [FaceKind::Reflecting; 2]];
+    if D == 3 {
+        faces.push([FaceKind::Periodic; 2]);
+    }
+    WorldConfig {
+        lengths,
+        faces,
+        radius: R,
+        mass: mass(),
+        dt: contact_time() / 20.0,
+        contact: contact.then_some(ContactLaw { stiffness: 1.0, damping: 1e-6, skin: 0.25 * R }),
+        drag: None,
+        turbulence: None,
+        mean_velocity: 1.0,
+        gravity: None,
+        inflow_velocity: 1.0,
+        volume_fraction: phi,
+        seed: 7,
+    }
+}
+
+/// The inflow holds ρv within 2 % in steady state, never overlaps, and works
+/// beyond the RSA jamming limit (2D ρv = 0.6, 3D ρv = 0.5).
+#[test]
+fn insertion_holds_volume_fraction_without_overlap() {
+    fn run<const D: usize>(phi: f64) {
+        let cfg = channel_cfg::<D>(phi, true);
+        let vol: f64 = cfg.lengths.iter().product();
+        let target = phi * vol / ductmix_core::space::ball_volume(D, R);
+        let steps = (2.0 * cfg.lengths[0] / cfg.inflow_velocity / cfg.dt) as usize;
+        let mut w = World::<D>::new(cfg).unwrap();
+        let mut sum = 0.0;
+        let mut samples = 0.0;
+        for s in 0..steps {
+            w.step_once().unwrap();
+            if s > steps / 2 && s % 20 == 0 {
+                sum += w.box_count() as f64;
+                samples += 1.0;
+            }
+        }
+        let mean = sum / samples;
+        assert!((mean / target - 1.0).abs() < 0.02, "{D}D ρv = {phi}: {mean} particles vs {target}");
+        assert!(w.contacts.max_overlap_ratio < 1e-9, "{D}D ρv = {phi}: insertion overlapped: {}", w.contacts.max_overlap_ratio);
+    }
+    run::<2>(0.3);
+    run::<2>(0.6);
+    run::<3>(0.2);
+    run::<3>(0.5);
+}
+
+/// With turbulence off, particles fly straight and the species do not mix;
+/// with collisions off, no neighbour list is ever built.
+#[test]
+fn effects_that_are_off_do_nothing() {
+    let cfg = channel_cfg::<2>(0.2, false);
+    let ly = cfg.lengths[1];
+    let steps = (1.5 * cfg.lengths[0] / cfg.inflow_velocity / cfg.dt) as usize;
+    let mut w = World::<2>::new(cfg).unwrap();
+    for _ in 0..steps {
+        w.step_once().unwrap();
+    }
+    assert_eq!(w.nbr.builds, 0);
+    assert!(w.nbr.index.is_empty());
+    assert!(w.pool.is_none());
+    let mut n = 0;
+    for i in 0..w.p.len() {
+        if w.p.alive[i] && w.p.species[i] != 0 {
+            n += 1;
+            let lower = w.p.x[i][1] < 0.5 * ly;
+            assert_eq!(lower, w.p.species[i] == 1, "a particle changed sides without turbulence");
+            assert_eq!(w.p.v[i][1], 0.0);
+        }
+    }
+    assert!(n > 100);
+}
