@@ -1,1 +1,515 @@
-//! placeholder
+//! The mixing analysis of the paper (sec. IV), fed during a run.
+//!
+//! Slices at x_s (width w) are cut into n_s boxes across y (3D: n_s,y × n_s,z,
+//! averaged over z, eqs. 35-36). Counts N_{i,k} are accumulated after a
+//! warm-up into `batches` consecutive time batches; the statistical error of
+//! every derived number is the batch-means standard error.
+//!
+//! * ρ_{i,k} = N_{i,k}/(N_{i,1} + N_{i,2}) (eq. 21), µ_i = 1 − |ρ_{i,1} − ρ_{i,2}|
+//!   (eq. 22), Λ = Σ µ_i (eq. 23);
+//! * the linear fit of Λ(x) over the slices where Λ < 0.9 n_s, and x_90;
+//! * D(x_s) from eq. 31: erf⁻¹(1 − 2ρ_{i,1}) is linear in y with slope
+//!   1/(2√(D x/⟨u_s⟩)); boxes with ρ within 0.01 of 0 or 1 (saturated, where
+//!   erf⁻¹ amplifies counting noise without bound) or with fewer than 20
+//!   particles are excluded, and a slice needs three boxes.
+
+use serde::Serialize;
+use statrs::function::erf::erf_inv;
+
+/// Slices and boxes.
+#[derive(Debug, Clone, Serialize)]
+pub struct SliceGeometry {
+    /// Slice centres x_s [m].
+    pub positions: Vec<f64>,
+    /// Slice width [m].
+    pub width: f64,
+    /// Box length L_y and n_s.
+    pub ly: f64,
+    pub boxes: usize,
+    /// L_z and n_s,z (1 in 2D).
+    pub lz: f64,
+    pub boxes_z: usize,
+}
+
+/// Counts per batch, slice, box (y, z) and species.
+#[derive(Debug, Clone, Serialize)]
+pub struct MixingAccumulator {
+    pub geometry: SliceGeometry,
+    pub batches: usize,
+    /// [batch][slice][box_y * boxes_z + box_z][species 0/1].
+    counts: Vec<f64>,
+    pub samples: u64,
+}
+
+impl MixingAccumulator {
+    pub fn new(geometry: SliceGeometry, batches: usize) -> Self {
+        let n = batches * geometry.positions.len() * geometry.boxes * geometry.boxes_z * 2;
+        Self {
+            geometry,
+            batches,
+            counts: vec![0.0; n],
+            samples: 0,
+        }
+    }
+
+    fn idx(&self, b: usize, s: usize, k: usize, sp: usize) -> usize {
+        let g = &self.geometry;
+        ((b * g.positions.len() + s) * g.boxes * g.boxes_z + k) * 2 + sp
+    }
+
+    /// Add one sample of particles (x, y, z, species 1 or 2) to batch `batch`.
+    pub fn sample<'a>(&mut self, batch: usize, particles: impl Iterator<Item = ([f64; 3], u8)>) {
+        let g = self.geometry.clone();
+        let half = 0.5 * g.width;
+        let dx = if g.positions.len() > 1 {
+            g.positions[1] - g.positions[0]
+        } else {
+            f64::INFINITY
+        };
+        let uniform = g.positions.len() > 1
+            && g.positions
+                .windows(2)
+                .all(|w| ((w[1] - w[0]) - dx).abs() < 1e-12 * dx.abs());
+        for (x, sp) in particles {
+            if sp != 1 && sp != 2 {
+                continue;
+            }
+            let ky = ((x[1] / g.ly * g.boxes as f64).floor() as isize)
+                .clamp(0, g.boxes as isize - 1) as usize;
+            let kz = if g.boxes_z > 1 {
+                ((x[2] / g.lz * g.boxes_z as f64).floor() as isize).clamp(0, g.boxes_z as isize - 1)
+                    as usize
+            } else {
+                0
+            };
+            let k = ky * g.boxes_z + kz;
+            if uniform {
+                // Only the slices whose window can contain x.
+                let s0 = ((x[0] - half - g.positions[0]) / dx).ceil().max(0.0) as usize;
+                let mut s = s0;
+                while s < g.positions.len() && g.positions[s] - half <= x[0] {
+                    if x[0] >= g.positions[s] - half && x[0] < g.positions[s] + half {
+                        let i = self.idx(batch, s, k, sp as usize - 1);
+                        self.counts[i] += 1.0;
+                    }
+                    s += 1;
+                }
+            } else {
+                for (s, &xs) in g.positions.iter().enumerate() {
+                    if x[0] >= xs - half && x[0] < xs + half {
+                        let i = self.idx(batch, s, k, sp as usize - 1);
+                        self.counts[i] += 1.0;
+                    }
+                }
+            }
+        }
+        self.samples += 1;
+    }
+
+    /// Counts N_{i,k} of one slice summed over z boxes (eqs. 35-36 average
+    /// the relative densities over z; with equal z boxes the count sum is the
+    /// count-weighted version of that average), for a set of batches.
+    fn slice_counts(&self, s: usize, batches: &[usize]) -> Vec<[f64; 2]> {
+        let g = &self.geometry;
+        let mut out = vec![[0.0; 2]; g.boxes];
+        for &b in batches {
+            for ky in 0..g.boxes {
+                for kz in 0..g.boxes_z {
+                    for sp in 0..2 {
+                        out[ky][sp] += self.counts[self.idx(b, s, ky * g.boxes_z + kz, sp)];
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Evaluate everything with batch-means errors.
+    pub fn evaluate(&self, mean_velocity: f64) -> MixingResult {
+        let g = &self.geometry;
+        let all: Vec<usize> = (0..self.batches).collect();
+        let ns = g.boxes as f64;
+        let mut slices = Vec::new();
+        for (s, &xs) in g.positions.iter().enumerate() {
+            let counts = self.slice_counts(s, &all);
+            let (rho, mu, lambda) = profile(&counts);
+            let per_batch: Vec<f64> = (0..self.batches)
+                .map(|b| profile(&self.slice_counts(s, &[b])).2)
+                .collect();
+            let lambda_err = batch_error(&per_batch);
+            let y: Vec<f64> = (0..g.boxes).map(|k| (k as f64 + 0.5) * g.ly / ns).collect();
+            let d = fit_dispersion(&y, &rho, &counts, xs, mean_velocity);
+            slices.push(SliceResult {
+                x: xs,
+                lambda,
+                lambda_stderr: lambda_err,
+                rho1: rho,
+                mu,
+                counts: counts.iter().map(|c| c[0] + c[1]).collect(),
+                dispersion: d,
+            });
+        }
+        // Linear fit of Λ(x) where Λ < 0.9 n_s; x_90 where Λ first reaches it.
+        let lim = 0.9 * ns;
+        let mut x90 = f64::NAN;
+        for w in slices.windows(2) {
+            if w[0].lambda < lim && w[1].lambda >= lim {
+                x90 =
+                    w[0].x + (lim - w[0].lambda) * (w[1].x - w[0].x) / (w[1].lambda - w[0].lambda);
+                break;
+            }
+        }
+        if slices.first().map(|s| s.lambda >= lim).unwrap_or(false) {
+            x90 = slices[0].x;
+        }
+        let pts: Vec<(f64, f64)> = slices
+            .iter()
+            .take_while(|s| s.lambda < lim)
+            .filter(|s| s.lambda.is_finite())
+            .map(|s| (s.x, s.lambda))
+            .collect();
+        let fit = linear_fit(&pts);
+        MixingResult {
+            slices,
+            mixing_slope: fit.slope,
+            mixing_slope_stderr: fit.slope_stderr,
+            mixing_intercept: fit.intercept,
+            mixing_fit_r2: fit.r2,
+            mixing_fit_points: pts.len(),
+            mixing_length_90: x90,
+            samples: self.samples,
+        }
+    }
+}
+
+fn profile(counts: &[[f64; 2]]) -> (Vec<f64>, Vec<f64>, f64) {
+    let mut rho = Vec::with_capacity(counts.len());
+    let mut mu = Vec::with_capacity(counts.len());
+    let mut lambda = 0.0;
+    for c in counts {
+        let n = c[0] + c[1];
+        if n > 0.0 {
+            let r1 = c[0] / n;
+            let m = 1.0 - (r1 - (1.0 - r1)).abs();
+            rho.push(r1);
+            mu.push(m);
+            lambda += m;
+        } else {
+            rho.push(f64::NAN);
+            mu.push(f64::NAN);
+        }
+    }
+    (rho, mu, lambda)
+}
+
+fn batch_error(v: &[f64]) -> f64 {
+    let n = v.len() as f64;
+    if n < 2.0 {
+        return f64::NAN;
+    }
+    let m = v.iter().sum::<f64>() / n;
+    (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0) / n).sqrt()
+}
+
+/// Dispersion coefficient of one slice (eq. 31).
+#[derive(Debug, Clone, Serialize)]
+pub struct DispersionFit {
+    /// D [m²/s] (NaN if fewer than 3 usable boxes).
+    pub coefficient: f64,
+    pub boxes_used: usize,
+    pub r2: f64,
+}
+
+/// Fit D from ρ_{i,1}(y) at slice x: erf⁻¹(1 − 2ρ) = (y − y0)/(2√(D x/u)).
+pub fn fit_dispersion(
+    y: &[f64],
+    rho1: &[f64],
+    counts: &[[f64; 2]],
+    x: f64,
+    u: f64,
+) -> DispersionFit {
+    let pts: Vec<(f64, f64)> = y
+        .iter()
+        .zip(rho1)
+        .zip(counts)
+        .filter(|((_, r), c)| r.is_finite() && **r > 0.01 && **r < 0.99 && c[0] + c[1] >= 20.0)
+        .map(|((y, r), _)| (*y, erf_inv(1.0 - 2.0 * r)))
+        .collect();
+    if pts.len() < 3 || x <= 0.0 {
+        return DispersionFit {
+            coefficient: f64::NAN,
+            boxes_used: pts.len(),
+            r2: f64::NAN,
+        };
+    }
+    let f = linear_fit(&pts);
+    let d = if f.slope > 0.0 {
+        u / (4.0 * x * f.slope * f.slope)
+    } else {
+        f64::NAN
+    };
+    DispersionFit {
+        coefficient: d,
+        boxes_used: pts.len(),
+        r2: f.r2,
+    }
+}
+
+/// Ordinary least squares with the slope's standard error and R².
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct LinearFit {
+    pub slope: f64,
+    pub intercept: f64,
+    pub slope_stderr: f64,
+    pub r2: f64,
+}
+
+pub fn linear_fit(p: &[(f64, f64)]) -> LinearFit {
+    let n = p.len() as f64;
+    if p.len() < 2 {
+        return LinearFit {
+            slope: f64::NAN,
+            intercept: f64::NAN,
+            slope_stderr: f64::NAN,
+            r2: f64::NAN,
+        };
+    }
+    let mx = p.iter().map(|a| a.0).sum::<f64>() / n;
+    let my = p.iter().map(|a| a.1).sum::<f64>() / n;
+    let sxx: f64 = p.iter().map(|a| (a.0 - mx).powi(2)).sum();
+    let sxy: f64 = p.iter().map(|a| (a.0 - mx) * (a.1 - my)).sum();
+    let syy: f64 = p.iter().map(|a| (a.1 - my).powi(2)).sum();
+    let slope = sxy / sxx;
+    let intercept = my - slope * mx;
+    let sse: f64 = p
+        .iter()
+        .map(|a| (a.1 - intercept - slope * a.0).powi(2))
+        .sum();
+    let se = if p.len() > 2 {
+        (sse / (n - 2.0) / sxx).sqrt()
+    } else {
+        f64::NAN
+    };
+    LinearFit {
+        slope,
+        intercept,
+        slope_stderr: se,
+        r2: if syy > 0.0 { 1.0 - sse / syy } else { 1.0 },
+    }
+}
+
+/// One slice.
+#[derive(Debug, Clone, Serialize)]
+pub struct SliceResult {
+    pub x: f64,
+    pub lambda: f64,
+    pub lambda_stderr: f64,
+    pub rho1: Vec<f64>,
+    pub mu: Vec<f64>,
+    pub counts: Vec<f64>,
+    pub dispersion: DispersionFit,
+}
+
+/// All slices and the fits.
+#[derive(Debug, Clone, Serialize)]
+pub struct MixingResult {
+    pub slices: Vec<SliceResult>,
+    pub mixing_slope: f64,
+    pub mixing_slope_stderr: f64,
+    pub mixing_intercept: f64,
+    pub mixing_fit_r2: f64,
+    pub mixing_fit_points: usize,
+    pub mixing_length_90: f64,
+    pub samples: u64,
+}
+
+impl MixingResult {
+    /// D at the slice nearest to x_ref.
+    pub fn dispersion_at(&self, x_ref: f64) -> f64 {
+        self.slices
+            .iter()
+            .min_by(|a, b| (a.x - x_ref).abs().total_cmp(&(b.x - x_ref).abs()))
+            .map(|s| s.dispersion.coefficient)
+            .unwrap_or(f64::NAN)
+    }
+}
+
+/// Mean-squared lateral displacement against time since entry.
+#[derive(Debug, Clone, Serialize)]
+pub struct MsdAccumulator {
+    pub bin_width: f64,
+    pub sum: Vec<f64>,
+    pub count: Vec<f64>,
+}
+
+impl MsdAccumulator {
+    pub fn new(max_age: f64, bins: usize) -> Self {
+        Self {
+            bin_width: max_age / bins as f64,
+            sum: vec![0.0; bins],
+            count: vec![0.0; bins],
+        }
+    }
+    pub fn add(&mut self, age: f64, dy: f64) {
+        if age.is_finite() && age >= 0.0 {
+            let b = (age / self.bin_width) as usize;
+            if b < self.sum.len() {
+                self.sum[b] += dy * dy;
+                self.count[b] += 1.0;
+            }
+        }
+    }
+    /// (t, ⟨Δy²⟩) for bins with samples.
+    pub fn curve(&self) -> Vec<(f64, f64)> {
+        (0..self.sum.len())
+            .filter(|&b| self.count[b] > 0.0)
+            .map(|b| {
+                (
+                    (b as f64 + 0.5) * self.bin_width,
+                    self.sum[b] / self.count[b],
+                )
+            })
+            .collect()
+    }
+    /// Exponent of ⟨Δy²⟩ ∝ t^n fitted on log axes (2: ballistic, 1: diffusive).
+    pub fn exponent(&self) -> f64 {
+        let c = self.curve();
+        let pts: Vec<(f64, f64)> = c
+            .iter()
+            .filter(|p| p.1 > 0.0)
+            .skip(1)
+            .map(|p| (p.0.ln(), p.1.ln()))
+            .collect();
+        linear_fit(&pts).slope
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use statrs::function::erf::erf;
+
+    fn geometry(n_slices: usize, lx: f64) -> SliceGeometry {
+        SliceGeometry {
+            positions: (0..n_slices)
+                .map(|i| (i as f64 + 0.5) * lx / n_slices as f64)
+                .collect(),
+            width: lx / n_slices as f64,
+            ly: 1.0,
+            boxes: 20,
+            lz: 1.0,
+            boxes_z: 1,
+        }
+    }
+
+    /// Fully segregated: µ = 0 everywhere except the interface box; fully
+    /// mixed: Λ = n_s.
+    #[test]
+    fn segregated_and_mixed_limits() {
+        let mut acc = MixingAccumulator::new(geometry(4, 1.0), 2);
+        let mut pts = Vec::new();
+        for i in 0..4000 {
+            let x = (i % 400) as f64 / 400.0;
+            let y = (i / 400) as f64 / 10.0 + 0.025;
+            pts.push(([x, y, 0.0], if y < 0.5 { 1 } else { 2 }));
+        }
+        acc.sample(0, pts.clone().into_iter());
+        acc.sample(1, pts.into_iter());
+        let r = acc.evaluate(1.0);
+        for s in &r.slices {
+            assert!(s.lambda.abs() < 1e-12, "segregated Λ = {}", s.lambda);
+        }
+        let mut acc = MixingAccumulator::new(geometry(4, 1.0), 2);
+        let pts: Vec<_> = (0..8000)
+            .map(|i| {
+                (
+                    [
+                        (i % 400) as f64 / 400.0,
+                        ((i / 400) as f64 + 0.5) / 20.0,
+                        0.0,
+                    ],
+                    1 + (i % 2) as u8,
+                )
+            })
+            .collect();
+        acc.sample(0, pts.clone().into_iter());
+        acc.sample(1, pts.into_iter());
+        let r = acc.evaluate(1.0);
+        for s in &r.slices {
+            assert!((s.lambda - 20.0).abs() < 1e-12, "mixed Λ = {}", s.lambda);
+        }
+    }
+
+    /// The erf⁻¹ fit on exact eq. 30 profiles returns D.
+    #[test]
+    fn erf_fit_returns_d() {
+        let (d, u, x): (f64, f64, f64) = (0.02, 1.0, 0.5);
+        let n = 20;
+        let y: Vec<f64> = (0..n).map(|k| (k as f64 + 0.5) / n as f64).collect();
+        let rho: Vec<f64> = y
+            .iter()
+            .map(|y| 0.5 * (1.0 - erf((y - 0.5) / (2.0 * (d * x / u).sqrt()))))
+            .collect();
+        let counts = vec![[1000.0, 1000.0]; n];
+        let f = fit_dispersion(&y, &rho, &counts, x, u);
+        assert!(
+            (f.coefficient / d - 1.0).abs() < 1e-9,
+            "{} vs {d}",
+            f.coefficient
+        );
+    }
+
+    /// A Gaussian spreading front with known D, sampled as particles, is
+    /// recovered within 2 %.
+    #[test]
+    fn gaussian_front_recovers_d() {
+        let (d, u): (f64, f64) = (0.02, 1.0);
+        let lx = 1.0;
+        let mut acc = MixingAccumulator::new(
+            SliceGeometry {
+                positions: vec![0.5],
+                width: 0.02,
+                ly: 1.0,
+                boxes: 20,
+                lz: 1.0,
+                boxes_z: 1,
+            },
+            4,
+        );
+        let mut rng = ductmix_core::CounterRng::new(3, ductmix_core::rng::StreamKind::Test, 0);
+        for b in 0..4 {
+            let pts: Vec<_> = (0..400_000)
+                .map(|_| {
+                    let x = 0.49 + 0.02 * rng.uniform();
+                    let sp: u8 = if rng.uniform() < 0.5 { 1 } else { 2 };
+                    let y0 = if sp == 1 {
+                        0.5 * rng.uniform()
+                    } else {
+                        0.5 + 0.5 * rng.uniform()
+                    };
+                    let y = y0 + (2.0 * d * x / u).sqrt() * rng.normal();
+                    // Reflect at the walls (no-flux).
+                    let y = if y < 0.0 {
+                        -y
+                    } else if y > 1.0 {
+                        2.0 - y
+                    } else {
+                        y
+                    };
+                    ([x, y, 0.0], sp)
+                })
+                .collect();
+            acc.sample(b, pts.into_iter());
+        }
+        let r = acc.evaluate(u);
+        let _ = lx;
+        let got = r.slices[0].dispersion.coefficient;
+        assert!((got / d - 1.0).abs() < 0.02, "{got} vs {d}");
+    }
+
+    #[test]
+    fn linear_fit_exact() {
+        let f = linear_fit(&[(0.0, 1.0), (1.0, 3.0), (2.0, 5.0)]);
+        assert!((f.slope - 2.0).abs() < 1e-14 && (f.r2 - 1.0).abs() < 1e-14);
+    }
+}

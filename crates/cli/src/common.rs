@@ -67,12 +67,20 @@ pub fn load_resolved(path: &Path, set: &[String]) -> Result<Resolved, CliError> 
 
 /// The git revision of the source tree, when known at build time or run time.
 pub fn git_revision() -> Option<String> {
-    let out = std::process::Command::new("git").args(["rev-parse", "--short=12", "HEAD"]).output().ok()?;
-    out.status.success().then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+    let out = std::process::Command::new("git")
+        .args(["rev-parse", "--short=12", "HEAD"])
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
 fn unix_now() -> f64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
 }
 
 /// The `--out DIR` of one run: the manifest is written at the start (status
@@ -88,9 +96,19 @@ impl OutDir {
     /// Prepare `dir` for a run of `verb` whose canonical configuration is
     /// `config`. An existing directory with a manifest of a different
     /// configuration is refused unless `force` is set.
-    pub fn prepare(dir: &Path, verb: &str, name: &str, config: &Value, effects: &[String], force: bool) -> Result<Self, CliError> {
+    pub fn prepare(
+        dir: &Path,
+        verb: &str,
+        name: &str,
+        config: &Value,
+        effects: &[String],
+        force: bool,
+    ) -> Result<Self, CliError> {
         if dir.exists() && !dir.is_dir() {
-            return Err(CliError::Input(format!("invalid value for `--out` = {}: exists and is not a directory", dir.display())));
+            return Err(CliError::Input(format!(
+                "invalid value for `--out` = {}: exists and is not a directory",
+                dir.display()
+            )));
         }
         let mpath = dir.join("manifest.json");
         if mpath.exists() && !force {
@@ -98,11 +116,15 @@ impl OutDir {
                 .ok()
                 .and_then(|t| serde_json::from_str(&t).ok())
                 .unwrap_or(Value::Null);
-            if old.get("config") != Some(config) || old.get("verb").and_then(|v| v.as_str()) != Some(verb) {
+            if old.get("config") != Some(config)
+                || old.get("verb").and_then(|v| v.as_str()) != Some(verb)
+            {
                 return Err(CliError::Input(format!(
                     "invalid value for `--out` = {}: it holds the results of another {} configuration; choose another directory or pass --force to overwrite",
                     dir.display(),
-                    old.get("verb").and_then(|v| v.as_str()).unwrap_or("(unknown)")
+                    old.get("verb")
+                        .and_then(|v| v.as_str())
+                        .unwrap_or("(unknown)")
                 )));
             }
         }
@@ -119,7 +141,12 @@ impl OutDir {
             "status": "running",
             "start_time_unix": unix_now(),
         });
-        let me = Self { dir: dir.to_path_buf(), started: Instant::now(), start_unix: unix_now(), manifest };
+        let me = Self {
+            dir: dir.to_path_buf(),
+            started: Instant::now(),
+            start_unix: unix_now(),
+            manifest,
+        };
         me.write_manifest()?;
         Ok(me)
     }
@@ -147,10 +174,6 @@ impl OutDir {
         self.manifest["wall_time_s"] = json!(self.started.elapsed().as_secs_f64());
         self.write_manifest()
     }
-
-    pub fn elapsed(&self) -> f64 {
-        self.started.elapsed().as_secs_f64()
-    }
 }
 
 /// Progress lines: plain log lines (stderr), at most every few seconds.
@@ -161,12 +184,19 @@ pub struct Progress {
 
 impl Progress {
     pub fn new(label: &str) -> Self {
-        Self { last: Instant::now(), label: label.to_string() }
+        Self {
+            last: Instant::now(),
+            label: label.to_string(),
+        }
     }
     pub fn tick(&mut self, done: u64, total: u64) {
         if self.last.elapsed().as_secs_f64() > 5.0 {
             self.last = Instant::now();
-            eprintln!("{}: {:.1} % ({done}/{total})", self.label, 100.0 * done as f64 / total.max(1) as f64);
+            eprintln!(
+                "{}: {:.1} % ({done}/{total})",
+                self.label,
+                100.0 * done as f64 / total.max(1) as f64
+            );
         }
     }
 }

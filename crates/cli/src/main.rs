@@ -57,7 +57,9 @@ fn main() -> ExitCode {
             eprintln!("error: invalid value for `--threads` = 0: must be >= 1");
             return ExitCode::from(2);
         }
-        let _ = rayon::ThreadPoolBuilder::new().num_threads(n).build_global();
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global();
     }
     let result = match cli.verb {
         Verb::Check { scene, set } => verbs::check::check(&scene, &set),

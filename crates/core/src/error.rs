@@ -19,14 +19,26 @@ pub struct InputError {
 }
 
 impl InputError {
-    pub fn new(key: impl Into<String>, value: impl fmt::Display, reason: impl Into<String>) -> Self {
-        Self { key: key.into(), value: value.to_string(), reason: reason.into() }
+    pub fn new(
+        key: impl Into<String>,
+        value: impl fmt::Display,
+        reason: impl Into<String>,
+    ) -> Self {
+        Self {
+            key: key.into(),
+            value: value.to_string(),
+            reason: reason.into(),
+        }
     }
 }
 
 impl fmt::Display for InputError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "invalid value for `{}` = {}: {}", self.key, self.value, self.reason)
+        write!(
+            f,
+            "invalid value for `{}` = {}: {}",
+            self.key, self.value, self.reason
+        )
     }
 }
 

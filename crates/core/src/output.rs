@@ -9,7 +9,10 @@ use std::path::Path;
 
 /// Write `bytes` to `path` atomically.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     fs::create_dir_all(dir)?;
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
@@ -38,7 +41,10 @@ pub struct CsvTable {
 
 impl CsvTable {
     pub fn new(header: &[&str]) -> Self {
-        Self { header: header.iter().map(|s| s.to_string()).collect(), rows: Vec::new() }
+        Self {
+            header: header.iter().map(|s| s.to_string()).collect(),
+            rows: Vec::new(),
+        }
     }
     pub fn push(&mut self, row: Vec<f64>) {
         debug_assert_eq!(row.len(), self.header.len());
@@ -71,12 +77,21 @@ impl CsvTable {
         for (i, l) in lines.enumerate() {
             let row: Result<Vec<f64>, _> = l.split(',').map(|c| c.trim().parse::<f64>()).collect();
             let row = row.map_err(|e| {
-                io::Error::new(io::ErrorKind::InvalidData, format!("{}: row {}: {e}", path.display(), i + 2))
+                io::Error::new(
+                    io::ErrorKind::InvalidData,
+                    format!("{}: row {}: {e}", path.display(), i + 2),
+                )
             })?;
             if row.len() != header.len() {
                 return Err(io::Error::new(
                     io::ErrorKind::InvalidData,
-                    format!("{}: row {} has {} cells, header {}", path.display(), i + 2, row.len(), header.len()),
+                    format!(
+                        "{}: row {} has {} cells, header {}",
+                        path.display(),
+                        i + 2,
+                        row.len(),
+                        header.len()
+                    ),
                 ));
             }
             rows.push(row);

@@ -31,7 +31,10 @@ pub struct DuctGeometry {
 
 impl Default for DuctGeometry {
     fn default() -> Self {
-        Self { width: 0.2, height: 0.358 }
+        Self {
+            width: 0.2,
+            height: 0.358,
+        }
     }
 }
 
@@ -76,13 +79,24 @@ pub struct FlowParameters {
 
 impl FlowParameters {
     /// The parameters of the paper's model at Rλ in the given duct.
-    pub fn from_r_lambda(r_lambda: f64, viscosity: f64, duct: DuctGeometry, constants: ModelConstants) -> Self {
+    pub fn from_r_lambda(
+        r_lambda: f64,
+        viscosity: f64,
+        duct: DuctGeometry,
+        constants: ModelConstants,
+    ) -> Self {
         let l = duct.hydraulic_diameter();
         let u = r_lambda * r_lambda * viscosity / (15.0 * l);
         Self::from_velocity(r_lambda, u, l, viscosity, constants)
     }
 
-    fn from_velocity(r_lambda: f64, sigma_u: f64, l: f64, viscosity: f64, constants: ModelConstants) -> Self {
+    fn from_velocity(
+        r_lambda: f64,
+        sigma_u: f64,
+        l: f64,
+        viscosity: f64,
+        constants: ModelConstants,
+    ) -> Self {
         let var = sigma_u * sigma_u;
         let eps = sigma_u * var / l;
         let tau_eta = (viscosity / eps).sqrt();
@@ -107,7 +121,12 @@ impl FlowParameters {
 
     /// Parameters given σ_u and ⟨ε⟩ explicitly; Rλ follows from eq. 15,
     /// Rλ = σ_u² √(15/(ν⟨ε⟩)).
-    pub fn from_explicit(sigma_u: f64, mean_dissipation: f64, viscosity: f64, constants: ModelConstants) -> Self {
+    pub fn from_explicit(
+        sigma_u: f64,
+        mean_dissipation: f64,
+        viscosity: f64,
+        constants: ModelConstants,
+    ) -> Self {
         let var = sigma_u * sigma_u;
         let r_lambda = var * (15.0 / (viscosity * mean_dissipation)).sqrt();
         let l = sigma_u * var / mean_dissipation;
@@ -154,7 +173,11 @@ pub fn contact_time(m_eff: f64, stiffness: f64, damping: f64) -> f64 {
 /// e = exp(−πζ/√(1−ζ²)), ζ = γ0/(2√(m_eff k)).
 pub fn restitution(m_eff: f64, stiffness: f64, damping: f64) -> f64 {
     let zeta = damping / (2.0 * (m_eff * stiffness).sqrt());
-    if zeta >= 1.0 { 0.0 } else { (-std::f64::consts::PI * zeta / (1.0 - zeta * zeta).sqrt()).exp() }
+    if zeta >= 1.0 {
+        0.0
+    } else {
+        (-std::f64::consts::PI * zeta / (1.0 - zeta * zeta).sqrt()).exp()
+    }
 }
 
 /// One row of the paper's Table I, with the extra derived columns.
@@ -180,7 +203,9 @@ pub struct TableRow {
 }
 
 /// The twelve Rλ of Table I.
-pub const TABLE_R_LAMBDA: [f64; 12] = [50., 100., 150., 200., 300., 400., 500., 600., 700., 800., 900., 1000.];
+pub const TABLE_R_LAMBDA: [f64; 12] = [
+    50., 100., 150., 200., 300., 400., 500., 600., 700., 800., 900., 1000.,
+];
 
 /// Table I for the paper's particles (r = 1e-5 m, ρ = 3000 kg/m³, k = 1 N/m,
 /// γ0 = 1e-6 kg/s), fluid (ν = 1.64e-5 m²/s, ρ_f = 1.14 kg/m³) and duct.
@@ -246,7 +271,11 @@ mod tests {
         let d = DuctGeometry::default();
         for (rl, de) in [(50.0, 7.81e-4), (300.0, 2.81e-2), (1000.0, 0.312)] {
             let p = FlowParameters::from_r_lambda(rl, 1.64e-5, d, ModelConstants::default());
-            assert!((p.taylor_diffusivity / de - 1.0).abs() < 3e-3, "{rl}: {}", p.taylor_diffusivity);
+            assert!(
+                (p.taylor_diffusivity / de - 1.0).abs() < 3e-3,
+                "{rl}: {}",
+                p.taylor_diffusivity
+            );
         }
     }
 

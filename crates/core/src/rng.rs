@@ -199,8 +199,16 @@ mod tests {
         }
         let nf = n as f64;
         assert!((s1 / nf).abs() < 5.0 / nf.sqrt(), "mean {}", s1 / nf);
-        assert!((s2 / nf - 1.0).abs() < 5.0 * (2.0 / nf).sqrt(), "var {}", s2 / nf);
-        assert!((s4 / nf - 3.0).abs() < 5.0 * (96.0 / nf).sqrt(), "m4 {}", s4 / nf);
+        assert!(
+            (s2 / nf - 1.0).abs() < 5.0 * (2.0 / nf).sqrt(),
+            "var {}",
+            s2 / nf
+        );
+        assert!(
+            (s4 / nf - 3.0).abs() < 5.0 * (96.0 / nf).sqrt(),
+            "m4 {}",
+            s4 / nf
+        );
     }
 
     #[test]

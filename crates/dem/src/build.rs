@@ -22,14 +22,28 @@ pub fn config_from_scene<const D: usize>(r: &Resolved) -> WorldConfig<D> {
     let s = &r.scene;
     let mut lengths = [0.0; D];
     lengths.copy_from_slice(&s.domain.length);
-    let faces = s.domain.faces.per_axis(D).into_iter().map(|[a, b]| [face(a), face(b)]).collect();
+    let faces = s
+        .domain
+        .faces
+        .per_axis(D)
+        .into_iter()
+        .map(|[a, b]| [face(a), face(b)])
+        .collect();
     let p = &s.particles;
     let e = &s.effects;
-    let contact = e.collisions.as_ref().map(|c| ContactLaw { stiffness: c.stiffness, damping: c.damping, skin: c.skin.unwrap_or(0.25 * p.radius) });
+    let contact = e.collisions.as_ref().map(|c| ContactLaw {
+        stiffness: c.stiffness,
+        damping: c.damping,
+        skin: c.skin.unwrap_or(0.25 * p.radius),
+    });
     let drag = e.drag.as_ref().map(|d| match d {
-        Drag::Quadratic { drag_coefficient } => DragLaw::quadratic(p.radius, p.density, s.fluid.density, *drag_coefficient),
+        Drag::Quadratic { drag_coefficient } => {
+            DragLaw::quadratic(p.radius, p.density, s.fluid.density, *drag_coefficient)
+        }
         Drag::Stokes => DragLaw::stokes(p.radius, p.density, s.fluid.viscosity, s.fluid.density),
-        Drag::SchillerNaumann => DragLaw::schiller_naumann(p.radius, p.density, s.fluid.viscosity, s.fluid.density),
+        Drag::SchillerNaumann => {
+            DragLaw::schiller_naumann(p.radius, p.density, s.fluid.viscosity, s.fluid.density)
+        }
     });
     let turbulence = e.turbulence.as_ref().map(|t| TurbulenceConfig {
         model: ModelParams::from_flow(&r.params),
@@ -67,7 +81,8 @@ pub fn world_from_scene<const D: usize>(r: &Resolved) -> Result<World<D>, String
         InitialState::Random => w.fill_random()?,
         InitialState::LammpsData => {
             let path = r.initial_data.as_ref().ok_or("initial_data missing")?;
-            let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
             let data = lammps::parse(&text).map_err(|e| format!("{}: {e}", path.display()))?;
             load_data(&mut w, &data).map_err(|e| format!("{}: {e}", path.display()))?;
         }
@@ -80,7 +95,10 @@ pub fn load_data<const D: usize>(w: &mut World<D>, data: &lammps::DataFile) -> R
     let r = w.cfg.radius;
     for a in &data.atoms {
         if (0.5 * a.diameter / r - 1.0).abs() > 1e-6 {
-            return Err(format!("atom {} has diameter {:e} m; the scene's particles have radius {:e} m", a.id, a.diameter, r));
+            return Err(format!(
+                "atom {} has diameter {:e} m; the scene's particles have radius {:e} m",
+                a.id, a.diameter, r
+            ));
         }
         let mut x = Vect::<D>::zeros();
         let mut v = Vect::<D>::zeros();

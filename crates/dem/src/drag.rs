@@ -25,17 +25,24 @@ pub const SN_EXPONENT: f64 = 0.687;
 impl DragLaw {
     /// Stokes: τ_i = 4r²ρ/(18νρ_f) [s].
     pub fn stokes(radius: f64, density: f64, viscosity: f64, fluid_density: f64) -> Self {
-        DragLaw::Stokes { tau: ductmix_core::params::stokes_time(radius, density, viscosity, fluid_density) }
+        DragLaw::Stokes {
+            tau: ductmix_core::params::stokes_time(radius, density, viscosity, fluid_density),
+        }
     }
     /// The paper's law: 1/τ = (3/8) ρ_f C_D |Δ|/(ρ r).
     pub fn quadratic(radius: f64, density: f64, fluid_density: f64, cd: f64) -> Self {
-        DragLaw::Quadratic { k: 3.0 / 8.0 * fluid_density * cd / (density * radius) }
+        DragLaw::Quadratic {
+            k: 3.0 / 8.0 * fluid_density * cd / (density * radius),
+        }
     }
     /// C_D = 24/Re_p (1 + 0.15 Re_p^0.687), Re_p = 2r|Δ|/ν.
     pub fn schiller_naumann(radius: f64, density: f64, viscosity: f64, fluid_density: f64) -> Self {
         let tau = ductmix_core::params::stokes_time(radius, density, viscosity, fluid_density);
         let a = 1.0 / tau;
-        DragLaw::SchillerNaumann { a, b: 0.15 * a * (2.0 * radius / viscosity).powf(SN_EXPONENT) }
+        DragLaw::SchillerNaumann {
+            a,
+            b: 0.15 * a * (2.0 * radius / viscosity).powf(SN_EXPONENT),
+        }
     }
 
     /// Factor f in [0, 1] such that the slip after `h` is f·Δ, for slip
@@ -77,7 +84,9 @@ mod tests {
     #[test]
     fn stokes_matches_analytic_relaxation() {
         let law = DragLaw::stokes(1e-5, 3000.0, 1.64e-5, 1.14);
-        let DragLaw::Stokes { tau } = law else { unreachable!() };
+        let DragLaw::Stokes { tau } = law else {
+            unreachable!()
+        };
         for h in [tau * 1e-3, tau, tau * 1e3] {
             let mut s = 2.0;
             let mut t = 0.0;
@@ -94,7 +103,9 @@ mod tests {
     #[test]
     fn quadratic_matches_analytic_relaxation() {
         let law = DragLaw::quadratic(1e-5, 3000.0, 1.14, 0.45);
-        let DragLaw::Quadratic { k } = law else { unreachable!() };
+        let DragLaw::Quadratic { k } = law else {
+            unreachable!()
+        };
         for h in [1e-6, 1e-2, 10.0] {
             let mut s = 3.0;
             for n in 1..=40 {
@@ -110,7 +121,9 @@ mod tests {
     #[test]
     fn schiller_naumann_is_exact() {
         let law = DragLaw::schiller_naumann(1e-5, 3000.0, 1.64e-5, 1.14);
-        let DragLaw::SchillerNaumann { a, b } = law else { unreachable!() };
+        let DragLaw::SchillerNaumann { a, b } = law else {
+            unreachable!()
+        };
         let rhs = |s: f64| -a * s - b * s.powf(SN_EXPONENT + 1.0);
         let h = 2e-3;
         let mut s = 5.0;

@@ -40,7 +40,9 @@ pub fn parse(text: &str) -> Result<DataFile, String> {
         let bad = |what: &str| format!("line {}: {what}: `{raw}`", ln + 1);
         let num = |s: &str| s.parse::<f64>().map_err(|_| bad("not a number"));
         match (w.as_slice(), section) {
-            ([n, "atoms"], _) => natoms = Some(n.parse::<usize>().map_err(|_| bad("bad atom count"))?),
+            ([n, "atoms"], _) => {
+                natoms = Some(n.parse::<usize>().map_err(|_| bad("bad atom count"))?)
+            }
             ([a, b, ax, _], _) if ax.ends_with("lo") && w[3].ends_with("hi") => {
                 let k = match *ax {
                     "xlo" => 0,
@@ -66,7 +68,9 @@ pub fn parse(text: &str) -> Result<DataFile, String> {
             }
             (_, "velocities") if w.len() >= 4 => {
                 let id = w[0].parse::<u64>().map_err(|_| bad("bad atom id"))?;
-                let &i = index.get(&id).ok_or_else(|| bad("velocity of an unknown atom"))?;
+                let &i = index
+                    .get(&id)
+                    .ok_or_else(|| bad("velocity of an unknown atom"))?;
                 atoms[i].v = [num(w[1])?, num(w[2])?, num(w[3])?];
             }
             (_, "") => {}
@@ -75,7 +79,10 @@ pub fn parse(text: &str) -> Result<DataFile, String> {
     }
     if let Some(n) = natoms {
         if n != atoms.len() {
-            return Err(format!("header says {n} atoms, the Atoms section has {}", atoms.len()));
+            return Err(format!(
+                "header says {n} atoms, the Atoms section has {}",
+                atoms.len()
+            ));
         }
     }
     Ok(DataFile { lo, hi, atoms })
@@ -92,12 +99,20 @@ pub fn write(f: &DataFile, dimension: usize, comment: &str) -> String {
     let _ = writeln!(s, "Atoms # sphere\n");
     for a in &f.atoms {
         let z = if dimension == 2 { 0.0 } else { a.x[2] };
-        let _ = writeln!(s, "{} {} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}", a.id, a.kind, a.diameter, a.density, a.x[0], a.x[1], z);
+        let _ = writeln!(
+            s,
+            "{} {} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}",
+            a.id, a.kind, a.diameter, a.density, a.x[0], a.x[1], z
+        );
     }
     let _ = writeln!(s, "\nVelocities\n");
     for a in &f.atoms {
         let vz = if dimension == 2 { 0.0 } else { a.v[2] };
-        let _ = writeln!(s, "{} {:.17e} {:.17e} {:.17e} 0 0 0", a.id, a.v[0], a.v[1], vz);
+        let _ = writeln!(
+            s,
+            "{} {:.17e} {:.17e} {:.17e} 0 0 0",
+            a.id, a.v[0], a.v[1], vz
+        );
     }
     s
 }

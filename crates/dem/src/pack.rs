@@ -22,7 +22,13 @@ pub const RSA_FRACTION: f64 = 0.85;
 
 /// Place `n` particles of radius `r` without overlap. `volume_fraction` tells
 /// which method is used. Deterministic for a given stream.
-pub fn pack<const D: usize>(region: &Region<D>, r: f64, n: usize, volume_fraction: f64, rng: &mut CounterRng) -> Result<Vec<Vect<D>>, String> {
+pub fn pack<const D: usize>(
+    region: &Region<D>,
+    r: f64,
+    n: usize,
+    volume_fraction: f64,
+    rng: &mut CounterRng,
+) -> Result<Vec<Vect<D>>, String> {
     if n == 0 {
         return Ok(Vec::new());
     }
@@ -35,10 +41,19 @@ pub fn pack<const D: usize>(region: &Region<D>, r: f64, n: usize, volume_fractio
 }
 
 fn span<const D: usize>(region: &Region<D>, r: f64, k: usize) -> (f64, f64) {
-    if region.periodic[k] { (region.lo[k], region.hi[k] - region.lo[k]) } else { (region.lo[k] + r, region.hi[k] - region.lo[k] - 2.0 * r) }
+    if region.periodic[k] {
+        (region.lo[k], region.hi[k] - region.lo[k])
+    } else {
+        (region.lo[k] + r, region.hi[k] - region.lo[k] - 2.0 * r)
+    }
 }
 
-fn rsa<const D: usize>(region: &Region<D>, r: f64, n: usize, rng: &mut CounterRng) -> Option<Vec<Vect<D>>> {
+fn rsa<const D: usize>(
+    region: &Region<D>,
+    r: f64,
+    n: usize,
+    rng: &mut CounterRng,
+) -> Option<Vec<Vect<D>>> {
     let d = 2.0 * r;
     let mut ncell = [1usize; D];
     let mut cs = [0.0; D];
@@ -124,7 +139,12 @@ fn rsa<const D: usize>(region: &Region<D>, r: f64, n: usize, rng: &mut CounterRn
     Some(pts)
 }
 
-fn lattice<const D: usize>(region: &Region<D>, r: f64, n: usize, rng: &mut CounterRng) -> Result<Vec<Vect<D>>, String> {
+fn lattice<const D: usize>(
+    region: &Region<D>,
+    r: f64,
+    n: usize,
+    rng: &mut CounterRng,
+) -> Result<Vec<Vect<D>>, String> {
     // Simple lattice with spacing a ≥ 2r: sites per axis m_k, Π m_k ≥ n.
     let mut w = [0.0; D];
     for k in 0..D {
@@ -144,7 +164,9 @@ fn lattice<const D: usize>(region: &Region<D>, r: f64, n: usize, rng: &mut Count
             break;
         }
         if a == 2.0 * r {
-            return Err(format!("cannot place {n} particles of radius {r:e} m without overlap in this region (lattice spacing would fall below 2r)"));
+            return Err(format!(
+                "cannot place {n} particles of radius {r:e} m without overlap in this region (lattice spacing would fall below 2r)"
+            ));
         }
         a = (a * 0.995).max(2.0 * r);
     }
@@ -152,7 +174,10 @@ fn lattice<const D: usize>(region: &Region<D>, r: f64, n: usize, rng: &mut Count
     for k in 0..D {
         spacing[k] = w[k] / m[k] as f64;
         if spacing[k] < 2.0 * r * (1.0 - 1e-12) {
-            return Err(format!("cannot place {n} particles without overlap: lattice spacing {:e} m < 2r", spacing[k]));
+            return Err(format!(
+                "cannot place {n} particles without overlap: lattice spacing {:e} m < 2r",
+                spacing[k]
+            ));
         }
     }
     let total: usize = m.iter().product();
@@ -172,13 +197,21 @@ fn lattice<const D: usize>(region: &Region<D>, r: f64, n: usize, rng: &mut Count
             let i = rem % m[k];
             rem /= m[k];
             let jit = 0.5 * (spacing[k] - 2.0 * r) / (D as f64).sqrt() * 0.999;
-            let base = if region.periodic[k] { region.lo[k] } else { region.lo[k] + r - spacing[k] / 2.0 + r * 0.0 };
+            let base = if region.periodic[k] {
+                region.lo[k]
+            } else {
+                region.lo[k] + r - spacing[k] / 2.0 + r * 0.0
+            };
             let centre = if region.periodic[k] {
                 base + (i as f64 + 0.5) * spacing[k]
             } else {
                 // Sites from lo + r to hi − r.
                 let (a0, wk) = span(region, r, k);
-                if m[k] == 1 { a0 + 0.5 * wk } else { a0 + wk * i as f64 / (m[k] - 1) as f64 }
+                if m[k] == 1 {
+                    a0 + 0.5 * wk
+                } else {
+                    a0 + wk * i as f64 / (m[k] - 1) as f64
+                }
             };
             let _ = base;
             x[k] = centre + jit * (2.0 * rng.uniform() - 1.0);
@@ -217,7 +250,11 @@ mod tests {
     #[test]
     fn rsa_and_lattice_never_overlap() {
         let r = 1e-5;
-        let region = Region::<2> { lo: [0.0, 0.0], hi: [4e-4, 2e-4], periodic: [true, false] };
+        let region = Region::<2> {
+            lo: [0.0, 0.0],
+            hi: [4e-4, 2e-4],
+            periodic: [true, false],
+        };
         let area = 4e-4 * 2e-4;
         for phi in [0.2, 0.45, 0.6, 0.75] {
             let n = (phi * area / (std::f64::consts::PI * r * r)).round() as usize;
@@ -225,9 +262,16 @@ mod tests {
             let p = pack(&region, r, n, phi, &mut rng).unwrap();
             assert_eq!(p.len(), n);
             assert!(min_gap(&p, &region) >= 2.0 * r * (1.0 - 1e-9), "φ = {phi}");
-            assert!(p.iter().all(|x| x[1] >= r * 0.999999 && x[1] <= 2e-4 - r * 0.999999));
+            assert!(
+                p.iter()
+                    .all(|x| x[1] >= r * 0.999999 && x[1] <= 2e-4 - r * 0.999999)
+            );
         }
-        let region3 = Region::<3> { lo: [0.0; 3], hi: [2e-4, 2e-4, 1e-4], periodic: [true, false, true] };
+        let region3 = Region::<3> {
+            lo: [0.0; 3],
+            hi: [2e-4, 2e-4, 1e-4],
+            periodic: [true, false, true],
+        };
         let n = (0.5 * 4e-12 / (4.0 / 3.0 * std::f64::consts::PI * r * r * r)).round() as usize;
         let mut rng = CounterRng::new(2, StreamKind::Test, 0);
         let p = pack(&region3, r, n, 0.5, &mut rng).unwrap();

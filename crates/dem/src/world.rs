@@ -88,9 +88,12 @@ mod arr {
     pub fn serialize<S: Serializer, const D: usize>(a: &[f64; D], s: S) -> Result<S::Ok, S::Error> {
         s.collect_seq(a.iter())
     }
-    pub fn deserialize<'de, De: Deserializer<'de>, const D: usize>(d: De) -> Result<[f64; D], De::Error> {
+    pub fn deserialize<'de, De: Deserializer<'de>, const D: usize>(
+        d: De,
+    ) -> Result<[f64; D], De::Error> {
         let v = Vec::<f64>::deserialize(d)?;
-        v.try_into().map_err(|_| serde::de::Error::custom("wrong length"))
+        v.try_into()
+            .map_err(|_| serde::de::Error::custom("wrong length"))
     }
 }
 
@@ -227,7 +230,9 @@ fn min_image<const D: usize>(d: &mut Vect<D>, lengths: &[f64; D], periodic: &[bo
 impl<const D: usize> World<D> {
     /// An empty world (no particles yet).
     pub fn new(cfg: WorldConfig<D>) -> Result<Self, String> {
-        let pool = cfg.turbulence.map(|t| TracerPool::<D>::new(t.model, t.integrator, t.step, t.pool_size, cfg.seed));
+        let pool = cfg
+            .turbulence
+            .map(|t| TracerPool::<D>::new(t.model, t.integrator, t.step, t.pool_size, cfg.seed));
         let pool_prev = pool.as_ref().map(|p| p.u.clone()).unwrap_or_default();
         let mut w = Self {
             cfg,
@@ -240,7 +245,10 @@ impl<const D: usize> World<D> {
             pool_time: 0.0,
             reservoir: None,
             next_id: 0,
-            contacts: ContactStats { overlap_hist: vec![0; 1000], ..Default::default() },
+            contacts: ContactStats {
+                overlap_hist: vec![0; 1000],
+                ..Default::default()
+            },
             inserted: 0,
             removed: 0,
             need_rebuild: true,
@@ -283,7 +291,11 @@ impl<const D: usize> World<D> {
         let mut pattern = pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?;
         // Enter in order of decreasing x within a copy.
         pattern.sort_by(|a, b| b[0].total_cmp(&a[0]));
-        self.reservoir = Some(Reservoir { pattern, length, upstream_edge: 0.0 });
+        self.reservoir = Some(Reservoir {
+            pattern,
+            length,
+            upstream_edge: 0.0,
+        });
         self.refill_reservoir();
         Ok(())
     }
@@ -291,7 +303,9 @@ impl<const D: usize> World<D> {
     /// Keep at least one and a half reservoir copies upstream of x = 0.
     fn refill_reservoir(&mut self) {
         let u = self.cfg.inflow_velocity;
-        let Some(res) = self.reservoir.as_mut() else { return };
+        let Some(res) = self.reservoir.as_mut() else {
+            return;
+        };
         while res.upstream_edge > -1.5 * res.length {
             let origin = res.upstream_edge - res.length;
             let pat = res.pattern.clone();
@@ -322,7 +336,8 @@ impl<const D: usize> World<D> {
         }
         let region = Region { lo, hi, periodic };
         let vol: f64 = self.cfg.lengths.iter().product();
-        let n = (self.cfg.volume_fraction * vol / ductmix_core::space::ball_volume(D, r)).round() as usize;
+        let n = (self.cfg.volume_fraction * vol / ductmix_core::space::ball_volume(D, r)).round()
+            as usize;
         let mut rng = CounterRng::new(self.cfg.seed, StreamKind::InitialFill, 0);
         let pts = pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?;
         for x in pts {
@@ -335,7 +350,11 @@ impl<const D: usize> World<D> {
 
     /// Add one box particle (species from y unless given) and bind it.
     pub fn add_particle(&mut self, x: Vect<D>, v: Vect<D>, species: Option<u8>) -> usize {
-        let sp = species.unwrap_or(if x[1] < 0.5 * self.cfg.lengths[1] { 1 } else { 2 });
+        let sp = species.unwrap_or(if x[1] < 0.5 * self.cfg.lengths[1] {
+            1
+        } else {
+            2
+        });
         let id = self.next_id;
         self.next_id += 1;
         self.p.push(id, sp, x, v, self.time);
@@ -356,7 +375,12 @@ impl<const D: usize> World<D> {
 
     /// Number of particles in the box (species 1 and 2, alive).
     pub fn box_count(&self) -> usize {
-        self.p.species.iter().zip(&self.p.alive).filter(|(s, a)| **a && **s != RESERVOIR).count()
+        self.p
+            .species
+            .iter()
+            .zip(&self.p.alive)
+            .filter(|(s, a)| **a && **s != RESERVOIR)
+            .count()
     }
 
     /// Fluid velocity fluctuation seen by particle i at the current time.
@@ -404,7 +428,11 @@ impl<const D: usize> World<D> {
         }
         let rc = self.cutoff();
         let periodic = self.periodic();
-        let res_len = self.reservoir.as_ref().map(|r| r.length * 3.0).unwrap_or(0.0);
+        let res_len = self
+            .reservoir
+            .as_ref()
+            .map(|r| r.length * 3.0)
+            .unwrap_or(0.0);
         let mut lo = [0.0; D];
         let mut hi = self.cfg.lengths;
         for k in 0..D {
@@ -521,7 +549,9 @@ impl<const D: usize> World<D> {
     /// Whether some particle moved more than skin/2 relative to the mean
     /// displacement since the last build.
     fn displacement_exceeded(&self) -> bool {
-        let Some(c) = self.cfg.contact else { return false };
+        let Some(c) = self.cfg.contact else {
+            return false;
+        };
         let n = self.p.len();
         if n == 0 {
             return false;
@@ -550,11 +580,15 @@ impl<const D: usize> World<D> {
         }
         mean /= n as f64;
         let lim2 = (0.5 * c.skin) * (0.5 * c.skin);
-        self.p.x.par_iter().zip(self.p.x_build.par_iter()).any(|(xi, bi)| {
-            let mut d = xi - bi;
-            min_image(&mut d, &lengths, &periodic);
-            (d - mean).norm_squared() > lim2
-        })
+        self.p
+            .x
+            .par_iter()
+            .zip(self.p.x_build.par_iter())
+            .any(|(xi, bi)| {
+                let mut d = xi - bi;
+                min_image(&mut d, &lengths, &periodic);
+                (d - mean).norm_squared() > lim2
+            })
     }
 
     /// One DEM step.
@@ -567,14 +601,20 @@ impl<const D: usize> World<D> {
             self.compute_forces()?;
         }
         // 1. Half kick and drift.
-        self.p.x.par_iter_mut().zip(self.p.v.par_iter_mut()).zip(self.p.f.par_iter()).zip(self.p.species.par_iter()).for_each(|(((x, v), f), s)| {
-            if *s == RESERVOIR {
-                x[0] += dt * uin;
-            } else {
-                *v += (0.5 * dt / m) * f;
-                *x += dt * *v;
-            }
-        });
+        self.p
+            .x
+            .par_iter_mut()
+            .zip(self.p.v.par_iter_mut())
+            .zip(self.p.f.par_iter())
+            .zip(self.p.species.par_iter())
+            .for_each(|(((x, v), f), s)| {
+                if *s == RESERVOIR {
+                    x[0] += dt * uin;
+                } else {
+                    *v += (0.5 * dt / m) * f;
+                    *x += dt * *v;
+                }
+            });
         self.time += dt;
         self.step += 1;
         if let Some(res) = self.reservoir.as_mut() {
@@ -591,11 +631,16 @@ impl<const D: usize> World<D> {
         // 4. Forces.
         self.compute_forces()?;
         // 5. Half kick.
-        self.p.v.par_iter_mut().zip(self.p.f.par_iter()).zip(self.p.species.par_iter()).for_each(|((v, f), s)| {
-            if *s != RESERVOIR {
-                *v += (0.5 * dt / m) * f;
-            }
-        });
+        self.p
+            .v
+            .par_iter_mut()
+            .zip(self.p.f.par_iter())
+            .zip(self.p.species.par_iter())
+            .for_each(|((v, f), s)| {
+                if *s != RESERVOIR {
+                    *v += (0.5 * dt / m) * f;
+                }
+            });
         // 6. Drag.
         if let Some(law) = self.cfg.drag {
             let u_mean = self.cfg.mean_velocity;
@@ -605,20 +650,26 @@ impl<const D: usize> World<D> {
             };
             let pool = self.pool.as_ref();
             let prev = &self.pool_prev;
-            self.p.v.par_iter_mut().zip(self.p.species.par_iter()).zip(self.p.tracer.par_iter()).zip(self.p.alive.par_iter()).for_each(|(((v, s), t), a)| {
-                if *s == RESERVOIR || !*a {
-                    return;
-                }
-                let mut us = Vect::<D>::zeros();
-                us[0] = u_mean;
-                if let Some(pool) = pool {
-                    us += Self::tracer_velocity(pool, prev, frac, *t);
-                }
-                let slip = us - *v;
-                let s = slip.norm();
-                let f = law.slip_factor(s, dt);
-                *v = us - f * slip;
-            });
+            self.p
+                .v
+                .par_iter_mut()
+                .zip(self.p.species.par_iter())
+                .zip(self.p.tracer.par_iter())
+                .zip(self.p.alive.par_iter())
+                .for_each(|(((v, s), t), a)| {
+                    if *s == RESERVOIR || !*a {
+                        return;
+                    }
+                    let mut us = Vect::<D>::zeros();
+                    us[0] = u_mean;
+                    if let Some(pool) = pool {
+                        us += Self::tracer_velocity(pool, prev, frac, *t);
+                    }
+                    let slip = us - *v;
+                    let s = slip.norm();
+                    let f = law.slip_factor(s, dt);
+                    *v = us - f * slip;
+                });
         }
         self.check_finite()
     }
@@ -725,7 +776,14 @@ impl<const D: usize> World<D> {
     }
 
     fn check_finite(&self) -> Result<(), NumericalFailure> {
-        let bad = self.p.x.par_iter().zip(self.p.v.par_iter()).position_first(|(x, v)| !(x.iter().all(|c| c.is_finite()) && v.iter().all(|c| c.is_finite())));
+        let bad = self
+            .p
+            .x
+            .par_iter()
+            .zip(self.p.v.par_iter())
+            .position_first(|(x, v)| {
+                !(x.iter().all(|c| c.is_finite()) && v.iter().all(|c| c.is_finite()))
+            });
         if let Some(i) = bad {
             return Err(NumericalFailure {
                 step: self.step,
@@ -754,7 +812,14 @@ impl<const D: usize> World<D> {
         let d2 = 4.0 * r * r;
         let periodic = self.periodic();
         let lengths = self.cfg.lengths;
-        let walls: Vec<[bool; 2]> = (0..D).map(|k| [self.cfg.faces[k][0] == FaceKind::Wall, self.cfg.faces[k][1] == FaceKind::Wall]).collect();
+        let walls: Vec<[bool; 2]> = (0..D)
+            .map(|k| {
+                [
+                    self.cfg.faces[k][0] == FaceKind::Wall,
+                    self.cfg.faces[k][1] == FaceKind::Wall,
+                ]
+            })
+            .collect();
         let x = &self.p.x;
         let v = &self.p.v;
         let alive = &self.p.alive;
@@ -876,14 +941,23 @@ impl<const D: usize> World<D> {
             .par_chunks(4096)
             .zip(self.p.species.par_chunks(4096))
             .zip(self.p.alive.par_chunks(4096))
-            .map(|((v, s), a)| v.iter().zip(s).zip(a).filter(|((_, s), a)| **a && **s != RESERVOIR).map(|((v, _), _)| 0.5 * m * v.norm_squared()).sum::<f64>())
+            .map(|((v, s), a)| {
+                v.iter()
+                    .zip(s)
+                    .zip(a)
+                    .filter(|((_, s), a)| **a && **s != RESERVOIR)
+                    .map(|((v, _), _)| 0.5 * m * v.norm_squared())
+                    .sum::<f64>()
+            })
             .collect();
         parts.iter().sum()
     }
 
     /// Elastic energy stored in the contacts and walls, Σ ½ k δ² [J].
     pub fn potential_energy(&self) -> f64 {
-        let Some(c) = self.cfg.contact else { return 0.0 };
+        let Some(c) = self.cfg.contact else {
+            return 0.0;
+        };
         let r = self.cfg.radius;
         let periodic = self.periodic();
         let lengths = self.cfg.lengths;
@@ -918,6 +992,10 @@ impl<const D: usize> World<D> {
 
     /// Mean number of contacts per particle over all force evaluations.
     pub fn contacts_per_particle(&self) -> f64 {
-        if self.contacts.particle_sum > 0.0 { 2.0 * self.contacts.contact_sum / self.contacts.particle_sum } else { 0.0 }
+        if self.contacts.particle_sum > 0.0 {
+            2.0 * self.contacts.contact_sum / self.contacts.particle_sum
+        } else {
+            0.0
+        }
     }
 }

@@ -20,7 +20,11 @@ fn periodic_cfg<const D: usize>(l: f64, dt: f64, k: f64, gamma: f64) -> WorldCon
         radius: R,
         mass: mass(),
         dt,
-        contact: Some(ContactLaw { stiffness: k, damping: gamma, skin: 0.25 * R }),
+        contact: Some(ContactLaw {
+            stiffness: k,
+            damping: gamma,
+            skin: 0.25 * R,
+        }),
         drag: None,
         turbulence: None,
         mean_velocity: 0.0,
@@ -107,7 +111,10 @@ fn energy_is_conserved_without_damping() {
                 worst = worst.max((e / e0 - 1.0).abs());
             }
         }
-        assert!(w.contacts_per_particle() > 0.01, "{D}D: the test needs collisions");
+        assert!(
+            w.contacts_per_particle() > 0.01,
+            "{D}D: the test needs collisions"
+        );
         assert!(worst < 1e-3, "{D}D: energy error {worst}");
     }
     run::<2>(dt);
@@ -125,7 +132,11 @@ fn momentum_is_conserved() {
             w.step_once().unwrap();
         }
         let p: Vect<D> = w.p.v.iter().fold(Vect::<D>::zeros(), |a, v| a + v);
-        assert!(p.norm() < 1e-12 * scale, "{D}D: total momentum {} (scale {scale})", p.norm());
+        assert!(
+            p.norm() < 1e-12 * scale,
+            "{D}D: total momentum {} (scale {scale})",
+            p.norm()
+        );
     }
     run::<2>(dt);
     run::<3>(dt);
@@ -157,10 +168,19 @@ fn galilean_invariance() {
             for k in 0..D {
                 d[k] -= l * (d[k] / l).round();
             }
-            assert!(d.norm() < 1e-6 * R, "{D}D: position differs by {:e} m", d.norm());
+            assert!(
+                d.norm() < 1e-6 * R,
+                "{D}D: position differs by {:e} m",
+                d.norm()
+            );
             assert!((b.p.v[ib] - u - a.p.v[ia]).norm() < 1e-9, "{D}D velocity");
         }
-        assert!(b.nbr.builds <= a.nbr.builds + 2, "{D}D: streaming triggered rebuilds: {} vs {}", b.nbr.builds, a.nbr.builds);
+        assert!(
+            b.nbr.builds <= a.nbr.builds + 2,
+            "{D}D: streaming triggered rebuilds: {} vs {}",
+            b.nbr.builds,
+            a.nbr.builds
+        );
     }
     run::<2>(dt);
     run::<3>(dt);
@@ -171,15 +191,21 @@ fn galilean_invariance() {
 fn thread_count_does_not_change_results() {
     let dt = contact_time() / 20.0;
     let run = |threads: usize| {
-        rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| {
-            let mut w = random_gas::<3>(0.3, 30.0 * R, dt, 1e-6, 6);
-            for _ in 0..500 {
-                w.step_once().unwrap();
-            }
-            let mut v: Vec<(u64, [f64; 3], [f64; 3])> = (0..w.p.len()).map(|i| (w.p.id[i], w.p.x[i].into(), w.p.v[i].into())).collect();
-            v.sort_by_key(|e| e.0);
-            v
-        })
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                let mut w = random_gas::<3>(0.3, 30.0 * R, dt, 1e-6, 6);
+                for _ in 0..500 {
+                    w.step_once().unwrap();
+                }
+                let mut v: Vec<(u64, [f64; 3], [f64; 3])> = (0..w.p.len())
+                    .map(|i| (w.p.id[i], w.p.x[i].into(), w.p.v[i].into()))
+                    .collect();
+                v.sort_by_key(|e| e.0);
+                v
+            })
     };
     let a = run(1);
     let b = run(2);
@@ -197,7 +223,10 @@ fn channel_cfg<const D: usize>(phi: f64, contact: bool) -> WorldConfig<D> {
     if D == 3 {
         lengths[2] = 1.0e-4;
     }
-    let mut faces = vec![[FaceKind::Inflow, FaceKind::Outflow], [FaceKind::Reflecting; 2]];
+    let mut faces = vec![
+        [FaceKind::Inflow, FaceKind::Outflow],
+        [FaceKind::Reflecting; 2],
+    ];
     if D == 3 {
         faces.push([FaceKind::Periodic; 2]);
     }
@@ -207,7 +236,11 @@ fn channel_cfg<const D: usize>(phi: f64, contact: bool) -> WorldConfig<D> {
         radius: R,
         mass: mass(),
         dt: contact_time() / 20.0,
-        contact: contact.then_some(ContactLaw { stiffness: 1.0, damping: 1e-6, skin: 0.25 * R }),
+        contact: contact.then_some(ContactLaw {
+            stiffness: 1.0,
+            damping: 1e-6,
+            skin: 0.25 * R,
+        }),
         drag: None,
         turbulence: None,
         mean_velocity: 1.0,
@@ -238,8 +271,15 @@ fn insertion_holds_volume_fraction_without_overlap() {
             }
         }
         let mean = sum / samples;
-        assert!((mean / target - 1.0).abs() < 0.02, "{D}D ρv = {phi}: {mean} particles vs {target}");
-        assert!(w.contacts.max_overlap_ratio < 1e-9, "{D}D ρv = {phi}: insertion overlapped: {}", w.contacts.max_overlap_ratio);
+        assert!(
+            (mean / target - 1.0).abs() < 0.02,
+            "{D}D ρv = {phi}: {mean} particles vs {target}"
+        );
+        assert!(
+            w.contacts.max_overlap_ratio < 1e-9,
+            "{D}D ρv = {phi}: insertion overlapped: {}",
+            w.contacts.max_overlap_ratio
+        );
     }
     run::<2>(0.3);
     run::<2>(0.6);
@@ -266,7 +306,11 @@ fn effects_that_are_off_do_nothing() {
         if w.p.alive[i] && w.p.species[i] != 0 {
             n += 1;
             let lower = w.p.x[i][1] < 0.5 * ly;
-            assert_eq!(lower, w.p.species[i] == 1, "a particle changed sides without turbulence");
+            assert_eq!(
+                lower,
+                w.p.species[i] == 1,
+                "a particle changed sides without turbulence"
+            );
             assert_eq!(w.p.v[i][1], 0.0);
         }
     }

@@ -1,1 +1,403 @@
-//! placeholder
+//! SVG figures, rendered headlessly with plotters. Every figure carries a
+//! caption line (scene name, seed, program version) and is written next to
+//! the CSV it plots, atomically.
+
+use ductmix_core::output::{CsvTable, write_atomic};
+use plotters::prelude::*;
+use std::path::Path;
+
+/// One curve or point set.
+#[derive(Debug, Clone)]
+pub struct Series {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+    /// Draw markers instead of a line.
+    pub markers: bool,
+}
+
+impl Series {
+    pub fn line(name: &str, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            name: name.into(),
+            points,
+            markers: false,
+        }
+    }
+    pub fn markers(name: &str, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            name: name.into(),
+            points,
+            markers: true,
+        }
+    }
+}
+
+/// A figure with axes.
+#[derive(Debug, Clone)]
+pub struct Figure {
+    pub title: String,
+    pub caption: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub log_x: bool,
+    pub log_y: bool,
+    pub series: Vec<Series>,
+    /// Vertical marker lines (x, label).
+    pub vlines: Vec<(f64, String)>,
+}
+
+const COLORS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(0, 0, 0),
+];
+
+fn tr(v: f64, log: bool) -> Option<f64> {
+    if log {
+        (v > 0.0 && v.is_finite()).then(|| v.log10())
+    } else {
+        v.is_finite().then_some(v)
+    }
+}
+
+impl Figure {
+    pub fn new(title: &str, caption: &str, x_label: &str, y_label: &str) -> Self {
+        Self {
+            title: title.into(),
+            caption: caption.into(),
+            x_label: x_label.into(),
+            y_label: y_label.into(),
+            log_x: false,
+            log_y: false,
+            series: Vec::new(),
+            vlines: Vec::new(),
+        }
+    }
+
+    /// Render to SVG text.
+    pub fn render(&self) -> Result<String, String> {
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, (800, 560)).into_drawing_area();
+            root.fill(&WHITE).map_err(|e| e.to_string())?;
+            let (main, foot) = root.split_vertically(530);
+            let pts: Vec<(f64, f64)> = self
+                .series
+                .iter()
+                .flat_map(|s| {
+                    s.points
+                        .iter()
+                        .filter_map(|&(x, y)| Some((tr(x, self.log_x)?, tr(y, self.log_y)?)))
+                })
+                .collect();
+            let (mut x0, mut x1, mut y0, mut y1) = pts
+                .iter()
+                .fold((f64::MAX, f64::MIN, f64::MAX, f64::MIN), |a, p| {
+                    (a.0.min(p.0), a.1.max(p.0), a.2.min(p.1), a.3.max(p.1))
+                });
+            if pts.is_empty() {
+                (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+            }
+            if x1 - x0 <= 0.0 {
+                x1 = x0 + 1.0;
+            }
+            if y1 - y0 <= 0.0 {
+                y1 = y0 + 1.0;
+            }
+            let py = 0.05 * (y1 - y0);
+            let xl = if self.log_x {
+                format!("log10 {}", self.x_label)
+            } else {
+                self.x_label.clone()
+            };
+            let yl = if self.log_y {
+                format!("log10 {}", self.y_label)
+            } else {
+                self.y_label.clone()
+            };
+            let mut chart = ChartBuilder::on(&main)
+                .caption(&self.title, ("sans-serif", 20))
+                .margin(12)
+                .x_label_area_size(45)
+                .y_label_area_size(70)
+                .build_cartesian_2d(x0..x1, (y0 - py)..(y1 + py))
+                .map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc(xl)
+                .y_desc(yl)
+                .draw()
+                .map_err(|e| e.to_string())?;
+            for (i, s) in self.series.iter().enumerate() {
+                let c = COLORS[i % COLORS.len()];
+                let data: Vec<(f64, f64)> = s
+                    .points
+                    .iter()
+                    .filter_map(|&(x, y)| Some((tr(x, self.log_x)?, tr(y, self.log_y)?)))
+                    .collect();
+                if s.markers {
+                    chart
+                        .draw_series(data.iter().map(|&p| Circle::new(p, 3, c.filled())))
+                        .map_err(|e| e.to_string())?
+                        .label(&s.name)
+                        .legend(move |(x, y)| Circle::new((x + 10, y), 3, c.filled()));
+                } else {
+                    chart
+                        .draw_series(LineSeries::new(data, c.stroke_width(2)))
+                        .map_err(|e| e.to_string())?
+                        .label(&s.name)
+                        .legend(move |(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                        });
+                }
+            }
+            for (x, label) in &self.vlines {
+                if let Some(xv) = tr(*x, self.log_x) {
+                    chart
+                        .draw_series(LineSeries::new(
+                            vec![(xv, y0 - py), (xv, y1 + py)],
+                            BLACK.mix(0.5).stroke_width(1),
+                        ))
+                        .map_err(|e| e.to_string())?
+                        .label(label.as_str())
+                        .legend(|(x, y)| {
+                            PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.5))
+                        });
+                }
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| e.to_string())?;
+            foot.draw(&Text::new(
+                self.caption.clone(),
+                (10, 8),
+                ("sans-serif", 13),
+            ))
+            .map_err(|e| e.to_string())?;
+            root.present().map_err(|e| e.to_string())?;
+        }
+        Ok(svg)
+    }
+
+    pub fn write(&self, path: &Path) -> Result<(), String> {
+        let svg = self.render()?;
+        write_atomic(path, svg.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
+    }
+}
+
+/// The particles seen from above (x–y), coloured by species (paper Fig. 1).
+pub fn snapshot(
+    path: &Path,
+    title: &str,
+    caption: &str,
+    lx: f64,
+    ly: f64,
+    particles: &[(f64, f64, u8)],
+) -> Result<(), String> {
+    let mut svg = String::new();
+    {
+        let aspect = (lx / ly).clamp(1.0, 6.0);
+        let w = 1200u32;
+        let h = ((w as f64 / aspect) as u32 + 110).min(900);
+        let root = SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let (main, foot) = root.split_vertically(h - 28);
+        let mut chart = ChartBuilder::on(&main)
+            .caption(title, ("sans-serif", 20))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..lx * 1e3, 0.0..ly * 1e3)
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc("x [mm]")
+            .y_desc("y [mm]")
+            .disable_mesh()
+            .draw()
+            .map_err(|e| e.to_string())?;
+        let step = (particles.len() / 40_000).max(1);
+        for (sp, c) in [(1u8, COLORS[0]), (2u8, COLORS[1])] {
+            chart
+                .draw_series(
+                    particles
+                        .iter()
+                        .step_by(step)
+                        .filter(|p| p.2 == sp)
+                        .map(|p| Circle::new((p.0 * 1e3, p.1 * 1e3), 1, c.filled())),
+                )
+                .map_err(|e| e.to_string())?
+                .label(format!("species {sp}"))
+                .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| e.to_string())?;
+        foot.draw(&Text::new(caption.to_string(), (10, 6), ("sans-serif", 13)))
+            .map_err(|e| e.to_string())?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    write_atomic(path, svg.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Re-render the figures of a run directory from its CSVs. Each known CSV has
+/// a `.fig.json` sidecar with the figure's labels; returns the number drawn.
+pub fn rerender(dir: &Path) -> Result<usize, String> {
+    if !dir.is_dir() {
+        return Err(format!(
+            "invalid value for `DIR` = {}: not a directory",
+            dir.display()
+        ));
+    }
+    let mut n = 0;
+    let mut entries: Vec<_> = std::fs::read_dir(dir)
+        .map_err(|e| e.to_string())?
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .collect();
+    entries.sort();
+    for p in entries {
+        let name = p
+            .file_name()
+            .and_then(|s| s.to_str())
+            .unwrap_or("")
+            .to_string();
+        if let Some(stem) = name.strip_suffix(".fig.json") {
+            let spec: FigureSpec =
+                serde_json::from_str(&std::fs::read_to_string(&p).map_err(|e| e.to_string())?)
+                    .map_err(|e| format!("{}: {e}", p.display()))?;
+            let csv = CsvTable::read(&dir.join(&spec.csv)).map_err(|e| e.to_string())?;
+            let fig = spec.figure(&csv)?;
+            if spec.kind == "snapshot" {
+                let x = csv.column("x").ok_or("snapshot CSV without x")?;
+                let y = csv.column("y").ok_or("snapshot CSV without y")?;
+                let s = csv
+                    .column("species")
+                    .ok_or("snapshot CSV without species")?;
+                let pts: Vec<(f64, f64, u8)> = x
+                    .iter()
+                    .zip(&y)
+                    .zip(&s)
+                    .map(|((x, y), s)| (*x, *y, *s as u8))
+                    .collect();
+                snapshot(
+                    &dir.join(format!("{stem}.svg")),
+                    &spec.title,
+                    &spec.caption,
+                    spec.lx,
+                    spec.ly,
+                    &pts,
+                )?;
+            } else {
+                fig.write(&dir.join(format!("{stem}.svg")))?;
+            }
+            n += 1;
+        }
+    }
+    Ok(n)
+}
+
+/// How a figure is made from a CSV (stored beside it as `NAME.fig.json`).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct FigureSpec {
+    pub kind: String,
+    pub csv: String,
+    pub title: String,
+    pub caption: String,
+    pub x: String,
+    pub x_label: String,
+    pub y_label: String,
+    /// (column, legend name, markers).
+    pub curves: Vec<(String, String, bool)>,
+    #[serde(default)]
+    pub log_x: bool,
+    #[serde(default)]
+    pub log_y: bool,
+    #[serde(default)]
+    pub vlines: Vec<(f64, String)>,
+    #[serde(default)]
+    pub lx: f64,
+    #[serde(default)]
+    pub ly: f64,
+}
+
+impl FigureSpec {
+    pub fn figure(&self, csv: &CsvTable) -> Result<Figure, String> {
+        let mut f = Figure::new(&self.title, &self.caption, &self.x_label, &self.y_label);
+        f.log_x = self.log_x;
+        f.log_y = self.log_y;
+        f.vlines = self.vlines.clone();
+        if self.kind == "snapshot" {
+            return Ok(f);
+        }
+        let x = csv
+            .column(&self.x)
+            .ok_or_else(|| format!("{}: no column {}", self.csv, self.x))?;
+        for (col, name, markers) in &self.curves {
+            let y = csv
+                .column(col)
+                .ok_or_else(|| format!("{}: no column {col}", self.csv))?;
+            let pts = x.iter().copied().zip(y).collect();
+            f.series.push(Series {
+                name: name.clone(),
+                points: pts,
+                markers: *markers,
+            });
+        }
+        Ok(f)
+    }
+
+    /// Write the CSV, the sidecar and the SVG.
+    pub fn write_all(&self, dir: &Path, stem: &str, csv: &CsvTable) -> Result<(), String> {
+        csv.write(&dir.join(&self.csv)).map_err(|e| e.to_string())?;
+        let json = serde_json::to_string_pretty(self).map_err(|e| e.to_string())?;
+        write_atomic(&dir.join(format!("{stem}.fig.json")), json.as_bytes())
+            .map_err(|e| e.to_string())?;
+        if self.kind == "snapshot" {
+            let x = csv.column("x").unwrap_or_default();
+            let y = csv.column("y").unwrap_or_default();
+            let s = csv.column("species").unwrap_or_default();
+            let pts: Vec<(f64, f64, u8)> = x
+                .iter()
+                .zip(&y)
+                .zip(&s)
+                .map(|((x, y), s)| (*x, *y, *s as u8))
+                .collect();
+            return snapshot(
+                &dir.join(format!("{stem}.svg")),
+                &self.title,
+                &self.caption,
+                self.lx,
+                self.ly,
+                &pts,
+            );
+        }
+        self.figure(csv)?.write(&dir.join(format!("{stem}.svg")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn figure_renders_svg_with_caption() {
+        let mut f = Figure::new("t", "scene x, seed 1, ductmix 0.1", "x", "y");
+        f.series
+            .push(Series::line("a", vec![(0.0, 0.0), (1.0, 1.0)]));
+        f.series.push(Series::markers("b", vec![(0.5, 0.2)]));
+        let s = f.render().unwrap();
+        assert!(s.starts_with("<svg") && s.contains("seed 1"));
+    }
+}

@@ -14,7 +14,10 @@ pub enum SceneError {
     Io { path: PathBuf, message: String },
     /// TOML syntax, unknown key or wrong type (the parser's message, with
     /// line and column, plus a suggestion for a misspelt key).
-    Parse { source_name: String, message: String },
+    Parse {
+        source_name: String,
+        message: String,
+    },
     /// A value that parses but is not acceptable.
     Invalid(InputError),
 }
@@ -22,8 +25,13 @@ pub enum SceneError {
 impl fmt::Display for SceneError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            SceneError::Io { path, message } => write!(f, "cannot read scene file {}: {message}", path.display()),
-            SceneError::Parse { source_name, message } => write!(f, "{source_name}: {message}"),
+            SceneError::Io { path, message } => {
+                write!(f, "cannot read scene file {}: {message}", path.display())
+            }
+            SceneError::Parse {
+                source_name,
+                message,
+            } => write!(f, "{source_name}: {message}"),
             SceneError::Invalid(e) => write!(f, "{e}"),
         }
     }
@@ -55,7 +63,10 @@ pub fn edit_distance(a: &str, b: &str) -> usize {
 
 /// The candidate closest to `word`, if it is close enough to be a typo.
 pub fn closest<'a>(word: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
-    let (best, d) = candidates.into_iter().map(|c| (c, edit_distance(word, c))).min_by_key(|&(_, d)| d)?;
+    let (best, d) = candidates
+        .into_iter()
+        .map(|c| (c, edit_distance(word, c)))
+        .min_by_key(|&(_, d)| d)?;
     (d <= (word.len() / 2).max(2)).then_some(best)
 }
 
@@ -66,7 +77,7 @@ fn enrich(message: &str) -> String {
         let rest = &message[start + 15..];
         if let Some(end) = rest.find('`') {
             let word = &rest[..end];
-            let expected: Vec<&str> = rest[end..].split('`').skip(1).step_by(2).collect();
+            let expected: Vec<&str> = rest[end..].split('`').skip(2).step_by(2).collect();
             if let Some(s) = closest(word, expected.iter().copied()) {
                 out.push_str(&format!("\nhint: did you mean `{s}`?"));
             }
@@ -82,7 +93,11 @@ pub fn valid_paths() -> Vec<String> {
     fn walk(prefix: &str, v: &toml::Value, out: &mut Vec<String>) {
         if let toml::Value::Table(t) = v {
             for (k, v) in t {
-                let p = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                let p = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
                 walk(&p, v, out);
             }
         } else {
@@ -105,7 +120,11 @@ pub fn valid_paths() -> Vec<String> {
 /// bare string. Paths that do not exist are errors naming the closest one.
 pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), SceneError> {
     let (path, raw) = assignment.split_once('=').ok_or_else(|| {
-        InputError::new("--set", assignment, "expected key.path=value, e.g. --set flow.r_lambda=300")
+        InputError::new(
+            "--set",
+            assignment,
+            "expected key.path=value, e.g. --set flow.r_lambda=300",
+        )
     })?;
     let path = path.trim();
     let raw = raw.trim();
@@ -114,7 +133,12 @@ pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), S
         let hint = closest(path, paths.iter().map(|s| s.as_str()))
             .map(|c| format!("; the closest valid path is `{c}`"))
             .unwrap_or_default();
-        return Err(InputError::new("--set", path, format!("no such key in the scene format{hint}")).into());
+        return Err(InputError::new(
+            "--set",
+            path,
+            format!("no such key in the scene format{hint}"),
+        )
+        .into());
     }
     let value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
         Ok(mut t) => t.remove("v").expect("key v"),
@@ -127,14 +151,20 @@ pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), S
             cur.insert(part.to_string(), value);
             break;
         }
-        let entry = cur.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let entry = cur
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         cur = match entry {
             toml::Value::Table(t) => t,
             other => {
                 return Err(InputError::new(
                     "--set",
                     path,
-                    format!("`{}` is a {} in the scene, not a table", parts[..=i].join("."), other.type_str()),
+                    format!(
+                        "`{}` is a {} in the scene, not a table",
+                        parts[..=i].join("."),
+                        other.type_str()
+                    ),
                 )
                 .into());
             }
@@ -144,8 +174,15 @@ pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), S
 }
 
 /// Parse scene text with overrides applied. `source_name` is used in messages.
-pub fn parse_scene(text: &str, source_name: &str, overrides: &[String]) -> Result<Scene, SceneError> {
-    let parse_err = |e: toml::de::Error| SceneError::Parse { source_name: source_name.to_string(), message: enrich(&e.to_string()) };
+pub fn parse_scene(
+    text: &str,
+    source_name: &str,
+    overrides: &[String],
+) -> Result<Scene, SceneError> {
+    let parse_err = |e: toml::de::Error| SceneError::Parse {
+        source_name: source_name.to_string(),
+        message: enrich(&e.to_string()),
+    };
     if overrides.is_empty() {
         return toml::from_str::<Scene>(text).map_err(parse_err);
     }
@@ -161,8 +198,10 @@ pub fn parse_scene(text: &str, source_name: &str, overrides: &[String]) -> Resul
 
 /// Read and parse a scene file.
 pub fn load_scene_file(path: &Path, overrides: &[String]) -> Result<Scene, SceneError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| SceneError::Io { path: path.to_path_buf(), message: e.to_string() })?;
+    let text = std::fs::read_to_string(path).map_err(|e| SceneError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
     parse_scene(&text, &path.display().to_string(), overrides)
 }
 
@@ -179,7 +218,12 @@ mod tests {
     #[test]
     fn paths_cover_nested_keys() {
         let p = valid_paths();
-        for k in ["flow.r_lambda", "particles.radius", "effects.collisions.stiffness", "effects.drag.law"] {
+        for k in [
+            "flow.r_lambda",
+            "particles.radius",
+            "effects.collisions.stiffness",
+            "effects.drag.law",
+        ] {
             assert!(p.iter().any(|x| x == k), "{k} missing from {p:?}");
         }
     }
@@ -187,7 +231,9 @@ mod tests {
     #[test]
     fn override_unknown_path_names_closest() {
         let mut t = toml::Table::new();
-        let e = apply_override(&mut t, "flow.r_lamda=3").unwrap_err().to_string();
+        let e = apply_override(&mut t, "flow.r_lamda=3")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("flow.r_lambda"), "{e}");
     }
 }

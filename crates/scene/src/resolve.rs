@@ -54,7 +54,11 @@ pub struct Resolved {
 }
 
 fn positive(key: &str, v: f64) -> Result<(), InputError> {
-    if v.is_finite() && v > 0.0 { Ok(()) } else { Err(InputError::new(key, v, "must be a finite number > 0")) }
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(InputError::new(key, v, "must be a finite number > 0"))
+    }
 }
 
 /// Largest particle count a scene may ask for (memory: about 0.5 kB each).
@@ -68,11 +72,19 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
     let s = scene;
     let mut warnings = Vec::new();
     if s.version != FORMAT_VERSION {
-        return Err(InputError::new("version", s.version, format!("this program reads scene format version {FORMAT_VERSION}")));
+        return Err(InputError::new(
+            "version",
+            s.version,
+            format!("this program reads scene format version {FORMAT_VERSION}"),
+        ));
     }
     let d = s.dimension;
     if d != 2 && d != 3 {
-        return Err(InputError::new("dimension", d, "must be 2 (disks) or 3 (spheres)"));
+        return Err(InputError::new(
+            "dimension",
+            d,
+            "must be 2 (disks) or 3 (spheres)",
+        ));
     }
     // Particles.
     let p = &s.particles;
@@ -80,13 +92,20 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
     positive("particles.density", p.density)?;
     let rcp = random_close_packing(d);
     if !(p.volume_fraction.is_finite() && p.volume_fraction >= 0.0) {
-        return Err(InputError::new("particles.volume_fraction", p.volume_fraction, "must be a finite number >= 0"));
+        return Err(InputError::new(
+            "particles.volume_fraction",
+            p.volume_fraction,
+            "must be a finite number >= 0",
+        ));
     }
     if p.volume_fraction >= rcp {
         return Err(InputError::new(
             "particles.volume_fraction",
             p.volume_fraction,
-            format!("at or above random close packing ({rcp} for {}), which no packing of equal particles can exceed without overlaps", if d == 2 { "disks" } else { "spheres" }),
+            format!(
+                "at or above random close packing ({rcp} for {}), which no packing of equal particles can exceed without overlaps",
+                if d == 2 { "disks" } else { "spheres" }
+            ),
         ));
     }
     // Domain.
@@ -101,38 +120,75 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
         let key = format!("domain.length[{i}]");
         positive(&key, l)?;
         if l < 2.0 * p.radius {
-            return Err(InputError::new(key, l, format!("the box is smaller than one particle diameter ({:e} m)", 2.0 * p.radius)));
+            return Err(InputError::new(
+                key,
+                l,
+                format!(
+                    "the box is smaller than one particle diameter ({:e} m)",
+                    2.0 * p.radius
+                ),
+            ));
         }
     }
     let f = &s.domain.faces;
     if d == 2 && (f.z_min.is_some() || f.z_max.is_some()) {
-        return Err(InputError::new("domain.faces.z_min", "set", "z faces exist only in 3D (dimension = 3)"));
+        return Err(InputError::new(
+            "domain.faces.z_min",
+            "set",
+            "z faces exist only in 3D (dimension = 3)",
+        ));
     }
     let axes = f.per_axis(d);
     let names = ["x", "y", "z"];
     for (a, pair) in axes.iter().enumerate() {
         for (side, face) in pair.iter().enumerate() {
-            let key = format!("domain.faces.{}_{}", names[a], if side == 0 { "min" } else { "max" });
+            let key = format!(
+                "domain.faces.{}_{}",
+                names[a],
+                if side == 0 { "min" } else { "max" }
+            );
             if *face == Face::Inflow && !(a == 0 && side == 0) {
-                return Err(InputError::new(key, face.name(), "inflow is only possible at x_min (x is the flow direction)"));
+                return Err(InputError::new(
+                    key,
+                    face.name(),
+                    "inflow is only possible at x_min (x is the flow direction)",
+                ));
             }
             if *face == Face::Outflow && !(a == 0 && side == 1) {
-                return Err(InputError::new(key, face.name(), "outflow is only possible at x_max (x is the flow direction)"));
+                return Err(InputError::new(
+                    key,
+                    face.name(),
+                    "outflow is only possible at x_max (x is the flow direction)",
+                ));
             }
         }
         if (pair[0] == Face::Periodic) != (pair[1] == Face::Periodic) {
             return Err(InputError::new(
                 format!("domain.faces.{}_min", names[a]),
                 pair[0].name(),
-                format!("periodic faces come in pairs: {}_min is {} but {}_max is {}", names[a], pair[0].name(), names[a], pair[1].name()),
+                format!(
+                    "periodic faces come in pairs: {}_min is {} but {}_max is {}",
+                    names[a],
+                    pair[0].name(),
+                    names[a],
+                    pair[1].name()
+                ),
             ));
         }
     }
     if f.x_min == Face::Inflow && f.x_max != Face::Outflow {
-        return Err(InputError::new("domain.faces.x_max", f.x_max.name(), "an inflow face needs an outflow face at x_max, or the box fills up"));
+        return Err(InputError::new(
+            "domain.faces.x_max",
+            f.x_max.name(),
+            "an inflow face needs an outflow face at x_max, or the box fills up",
+        ));
     }
     if f.x_max == Face::Outflow && f.x_min != Face::Inflow {
-        return Err(InputError::new("domain.faces.x_min", f.x_min.name(), "an outflow face needs an inflow face at x_min, or the box empties"));
+        return Err(InputError::new(
+            "domain.faces.x_min",
+            f.x_min.name(),
+            "an outflow face needs an inflow face at x_min, or the box empties",
+        ));
     }
     // Fluid and flow.
     positive("fluid.viscosity", s.fluid.viscosity)?;
@@ -141,19 +197,45 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
     positive("flow.duct_height", s.flow.duct_height)?;
     positive("flow.c0", s.flow.c0)?;
     positive("flow.a0", s.flow.a0)?;
-    let constants = ModelConstants { c0: s.flow.c0, a0: s.flow.a0 };
-    let duct = DuctGeometry { width: s.flow.duct_width, height: s.flow.duct_height };
-    let params = match (s.flow.r_lambda, s.flow.velocity_rms, s.flow.mean_dissipation) {
+    let constants = ModelConstants {
+        c0: s.flow.c0,
+        a0: s.flow.a0,
+    };
+    let duct = DuctGeometry {
+        width: s.flow.duct_width,
+        height: s.flow.duct_height,
+    };
+    let params = match (
+        s.flow.r_lambda,
+        s.flow.velocity_rms,
+        s.flow.mean_dissipation,
+    ) {
         (Some(_), Some(_), _) | (Some(_), _, Some(_)) => {
-            return Err(InputError::new("flow.r_lambda", "set", "give either flow.r_lambda or flow.velocity_rms with flow.mean_dissipation, not both"));
+            return Err(InputError::new(
+                "flow.r_lambda",
+                "set",
+                "give either flow.r_lambda or flow.velocity_rms with flow.mean_dissipation, not both",
+            ));
         }
         (None, Some(u), Some(e)) => {
             positive("flow.velocity_rms", u)?;
             positive("flow.mean_dissipation", e)?;
             FlowParameters::from_explicit(u, e, s.fluid.viscosity, constants)
         }
-        (None, Some(_), None) => return Err(InputError::new("flow.mean_dissipation", "missing", "flow.velocity_rms needs flow.mean_dissipation")),
-        (None, None, Some(_)) => return Err(InputError::new("flow.velocity_rms", "missing", "flow.mean_dissipation needs flow.velocity_rms")),
+        (None, Some(_), None) => {
+            return Err(InputError::new(
+                "flow.mean_dissipation",
+                "missing",
+                "flow.velocity_rms needs flow.mean_dissipation",
+            ));
+        }
+        (None, None, Some(_)) => {
+            return Err(InputError::new(
+                "flow.velocity_rms",
+                "missing",
+                "flow.mean_dissipation needs flow.velocity_rms",
+            ));
+        }
         (rl, None, None) => {
             let rl = rl.unwrap_or(1000.0);
             positive("flow.r_lambda", rl)?;
@@ -165,7 +247,10 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
         return Err(InputError::new(
             "flow.r_lambda",
             params.r_lambda,
-            format!("σ_χ² = −0.354 + 0.289 ln Rλ = {:.3} ≤ 0: the stochastic model needs Rλ > 3.4", params.chi_variance),
+            format!(
+                "σ_χ² = −0.354 + 0.289 ln Rλ = {:.3} ≤ 0: the stochastic model needs Rλ > 3.4",
+                params.chi_variance
+            ),
         ));
     }
     if e.turbulence.is_some() && params.lagrangian_time < params.model_t_eta {
@@ -186,14 +271,20 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
         return Err(InputError::new(
             "particles.volume_fraction",
             p.volume_fraction,
-            format!("gives {mean_particles:.3e} particles in this box, above the limit of {MAX_PARTICLES:e} of one run (about 0.5 kB each)"),
+            format!(
+                "gives {mean_particles:.3e} particles in this box, above the limit of {MAX_PARTICLES:e} of one run (about 0.5 kB each)"
+            ),
         ));
     }
     // Velocities.
     let mean_velocity = match &e.mean_flow {
         Some(MeanFlow::Uniform { velocity: Some(v) }) => {
             if !v.is_finite() {
-                return Err(InputError::new("effects.mean_flow.velocity", v, "must be finite"));
+                return Err(InputError::new(
+                    "effects.mean_flow.velocity",
+                    v,
+                    "must be finite",
+                ));
             }
             *v
         }
@@ -201,20 +292,36 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
     };
     let inflow_velocity = p.inflow_velocity.unwrap_or(mean_velocity);
     if !inflow_velocity.is_finite() {
-        return Err(InputError::new("particles.inflow_velocity", inflow_velocity, "must be finite"));
+        return Err(InputError::new(
+            "particles.inflow_velocity",
+            inflow_velocity,
+            "must be finite",
+        ));
     }
     if f.x_min == Face::Inflow && inflow_velocity <= 0.0 {
-        return Err(InputError::new("particles.inflow_velocity", inflow_velocity, "must be > 0 with an inflow face: particles must enter the box"));
+        return Err(InputError::new(
+            "particles.inflow_velocity",
+            inflow_velocity,
+            "must be > 0 with an inflow face: particles must enter the box",
+        ));
     }
     let lx = s.domain.length[0];
-    let transit_time = if inflow_velocity.abs() > 0.0 { lx / inflow_velocity.abs() } else { f64::INFINITY };
+    let transit_time = if inflow_velocity.abs() > 0.0 {
+        lx / inflow_velocity.abs()
+    } else {
+        f64::INFINITY
+    };
     // Contact and time step.
     let tau_i = stokes_time(p.radius, p.density, s.fluid.viscosity, s.fluid.density);
     let mut contact = None;
     if let Some(c) = &e.collisions {
         positive("effects.collisions.stiffness", c.stiffness)?;
         if !(c.damping.is_finite() && c.damping >= 0.0) {
-            return Err(InputError::new("effects.collisions.damping", c.damping, "must be a finite number >= 0"));
+            return Err(InputError::new(
+                "effects.collisions.damping",
+                c.damping,
+                "must be a finite number >= 0",
+            ));
         }
         if let Some(skin) = c.skin {
             positive("effects.collisions.skin", skin)?;
@@ -250,11 +357,19 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
         return Err(InputError::new(
             "time.step",
             dt,
-            format!("a particle crosses the box in {transit_time:.3e} s, fewer than 10 steps: the inflow and the analysis cannot be resolved (shorten the step or lower the velocity)"),
+            format!(
+                "a particle crosses the box in {transit_time:.3e} s, fewer than 10 steps: the inflow and the analysis cannot be resolved (shorten the step or lower the velocity)"
+            ),
         ));
     }
     let duration = match (s.time.duration, s.time.transits) {
-        (Some(_), Some(_)) => return Err(InputError::new("time.duration", "set", "give either time.duration or time.transits, not both")),
+        (Some(_), Some(_)) => {
+            return Err(InputError::new(
+                "time.duration",
+                "set",
+                "give either time.duration or time.transits, not both",
+            ));
+        }
         (Some(t), None) => {
             positive("time.duration", t)?;
             t
@@ -263,14 +378,22 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
             let tr = tr.unwrap_or(2.0);
             positive("time.transits", tr)?;
             if !transit_time.is_finite() {
-                return Err(InputError::new("time.transits", tr, "there is no streaming velocity, so a transit is undefined: give time.duration"));
+                return Err(InputError::new(
+                    "time.transits",
+                    tr,
+                    "there is no streaming velocity, so a transit is undefined: give time.duration",
+                ));
             }
             tr * transit_time
         }
     };
     let steps_f = (duration / dt).ceil();
     if steps_f > 1e13 {
-        return Err(InputError::new("time.duration", duration, format!("needs {steps_f:.3e} steps of {dt:.3e} s, beyond what one run can do")));
+        return Err(InputError::new(
+            "time.duration",
+            duration,
+            format!("needs {steps_f:.3e} steps of {dt:.3e} s, beyond what one run can do"),
+        ));
     }
     let steps = steps_f as u64;
     // Drag.
@@ -281,10 +404,18 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
     let (mut pool_size, mut tracer_step) = (0, 0.0);
     if let Some(t) = &e.turbulence {
         if e.drag.is_none() {
-            return Err(InputError::new("effects.turbulence", "on", "the turbulence acts on particles only through drag: add [effects.drag] or remove [effects.turbulence]"));
+            return Err(InputError::new(
+                "effects.turbulence",
+                "on",
+                "the turbulence acts on particles only through drag: add [effects.drag] or remove [effects.turbulence]",
+            ));
         }
         if !(t.step_ratio.is_finite() && t.step_ratio > 0.0 && t.step_ratio <= 100.0) {
-            return Err(InputError::new("effects.turbulence.step_ratio", t.step_ratio, "must be in (0, 100] (tracer step in units of t_η(⟨ε⟩); 0.2 recommended)"));
+            return Err(InputError::new(
+                "effects.turbulence.step_ratio",
+                t.step_ratio,
+                "must be in (0, 100] (tracer step in units of t_η(⟨ε⟩); 0.2 recommended)",
+            ));
         }
         if t.integrator != Integrator::Exact && t.step_ratio > 0.02 {
             warnings.push(format!(
@@ -294,87 +425,170 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
             ));
         }
         pool_size = match t.pool_size {
-            Some(0) => return Err(InputError::new("effects.turbulence.pool_size", 0, "must be >= 1")),
+            Some(0) => {
+                return Err(InputError::new(
+                    "effects.turbulence.pool_size",
+                    0,
+                    "must be >= 1",
+                ));
+            }
             Some(n) => n,
             None => ((2.0 * mean_particles).ceil() as usize).max(1),
         };
         if pool_size as f64 > 2.0 * MAX_PARTICLES {
-            return Err(InputError::new("effects.turbulence.pool_size", pool_size, format!("above the limit of {:e}", 2.0 * MAX_PARTICLES)));
+            return Err(InputError::new(
+                "effects.turbulence.pool_size",
+                pool_size,
+                format!("above the limit of {:e}", 2.0 * MAX_PARTICLES),
+            ));
         }
         tracer_step = t.step_ratio * params.model_t_eta;
     }
     if let Some(g) = &e.gravity {
         if g.acceleration.len() != d {
-            return Err(InputError::new("effects.gravity.acceleration", format!("{:?}", g.acceleration), format!("needs {d} components for dimension = {d}")));
+            return Err(InputError::new(
+                "effects.gravity.acceleration",
+                format!("{:?}", g.acceleration),
+                format!("needs {d} components for dimension = {d}"),
+            ));
         }
         if g.acceleration.iter().any(|a| !a.is_finite()) {
-            return Err(InputError::new("effects.gravity.acceleration", format!("{:?}", g.acceleration), "components must be finite"));
+            return Err(InputError::new(
+                "effects.gravity.acceleration",
+                format!("{:?}", g.acceleration),
+                "components must be finite",
+            ));
         }
     }
     // Analysis.
     let a = &s.analysis;
     if a.slices == 0 || a.slices > MAX_BINS {
-        return Err(InputError::new("analysis.slices", a.slices, format!("must be in 1..={MAX_BINS}")));
+        return Err(InputError::new(
+            "analysis.slices",
+            a.slices,
+            format!("must be in 1..={MAX_BINS}"),
+        ));
     }
     if a.boxes == 0 || a.boxes > MAX_BINS {
-        return Err(InputError::new("analysis.boxes", a.boxes, format!("must be in 1..={MAX_BINS}")));
+        return Err(InputError::new(
+            "analysis.boxes",
+            a.boxes,
+            format!("must be in 1..={MAX_BINS}"),
+        ));
     }
     if a.boxes_z == 0 || a.boxes_z > MAX_BINS || (d == 2 && a.boxes_z != 1) {
-        return Err(InputError::new("analysis.boxes_z", a.boxes_z, format!("must be 1 in 2D and in 1..={MAX_BINS} in 3D")));
+        return Err(InputError::new(
+            "analysis.boxes_z",
+            a.boxes_z,
+            format!("must be 1 in 2D and in 1..={MAX_BINS} in 3D"),
+        ));
     }
     if let Some(xs) = &a.slice_positions {
         if xs.is_empty() || xs.len() > MAX_BINS {
-            return Err(InputError::new("analysis.slice_positions", xs.len(), format!("needs 1..={MAX_BINS} positions")));
+            return Err(InputError::new(
+                "analysis.slice_positions",
+                xs.len(),
+                format!("needs 1..={MAX_BINS} positions"),
+            ));
         }
         for (i, &x) in xs.iter().enumerate() {
             if !(x.is_finite() && (0.0..=lx).contains(&x)) {
-                return Err(InputError::new(format!("analysis.slice_positions[{i}]"), x, format!("must lie in [0, Lx = {lx}]")));
+                return Err(InputError::new(
+                    format!("analysis.slice_positions[{i}]"),
+                    x,
+                    format!("must lie in [0, Lx = {lx}]"),
+                ));
             }
         }
     }
     if let Some(w) = a.slice_width {
         positive("analysis.slice_width", w)?;
         if w > lx {
-            return Err(InputError::new("analysis.slice_width", w, format!("wider than the box (Lx = {lx})")));
+            return Err(InputError::new(
+                "analysis.slice_width",
+                w,
+                format!("wider than the box (Lx = {lx})"),
+            ));
         }
     }
     if a.sample_every == 0 {
-        return Err(InputError::new("analysis.sample_every", 0, "must be >= 1 step"));
+        return Err(InputError::new(
+            "analysis.sample_every",
+            0,
+            "must be >= 1 step",
+        ));
     }
     if !(a.warmup_transits.is_finite() && a.warmup_transits >= 0.0) {
-        return Err(InputError::new("analysis.warmup_transits", a.warmup_transits, "must be a finite number >= 0"));
+        return Err(InputError::new(
+            "analysis.warmup_transits",
+            a.warmup_transits,
+            "must be a finite number >= 0",
+        ));
     }
     if a.batches < 2 || a.batches > 1000 {
-        return Err(InputError::new("analysis.batches", a.batches, "must be in 2..=1000 (batch means need at least two batches)"));
+        return Err(InputError::new(
+            "analysis.batches",
+            a.batches,
+            "must be in 2..=1000 (batch means need at least two batches)",
+        ));
     }
     if s.output.snapshots > 1000 {
-        return Err(InputError::new("output.snapshots", s.output.snapshots, "must be <= 1000"));
+        return Err(InputError::new(
+            "output.snapshots",
+            s.output.snapshots,
+            "must be <= 1000",
+        ));
     }
     if s.output.time_series_rows > 1_000_000 {
-        return Err(InputError::new("output.time_series_rows", s.output.time_series_rows, "must be <= 1e6"));
+        return Err(InputError::new(
+            "output.time_series_rows",
+            s.output.time_series_rows,
+            "must be <= 1e6",
+        ));
     }
     // Initial state.
     let initial_data = match (p.initial, &p.initial_data) {
         (InitialState::LammpsData, None) => {
-            return Err(InputError::new("particles.initial_data", "missing", "initial = \"lammps-data\" needs the path of the data file"));
+            return Err(InputError::new(
+                "particles.initial_data",
+                "missing",
+                "initial = \"lammps-data\" needs the path of the data file",
+            ));
         }
         (InitialState::LammpsData, Some(path)) => {
-            let full = base_dir.map(|b| b.join(path)).unwrap_or_else(|| PathBuf::from(path));
+            let full = base_dir
+                .map(|b| b.join(path))
+                .unwrap_or_else(|| PathBuf::from(path));
             if !full.is_file() {
-                return Err(InputError::new("particles.initial_data", path, format!("file not found: {}", full.display())));
+                return Err(InputError::new(
+                    "particles.initial_data",
+                    path,
+                    format!("file not found: {}", full.display()),
+                ));
             }
             Some(full)
         }
-        (_, Some(path)) => return Err(InputError::new("particles.initial_data", path, "only used with initial = \"lammps-data\"")),
+        (_, Some(path)) => {
+            return Err(InputError::new(
+                "particles.initial_data",
+                path,
+                "only used with initial = \"lammps-data\"",
+            ));
+        }
         _ => None,
     };
     let mut effects_on = Vec::new();
     if let Some(c) = &e.collisions {
-        effects_on.push(format!("collisions: linear spring-dashpot, k = {} N/m, γ0 = {} kg/s", c.stiffness, c.damping));
+        effects_on.push(format!(
+            "collisions: linear spring-dashpot, k = {} N/m, γ0 = {} kg/s",
+            c.stiffness, c.damping
+        ));
     }
     if let Some(dr) = &e.drag {
         effects_on.push(match dr {
-            Drag::Quadratic { drag_coefficient } => format!("drag: quadratic, C_D = {drag_coefficient}"),
+            Drag::Quadratic { drag_coefficient } => {
+                format!("drag: quadratic, C_D = {drag_coefficient}")
+            }
             other => format!("drag: {}", other.name()),
         });
     }

@@ -117,7 +117,10 @@ impl Faces {
     pub fn per_axis(&self, dimension: usize) -> Vec<[Face; 2]> {
         let mut v = vec![[self.x_min, self.x_max], [self.y_min, self.y_max]];
         if dimension == 3 {
-            v.push([self.z_min.unwrap_or(Face::Periodic), self.z_max.unwrap_or(Face::Periodic)]);
+            v.push([
+                self.z_min.unwrap_or(Face::Periodic),
+                self.z_max.unwrap_or(Face::Periodic),
+            ]);
         }
         v
     }
@@ -212,7 +215,10 @@ impl Fluid {
 
 impl Default for Fluid {
     fn default() -> Self {
-        Self { viscosity: Self::d_nu(), density: Self::d_rho() }
+        Self {
+            viscosity: Self::d_nu(),
+            density: Self::d_rho(),
+        }
     }
 }
 
@@ -345,7 +351,12 @@ impl Collisions {
 
 impl Default for Collisions {
     fn default() -> Self {
-        Self { law: ContactLawKind::default(), stiffness: Self::d_k(), damping: Self::d_g(), skin: None }
+        Self {
+            law: ContactLawKind::default(),
+            stiffness: Self::d_k(),
+            damping: Self::d_g(),
+            skin: None,
+        }
     }
 }
 
@@ -439,7 +450,12 @@ impl Turbulence {
 
 impl Default for Turbulence {
     fn default() -> Self {
-        Self { model: TurbulenceModel::Reynolds, pool_size: None, integrator: Integrator::Exact, step_ratio: 0.2 }
+        Self {
+            model: TurbulenceModel::Reynolds,
+            pool_size: None,
+            integrator: Integrator::Exact,
+            step_ratio: 0.2,
+        }
     }
 }
 
@@ -556,7 +572,11 @@ impl Output {
 
 impl Default for Output {
     fn default() -> Self {
-        Self { snapshots: Self::d_snap(), vtk: false, time_series_rows: Self::d_rows() }
+        Self {
+            snapshots: Self::d_snap(),
+            vtk: false,
+            time_series_rows: Self::d_rows(),
+        }
     }
 }
 
@@ -570,7 +590,11 @@ impl Scene {
             seed: 1,
             domain: Domain {
                 length: vec![0.01, 0.001, 0.0003],
-                faces: Faces { z_min: Some(Face::Periodic), z_max: Some(Face::Periodic), ..Faces::default() },
+                faces: Faces {
+                    z_min: Some(Face::Periodic),
+                    z_max: Some(Face::Periodic),
+                    ..Faces::default()
+                },
             },
             particles: Particles {
                 radius: 1e-5,
@@ -582,16 +606,41 @@ impl Scene {
                 inflow_velocity: Some(1.0),
             },
             fluid: Fluid::default(),
-            flow: Flow { r_lambda: Some(1.0), velocity_rms: Some(1.0), mean_dissipation: Some(1.0), ..Flow::default() },
-            time: Time { step: Some(1.0), duration: Some(1.0), transits: Some(1.0) },
-            effects: Effects {
-                collisions: Some(Collisions { skin: Some(1.0), ..Collisions::default() }),
-                drag: Some(Drag::Quadratic { drag_coefficient: 0.45 }),
-                turbulence: Some(Turbulence { pool_size: Some(1), ..Turbulence::default() }),
-                mean_flow: Some(MeanFlow::Uniform { velocity: Some(1.0) }),
-                gravity: Some(Gravity { acceleration: vec![0.0, 0.0, 0.0] }),
+            flow: Flow {
+                r_lambda: Some(1.0),
+                velocity_rms: Some(1.0),
+                mean_dissipation: Some(1.0),
+                ..Flow::default()
             },
-            analysis: Analysis { slice_positions: Some(vec![0.0]), slice_width: Some(1.0), ..Analysis::default() },
+            time: Time {
+                step: Some(1.0),
+                duration: Some(1.0),
+                transits: Some(1.0),
+            },
+            effects: Effects {
+                collisions: Some(Collisions {
+                    skin: Some(1.0),
+                    ..Collisions::default()
+                }),
+                drag: Some(Drag::Quadratic {
+                    drag_coefficient: 0.45,
+                }),
+                turbulence: Some(Turbulence {
+                    pool_size: Some(1),
+                    ..Turbulence::default()
+                }),
+                mean_flow: Some(MeanFlow::Uniform {
+                    velocity: Some(1.0),
+                }),
+                gravity: Some(Gravity {
+                    acceleration: vec![0.0, 0.0, 0.0],
+                }),
+            },
+            analysis: Analysis {
+                slice_positions: Some(vec![0.0]),
+                slice_width: Some(1.0),
+                ..Analysis::default()
+            },
             output: Output::default(),
         }
     }

@@ -36,7 +36,11 @@ pub const SERIES_THRESHOLD: f64 = 0.5;
 pub fn step_coefficients(t_big: f64, t_small: f64, h: f64) -> StepCoefficients {
     let alpha = 1.0 / t_big + 1.0 / t_small;
     let beta = 1.0 / (t_big * t_small);
-    let (tmax, tmin) = if t_big >= t_small { (t_big, t_small) } else { (t_small, t_big) };
+    let (tmax, tmin) = if t_big >= t_small {
+        (t_big, t_small)
+    } else {
+        (t_small, t_big)
+    };
     let lam_s = -1.0 / tmax;
     let lam_f = -1.0 / tmin;
     let d = lam_s - lam_f; // >= 0
@@ -48,7 +52,11 @@ pub fn step_coefficients(t_big: f64, t_small: f64, h: f64) -> StepCoefficients {
     let c1 = if dh > 1.0 {
         ((lam_s * h).exp() - ef) / d
     } else {
-        let phi = if dh < 1e-8 { h * (1.0 + 0.5 * dh) } else { dh.exp_m1() / d };
+        let phi = if dh < 1e-8 {
+            h * (1.0 + 0.5 * dh)
+        } else {
+            dh.exp_m1() / d
+        };
         ef * phi
     };
     let c0 = ef - lam_f * c1;
@@ -57,12 +65,27 @@ pub fn step_coefficients(t_big: f64, t_small: f64, h: f64) -> StepCoefficients {
     } else {
         let c2 = c0 - alpha * c1;
         let q = 2.0 * alpha * beta;
-        ((1.0 - c0 * c0 - beta * c1 * c1).max(0.0), 0.5 * q * c1 * c1, (beta * (1.0 - beta * c1 * c1 - c2 * c2)).max(0.0))
+        (
+            (1.0 - c0 * c0 - beta * c1 * c1).max(0.0),
+            0.5 * q * c1 * c1,
+            (beta * (1.0 - beta * c1 * c1 - c2 * c2)).max(0.0),
+        )
     };
     let l11 = s_uu.sqrt();
     let l21 = if l11 > 0.0 { s_ua / l11 } else { 0.0 };
     let l22 = (s_aa - l21 * l21).max(0.0).sqrt();
-    StepCoefficients { c0, c1, alpha, beta, s_uu, s_ua, s_aa, l11, l21, l22 }
+    StepCoefficients {
+        c0,
+        c1,
+        alpha,
+        beta,
+        s_uu,
+        s_ua,
+        s_aa,
+        l11,
+        l21,
+        l22,
+    }
 }
 
 /// Σ(h) for σ_u = 1 from the Taylor series of the covariance ODE
@@ -84,7 +107,11 @@ pub fn covariance_series(alpha: f64, beta: f64, h: f64) -> (f64, f64, f64) {
         su += u;
         sx += x;
         sa += a;
-        if n > 3 && u.abs() <= 1e-18 * su.abs() && x.abs() <= 1e-18 * sx.abs() && a.abs() <= 1e-18 * sa.abs() {
+        if n > 3
+            && u.abs() <= 1e-18 * su.abs()
+            && x.abs() <= 1e-18 * sx.abs()
+            && a.abs() <= 1e-18 * sa.abs()
+        {
             break;
         }
     }
@@ -146,8 +173,17 @@ pub fn covariance_by_doubling(t_big: f64, t_small: f64, h: f64) -> (f64, f64, f6
     for n in 1..30 {
         let kf = (n + 1) as f64;
         let un = Dd::from(2.0).mul(x).mul(hd).div_f(kf);
-        let xn = aa.add(Dd::from(-1.0).mul(b).mul(u)).add(Dd::from(-1.0).mul(a).mul(x)).mul(hd).div_f(kf);
-        let an = Dd::from(-2.0).mul(b).mul(x).add(Dd::from(-2.0).mul(a).mul(aa)).mul(hd).div_f(kf);
+        let xn = aa
+            .add(Dd::from(-1.0).mul(b).mul(u))
+            .add(Dd::from(-1.0).mul(a).mul(x))
+            .mul(hd)
+            .div_f(kf);
+        let an = Dd::from(-2.0)
+            .mul(b)
+            .mul(x)
+            .add(Dd::from(-2.0).mul(a).mul(aa))
+            .mul(hd)
+            .div_f(kf);
         u = un;
         x = xn;
         aa = an;
@@ -156,7 +192,10 @@ pub fn covariance_by_doubling(t_big: f64, t_small: f64, h: f64) -> (f64, f64, f6
         sa = sa.add(aa);
     }
     // Φ(hs) by the Taylor series of the matrix exponential.
-    let m = [[Dd::from(0.0), Dd::from(1.0)], [Dd::from(-beta), Dd::from(-alpha)]];
+    let m = [
+        [Dd::from(0.0), Dd::from(1.0)],
+        [Dd::from(-beta), Dd::from(-alpha)],
+    ];
     let one = Dd::from(1.0);
     let zero = Dd::from(0.0);
     let mut p = [[one, zero], [zero, one]];
@@ -165,7 +204,11 @@ pub fn covariance_by_doubling(t_big: f64, t_small: f64, h: f64) -> (f64, f64, f6
         let mut nt = [[zero; 2]; 2];
         for i in 0..2 {
             for j in 0..2 {
-                nt[i][j] = term[i][0].mul(m[0][j]).add(term[i][1].mul(m[1][j])).mul(hd).div_f(n as f64);
+                nt[i][j] = term[i][0]
+                    .mul(m[0][j])
+                    .add(term[i][1].mul(m[1][j]))
+                    .mul(hd)
+                    .div_f(n as f64);
             }
         }
         term = nt;
@@ -242,7 +285,11 @@ pub fn c1_reference(t_big: f64, t_small: f64, h: f64) -> f64 {
     let alpha = 1.0 / t_big + 1.0 / t_small;
     let d = (1.0 / t_big - 1.0 / t_small).abs();
     let x = 0.5 * d * h;
-    let sinhc = if x < 1e-8 { 1.0 + x * x / 6.0 } else { x.sinh() / x };
+    let sinhc = if x < 1e-8 {
+        1.0 + x * x / 6.0
+    } else {
+        x.sinh() / x
+    };
     // e^{−αh/2} sinh(x) overflows for huge x only when the product underflows anyway.
     if x > 300.0 {
         return ((-alpha * h / 2.0 + x).exp() - (-alpha * h / 2.0 - x).exp()) / d;
@@ -255,7 +302,11 @@ mod tests {
     use super::*;
 
     fn rel(a: f64, b: f64) -> f64 {
-        if a == b { 0.0 } else { (a - b).abs() / b.abs().max(1e-300) }
+        if a == b {
+            0.0
+        } else {
+            (a - b).abs() / b.abs().max(1e-300)
+        }
     }
 
     /// Every entry of Σ within 1e-10 relative of the doubling reference for
@@ -271,7 +322,10 @@ mod tests {
                 let c = step_coefficients(tl, t, h);
                 let (ru, ra, rc) = covariance_by_doubling(tl, t, h);
                 // Φ_12 against an independent closed form.
-                assert!(rel(c.c1, c1_reference(tl, t, h)) < 1e-12 || c.c1.abs() < 1e-300, "c1 at h = {h:e}");
+                assert!(
+                    rel(c.c1, c1_reference(tl, t, h)) < 1e-12 || c.c1.abs() < 1e-300,
+                    "c1 at h = {h:e}"
+                );
                 assert!(c.s_uu >= 0.0 && c.s_aa >= 0.0, "negative at h = {h}");
                 assert!(c.l22.is_finite() && c.l11.is_finite());
                 // Diagonal entries: relative error. The off-diagonal entry:
@@ -279,10 +333,22 @@ mod tests {
                 // scale no reference keeps its relative digits), and exactly
                 // relative against the identity Σ_ua = (q/2) c1² with an
                 // independent c1.
-                assert!(rel(c.s_uu, ru) < 1e-10, "Σ_uu at T/t = {ratio}, h = {h:e}: {:e} vs {ru:e}", c.s_uu);
-                assert!(rel(c.s_aa, rc) < 1e-10, "Σ_aa at T/t = {ratio}, h = {h:e}: {:e} vs {rc:e}", c.s_aa);
+                assert!(
+                    rel(c.s_uu, ru) < 1e-10,
+                    "Σ_uu at T/t = {ratio}, h = {h:e}: {:e} vs {ru:e}",
+                    c.s_uu
+                );
+                assert!(
+                    rel(c.s_aa, rc) < 1e-10,
+                    "Σ_aa at T/t = {ratio}, h = {h:e}: {:e} vs {rc:e}",
+                    c.s_aa
+                );
                 let scale = (ru * rc).sqrt();
-                assert!((c.s_ua - ra).abs() < 1e-10 * scale, "Σ_ua at T/t = {ratio}, h = {h:e}: {:e} vs {ra:e}", c.s_ua);
+                assert!(
+                    (c.s_ua - ra).abs() < 1e-10 * scale,
+                    "Σ_ua at T/t = {ratio}, h = {h:e}: {:e} vs {ra:e}",
+                    c.s_ua
+                );
                 let q = 2.0 * c.alpha * c.beta;
                 let ident = 0.5 * q * c1_reference(tl, t, h).powi(2);
                 assert!(rel(c.s_ua, ident) < 1e-10, "Σ_ua identity at h = {h:e}");

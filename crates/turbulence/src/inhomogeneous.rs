@@ -67,7 +67,11 @@ pub struct InhomogeneousModel {
 
 impl Default for InhomogeneousModel {
     fn default() -> Self {
-        Self { c0: 7.0, a0: 3.3, r_lambda_floor: 20.0 }
+        Self {
+            c0: 7.0,
+            a0: 3.3,
+            r_lambda_floor: 20.0,
+        }
     }
 }
 
@@ -90,7 +94,9 @@ impl InhomogeneousTracers {
         let mut w = vec![0.0; n * d];
         let mut beta = vec![0.0; n * d];
         let mut zeta = vec![0.0; n];
-        let mut rng: Vec<CounterRng> = (0..n).map(|i| CounterRng::new(seed, StreamKind::Tracer, i as u64)).collect();
+        let mut rng: Vec<CounterRng> = (0..n)
+            .map(|i| CounterRng::new(seed, StreamKind::Tracer, i as u64))
+            .collect();
         for i in 0..n {
             let r = &mut rng[i];
             for k in 0..d {
@@ -101,7 +107,14 @@ impl InhomogeneousTracers {
             }
             zeta[i] = r.normal();
         }
-        Self { dimension: d, x, w, beta, zeta, rng }
+        Self {
+            dimension: d,
+            x,
+            w,
+            beta,
+            zeta,
+            rng,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -112,7 +125,13 @@ impl InhomogeneousTracers {
     }
 
     /// Advance every tracer by `h` with `scheme`.
-    pub fn advance<F: TurbulenceField>(&mut self, field: &F, model: &InhomogeneousModel, scheme: Scheme, h: f64) {
+    pub fn advance<F: TurbulenceField>(
+        &mut self,
+        field: &F,
+        model: &InhomogeneousModel,
+        scheme: Scheme,
+        h: f64,
+    ) {
         let d = self.dimension;
         const CHUNK: usize = 512;
         self.x
@@ -142,7 +161,11 @@ impl InhomogeneousTracers {
 fn move_half<F: TurbulenceField>(field: &F, h: f64, x: &mut [f64], w: &mut [f64], b: &mut [f64]) {
     let lt = field.sample(x);
     for k in 0..x.len() {
-        let adv = if k == 0 && x.len() > 1 { lt.mean_velocity } else { 0.0 };
+        let adv = if k == 0 && x.len() > 1 {
+            lt.mean_velocity
+        } else {
+            0.0
+        };
         x[k] += 0.5 * h * (adv + lt.sigma * w[k]);
     }
     reflect(field, x, w, b);
@@ -272,7 +295,14 @@ impl TurbulenceField for SlabField {
 
 /// Run the slab well-mixed test and return the density over uniform in
 /// `bins` equal bins, and var(w) near the wall and at the centre.
-pub fn slab_well_mixed(scheme: Scheme, n: usize, h: f64, duration: f64, bins: usize, seed: u64) -> Vec<f64> {
+pub fn slab_well_mixed(
+    scheme: Scheme,
+    n: usize,
+    h: f64,
+    duration: f64,
+    bins: usize,
+    seed: u64,
+) -> Vec<f64> {
     let field = SlabField;
     let mut t = InhomogeneousTracers::uniform(n, &[0.0], &[1.0], seed);
     let model = InhomogeneousModel::default();

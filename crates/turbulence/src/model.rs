@@ -75,7 +75,11 @@ impl ModelParams {
     }
     /// Effective s² (0 with frozen ε).
     pub fn s2(&self) -> f64 {
-        if self.frozen_epsilon { 0.0 } else { self.chi_variance }
+        if self.frozen_epsilon {
+            0.0
+        } else {
+            self.chi_variance
+        }
     }
     /// μ = ⟨χ⟩ = −s²/2, so that ⟨ε/⟨ε⟩⟩ = 1.
     pub fn chi_mean(&self) -> f64 {
@@ -111,7 +115,8 @@ impl ModelParams {
     }
     /// ⟨a²⟩ predicted by the model: a0⟨ε⟩^{3/2}ν^{-1/2} e^{3s²/8}.
     pub fn acceleration_variance(&self) -> f64 {
-        self.a0 * self.mean_dissipation.powf(1.5) / self.viscosity.sqrt() * (3.0 * self.s2() / 8.0).exp()
+        self.a0 * self.mean_dissipation.powf(1.5) / self.viscosity.sqrt()
+            * (3.0 * self.s2() / 8.0).exp()
     }
 }
 
@@ -147,7 +152,9 @@ impl<const D: usize> TracerPool<D> {
         let mut chi = vec![0.0; n];
         let mut u = vec![0.0; n * D];
         let mut a = vec![0.0; n * D];
-        let mut rng: Vec<CounterRng> = (0..n).map(|i| CounterRng::new(seed, StreamKind::Tracer, i as u64)).collect();
+        let mut rng: Vec<CounterRng> = (0..n)
+            .map(|i| CounterRng::new(seed, StreamKind::Tracer, i as u64))
+            .collect();
         let s = model.s2().sqrt();
         let mu = model.chi_mean();
         let su = model.sigma_u;
@@ -166,7 +173,16 @@ impl<const D: usize> TracerPool<D> {
                     }
                 }
             });
-        Self { model, integrator, step, steps_done: 0, chi, u, a_norm: a, rng }
+        Self {
+            model,
+            integrator,
+            step,
+            steps_done: 0,
+            chi,
+            u,
+            a_norm: a,
+            rng,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -220,7 +236,15 @@ impl<const D: usize> TracerPool<D> {
                     old.copy_from_slice(uu);
                     let ok = match integ {
                         Integrator::Exact => step_exact::<D>(&m, h, &mut c[i], uu, aa, &mut r[i]),
-                        _ => step_euler::<D>(&m, h, integ == Integrator::EulerStratonovich, &mut c[i], uu, aa, &mut r[i]),
+                        _ => step_euler::<D>(
+                            &m,
+                            h,
+                            integ == Integrator::EulerStratonovich,
+                            &mut c[i],
+                            uu,
+                            aa,
+                            &mut r[i],
+                        ),
                     };
                     observe(ci * CHUNK + i, &old, uu);
                     if let Err(q) = ok {
@@ -252,7 +276,14 @@ impl<const D: usize> TracerPool<D> {
 /// One exact step of one tracer (turbulence.md §2.1-2.2). χ is frozen at χ_n
 /// for the (u, A) update, then advanced exactly.
 #[inline]
-pub fn step_exact<const D: usize>(m: &ModelParams, h: f64, chi: &mut f64, u: &mut [f64], a_norm: &mut [f64], rng: &mut CounterRng) -> Result<(), String> {
+pub fn step_exact<const D: usize>(
+    m: &ModelParams,
+    h: f64,
+    chi: &mut f64,
+    u: &mut [f64],
+    a_norm: &mut [f64],
+    rng: &mut CounterRng,
+) -> Result<(), String> {
     let chi_n = *chi;
     let (tl, te) = m.time_scales(chi_n);
     let c = step_coefficients(tl, te, h);
@@ -284,7 +315,15 @@ pub fn step_exact<const D: usize>(m: &ModelParams, h: f64, chi: &mut f64, u: &mu
 
 /// One Euler–Maruyama step in physical variables (reference integrator).
 #[inline]
-pub fn step_euler<const D: usize>(m: &ModelParams, h: f64, stratonovich: bool, chi: &mut f64, u: &mut [f64], a_norm: &mut [f64], rng: &mut CounterRng) -> Result<(), String> {
+pub fn step_euler<const D: usize>(
+    m: &ModelParams,
+    h: f64,
+    stratonovich: bool,
+    chi: &mut f64,
+    u: &mut [f64],
+    a_norm: &mut [f64],
+    rng: &mut CounterRng,
+) -> Result<(), String> {
     let chi_n = *chi;
     let (tl, te) = m.time_scales(chi_n);
     let alpha = 1.0 / tl + 1.0 / te;
@@ -296,27 +335,46 @@ pub fn step_euler<const D: usize>(m: &ModelParams, h: f64, stratonovich: bool, c
     rng.fill_normals(&mut z[..1 + D]);
     let tchi = m.t_chi();
     let s2 = m.s2();
-    let dchi = if m.frozen_epsilon { 0.0 } else { -(chi_n - m.chi_mean()) / tchi * h + (2.0 * s2 / tchi * h).sqrt() * z[0] };
-    let kappa = if stratonovich { 9.0 / 16.0 * s2 / tchi } else { 0.0 };
+    let dchi = if m.frozen_epsilon {
+        0.0
+    } else {
+        -(chi_n - m.chi_mean()) / tchi * h + (2.0 * s2 / tchi * h).sqrt() * z[0]
+    };
+    let kappa = if stratonovich {
+        9.0 / 16.0 * s2 / tchi
+    } else {
+        0.0
+    };
     let chi_new = chi_n + dchi;
     let sa_new = m.sigma_a(chi_new);
     for k in 0..D {
         let a = sa_n * a_norm[k];
-        let da = (-alpha * a - beta * u[k] + kappa * a) * h + 0.75 * a * dchi + (q * h).sqrt() * z[1 + k];
+        let da = (-alpha * a - beta * u[k] + kappa * a) * h
+            + 0.75 * a * dchi
+            + (q * h).sqrt() * z[1 + k];
         u[k] += a * h;
         let a_new = a + da;
         a_norm[k] = a_new / sa_new;
         if !a_norm[k].is_finite() || !u[k].is_finite() {
             *chi = chi_new;
-            return Err(format!("non-finite state: u = {:e}, A = {:e}", u[k], a_norm[k]));
+            return Err(format!(
+                "non-finite state: u = {:e}, A = {:e}",
+                u[k], a_norm[k]
+            ));
         }
         if a_norm[k].abs() > MAX_NORMALISED_ACCELERATION {
             *chi = chi_new;
-            return Err(format!("|A| = {:.3e} > {MAX_NORMALISED_ACCELERATION} (normalised acceleration, component {k})", a_norm[k].abs()));
+            return Err(format!(
+                "|A| = {:.3e} > {MAX_NORMALISED_ACCELERATION} (normalised acceleration, component {k})",
+                a_norm[k].abs()
+            ));
         }
         if u[k].abs() > MAX_VELOCITY_IN_SIGMA * m.sigma_u {
             *chi = chi_new;
-            return Err(format!("|u| = {:.3e} m/s > {MAX_VELOCITY_IN_SIGMA} σ_u (component {k})", u[k].abs()));
+            return Err(format!(
+                "|u| = {:.3e} m/s > {MAX_VELOCITY_IN_SIGMA} σ_u (component {k})",
+                u[k].abs()
+            ));
         }
     }
     *chi = chi_new;

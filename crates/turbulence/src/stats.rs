@@ -151,7 +151,9 @@ fn run_d<const D: usize>(cfg: &TracerRunConfig) -> TracerStats {
     let s = m.s2().sqrt().max(1e-300);
     // Origins for the correlations (physical a).
     let u0 = pool.u.clone();
-    let a0: Vec<f64> = (0..n * D).map(|j| pool.acceleration(j / D, j % D)).collect();
+    let a0: Vec<f64> = (0..n * D)
+        .map(|j| pool.acceleration(j / D, j % D))
+        .collect();
     let mut disp = vec![0.0; n * D];
     let mut total = Acc::new(true);
     let mut correlations = Vec::with_capacity(steps as usize + 1);
@@ -168,11 +170,14 @@ fn run_d<const D: usize>(cfg: &TracerRunConfig) -> TracerStats {
         if let Err(f) = pool.advance() {
             failure = Some(f);
         }
-        disp.par_chunks_mut(CHUNK * D).zip(old_u.par_chunks(CHUNK * D)).zip(pool.u.par_chunks(CHUNK * D)).for_each(|((d, o), nu)| {
-            for j in 0..d.len() {
-                d[j] += 0.5 * h * (o[j] + nu[j]);
-            }
-        });
+        disp.par_chunks_mut(CHUNK * D)
+            .zip(old_u.par_chunks(CHUNK * D))
+            .zip(pool.u.par_chunks(CHUNK * D))
+            .for_each(|((d, o), nu)| {
+                for j in 0..d.len() {
+                    d[j] += 0.5 * h * (o[j] + nu[j]);
+                }
+            });
         let hist = true;
         let parts: Vec<Acc> = (0..n.div_ceil(CHUNK))
             .into_par_iter()

@@ -8,7 +8,15 @@ use ductmix_turbulence::stats::{TracerRunConfig, run_tracers};
 fn dimensionless(r_lambda: f64) -> ModelParams {
     let c0 = 7.0;
     let eps = 2.0 / c0;
-    ModelParams { sigma_u: 1.0, mean_dissipation: eps, viscosity: 15.0 / (eps * r_lambda * r_lambda), c0, a0: 3.3, chi_variance: -0.354 + 0.289 * r_lambda.ln(), frozen_epsilon: false }
+    ModelParams {
+        sigma_u: 1.0,
+        mean_dissipation: eps,
+        viscosity: 15.0 / (eps * r_lambda * r_lambda),
+        c0,
+        a0: 3.3,
+        chi_variance: -0.354 + 0.289 * r_lambda.ln(),
+        frozen_epsilon: false,
+    }
 }
 
 /// h = 10 t_η(⟨ε⟩) at Rλ = 1000: Euler would diverge at once (h > 2 t_η);
@@ -17,15 +25,37 @@ fn dimensionless(r_lambda: f64) -> ModelParams {
 #[test]
 fn exact_integrator_at_ten_t_eta_is_stationary() {
     let m = dimensionless(1000.0);
-    let c = TracerRunConfig { dimension: 3, tracers: 100_000, duration: 1.0, step: 10.0 * m.t_eta_mean(), integrator: Integrator::Exact, seed: 3, model: m };
+    let c = TracerRunConfig {
+        dimension: 3,
+        tracers: 100_000,
+        duration: 1.0,
+        step: 10.0 * m.t_eta_mean(),
+        integrator: Integrator::Exact,
+        seed: 3,
+        model: m,
+    };
     let s = run_tracers(&c);
     assert_eq!(s.nonfinite_count, 0);
     assert!(s.failure.is_none());
-    assert!((s.velocity_variance_ratio - 1.0).abs() < 0.03, "var u {}", s.velocity_variance_ratio);
+    assert!(
+        (s.velocity_variance_ratio - 1.0).abs() < 0.03,
+        "var u {}",
+        s.velocity_variance_ratio
+    );
     assert!((s.chi_variance / s.chi_variance_expected - 1.0).abs() < 0.03);
-    assert!((s.acceleration_variance_ratio - 1.0).abs() < 0.05, "⟨a²⟩ {}", s.acceleration_variance_ratio);
+    assert!(
+        (s.acceleration_variance_ratio - 1.0).abs() < 0.05,
+        "⟨a²⟩ {}",
+        s.acceleration_variance_ratio
+    );
     for b in &s.conditional {
-        assert!((b.acceleration_variance_ratio - 1.0).abs() < 0.03, "bin [{}, {}): {}", b.z_low, b.z_high, b.acceleration_variance_ratio);
+        assert!(
+            (b.acceleration_variance_ratio - 1.0).abs() < 0.03,
+            "bin [{}, {}): {}",
+            b.z_low,
+            b.z_high,
+            b.acceleration_variance_ratio
+        );
     }
 }
 
@@ -41,7 +71,12 @@ fn chi_at_six_sigma_stays_finite() {
     let mut rng = CounterRng::new(1, StreamKind::Test, 0);
     for _ in 0..2000 {
         step_exact::<3>(&m, h, &mut chi, &mut u, &mut a, &mut rng).unwrap();
-        assert!(u.iter().chain(a.iter()).all(|x| x.is_finite() && x.abs() < 10.0), "u {u:?} A {a:?} χ {chi}");
+        assert!(
+            u.iter()
+                .chain(a.iter())
+                .all(|x| x.is_finite() && x.abs() < 10.0),
+            "u {u:?} A {a:?} χ {chi}"
+        );
     }
 }
 
@@ -63,7 +98,10 @@ fn degenerate_time_scales_stay_stationary() {
     let n = pool.u.len() as f64;
     let vu = pool.u.iter().map(|x| x * x).sum::<f64>() / n;
     let va = pool.a_norm.iter().map(|x| x * x).sum::<f64>() / n;
-    assert!((vu - 1.0).abs() < 0.02 && (va - 1.0).abs() < 0.02, "var u {vu}, var A {va}");
+    assert!(
+        (vu - 1.0).abs() < 0.02 && (va - 1.0).abs() < 0.02,
+        "var u {vu}, var A {va}"
+    );
 }
 
 /// Euler–Maruyama with 2e5 tracers over 0.5 T_L at Rλ = 1000 and h = 0.5 t_η
@@ -72,9 +110,19 @@ fn degenerate_time_scales_stay_stationary() {
 #[test]
 fn euler_divergence_is_reported_not_returned() {
     let m = dimensionless(1000.0);
-    let c = TracerRunConfig { dimension: 3, tracers: 200_000, duration: 0.5, step: 0.5 * m.t_eta_mean(), integrator: Integrator::EulerIto, seed: 5, model: m };
+    let c = TracerRunConfig {
+        dimension: 3,
+        tracers: 200_000,
+        duration: 0.5,
+        step: 0.5 * m.t_eta_mean(),
+        integrator: Integrator::EulerIto,
+        seed: 5,
+        model: m,
+    };
     let s = run_tracers(&c);
-    let f = s.failure.expect("Euler at h = 0.5 t_η must be detected as diverging");
+    let f = s
+        .failure
+        .expect("Euler at h = 0.5 t_η must be detected as diverging");
     assert!(f.entity.starts_with("tracer "), "{f}");
     assert!(f.step > 0 && f.cause.contains("exact"), "{f}");
 }

@@ -28,8 +28,14 @@ fn first_order_fallback_stays_uniform() {
 fn naive_models_fail_the_test() {
     for scheme in [Scheme::NaiveFirstOrder, Scheme::NaiveSecondOrder] {
         let d = slab_well_mixed(scheme, 20_000, H, 2.0, 20, 7);
-        let (lo, hi) = d.iter().fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+        let (lo, hi) = d
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
         // The reference simulation (§3.3) gives 0.32-0.36 at the wall and 1.6-1.7 in the centre.
-        assert!(d[0] < 0.6 && hi > 1.4, "{scheme:?} should pile up in the centre: wall {}, min {lo}, max {hi}", d[0]);
+        assert!(
+            d[0] < 0.6 && hi > 1.4,
+            "{scheme:?} should pile up in the centre: wall {}, min {lo}, max {hi}",
+            d[0]
+        );
     }
 }

@@ -11,21 +11,48 @@ pub fn params(as_json: bool, scene: Option<&Path>, set: &[String]) -> Result<(),
         Some(p) => {
             let r = load_resolved(p, set)?;
             let s = &r.scene;
-            let (k, g) = s.effects.collisions.as_ref().map(|c| (c.stiffness, c.damping)).unwrap_or((1.0, 1e-6));
+            let (k, g) = s
+                .effects
+                .collisions
+                .as_ref()
+                .map(|c| (c.stiffness, c.damping))
+                .unwrap_or((1.0, 1e-6));
             (
                 s.fluid.viscosity,
                 s.fluid.density,
-                DuctGeometry { width: s.flow.duct_width, height: s.flow.duct_height },
-                ParticleProperties { radius: s.particles.radius, density: s.particles.density, mass: r.mass },
+                DuctGeometry {
+                    width: s.flow.duct_width,
+                    height: s.flow.duct_height,
+                },
+                ParticleProperties {
+                    radius: s.particles.radius,
+                    density: s.particles.density,
+                    mass: r.mass,
+                },
                 k,
                 g,
-                ModelConstants { c0: s.flow.c0, a0: s.flow.a0 },
+                ModelConstants {
+                    c0: s.flow.c0,
+                    a0: s.flow.a0,
+                },
             )
         }
         None => {
             let r = 1e-5;
             let rho = 3000.0;
-            (1.64e-5, 1.14, DuctGeometry::default(), ParticleProperties { radius: r, density: rho, mass: 4.0 / 3.0 * std::f64::consts::PI * r * r * r * rho }, 1.0, 1e-6, ModelConstants::default())
+            (
+                1.64e-5,
+                1.14,
+                DuctGeometry::default(),
+                ParticleProperties {
+                    radius: r,
+                    density: rho,
+                    mass: 4.0 / 3.0 * std::f64::consts::PI * r * r * r * rho,
+                },
+                1.0,
+                1e-6,
+                ModelConstants::default(),
+            )
         }
     };
     let rows = paper_table(nu, rho_f, duct, particle, k, g, c);
@@ -51,19 +78,42 @@ pub fn params(as_json: bool, scene: Option<&Path>, set: &[String]) -> Result<(),
                 })
             })
             .collect();
-        println!("{}", serde_json::to_string_pretty(&v).map_err(|e| CliError::Io(e.to_string()))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&v).map_err(|e| CliError::Io(e.to_string()))?
+        );
         return Ok(());
     }
-    println!("Table I (computed; SI units). D_H = {:.6} m, ν = {nu:e} m²/s, ρ_f = {rho_f} kg/m³", duct.hydraulic_diameter());
-    println!("{:>6} {:>9} {:>10} {:>11} {:>11} {:>10} {:>10} {:>10} {:>7} {:>10}", "Rλ", "St", "<u_s>", "<ε>", "σ_u²", "τ_η", "T_L", "t_η", "σ_χ²", "D_E");
+    println!(
+        "Table I (computed; SI units). D_H = {:.6} m, ν = {nu:e} m²/s, ρ_f = {rho_f} kg/m³",
+        duct.hydraulic_diameter()
+    );
+    println!(
+        "{:>6} {:>9} {:>10} {:>11} {:>11} {:>10} {:>10} {:>10} {:>7} {:>10}",
+        "Rλ", "St", "<u_s>", "<ε>", "σ_u²", "τ_η", "T_L", "t_η", "σ_χ²", "D_E"
+    );
     for r in &rows {
         println!(
             "{:>6} {:>9.4} {:>10.4e} {:>11.4e} {:>11.4e} {:>10.3e} {:>10.3e} {:>10.3e} {:>7.3} {:>10.3e}",
-            r.r_lambda, r.stokes_number, r.mean_velocity, r.mean_dissipation, r.velocity_variance, r.kolmogorov_time, r.lagrangian_time, r.model_t_eta, r.chi_variance, r.taylor_diffusivity
+            r.r_lambda,
+            r.stokes_number,
+            r.mean_velocity,
+            r.mean_dissipation,
+            r.velocity_variance,
+            r.kolmogorov_time,
+            r.lagrangian_time,
+            r.model_t_eta,
+            r.chi_variance,
+            r.taylor_diffusivity
         );
     }
     let r0 = &rows[0];
-    println!("contact time t_c = π√(m_eff/k) = {:.4e} s; largest step t_c/5 = {:.4e} s; default t_c/20 = {:.4e} s", r0.contact_time, r0.max_time_step, r0.default_time_step);
-    println!("(the printed paper has two misprints: <u_s> at Rλ = 400 is 0.6817, not 6.817; σ_u² at Rλ = 900 is 11.91, not 1.191)");
+    println!(
+        "contact time t_c = π√(m_eff/k) = {:.4e} s; largest step t_c/5 = {:.4e} s; default t_c/20 = {:.4e} s",
+        r0.contact_time, r0.max_time_step, r0.default_time_step
+    );
+    println!(
+        "(the printed paper has two misprints: <u_s> at Rλ = 400 is 0.6817, not 6.817; σ_u² at Rλ = 900 is 11.91, not 1.191)"
+    );
     Ok(())
 }

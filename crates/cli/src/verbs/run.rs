@@ -1,0 +1,412 @@
+//! `ductmix run SCENE --out DIR`: run a particle scene to the end.
+
+use crate::common::{CliError, OutDir, Progress, load_resolved};
+use clap::Args;
+use ductmix_analysis::{MixingAccumulator, MsdAccumulator, SliceGeometry};
+use ductmix_core::output::{CsvTable, write_atomic};
+use ductmix_dem::World;
+use ductmix_figures::FigureSpec;
+use ductmix_scene::Resolved;
+use serde_json::{Value, json};
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct RunArgs {
+    pub scene: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Overwrite an --out directory that holds another scene's results.
+    #[arg(long)]
+    pub force: bool,
+}
+
+pub fn run(a: RunArgs) -> Result<(), CliError> {
+    let r = load_resolved(&a.scene, &a.set)?;
+    let config = serde_json::to_value(&r.scene).map_err(|e| CliError::Io(e.to_string()))?;
+    let mut out = OutDir::prepare(
+        &a.out,
+        "run",
+        &r.scene.name,
+        &config,
+        &r.effects_on,
+        a.force,
+    )?;
+    out.annotate("resolved", json!({
+        "dt": r.dt, "steps": r.steps, "duration": r.duration, "mass": r.mass,
+        "mass_2d_convention": format!("{:?}", r.scene.particles.mass_2d),
+        "mean_particles": r.mean_particles, "pool_size": r.pool_size, "tracer_step": r.tracer_step,
+        "flow_parameters": r.params, "warnings": r.warnings,
+    }));
+    match r.scene.dimension {
+        2 => run_d::<2>(&r, out),
+        _ => run_d::<3>(&r, out),
+    }
+}
+
+fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
+    let mut w: World<D> = ductmix_dem::world_from_scene(r).map_err(CliError::Input)?;
+    let s = &r.scene;
+    let lx = s.domain.length[0];
+    let ly = s.domain.length[1];
+    let lz = if D == 3 { s.domain.length[2] } else { 1.0 };
+    let an = &s.analysis;
+    let positions = an.slice_positions.clone().unwrap_or_else(|| {
+        (0..an.slices)
+            .map(|i| (i as f64 + 0.5) * lx / an.slices as f64)
+            .collect()
+    });
+    let width = an.slice_width.unwrap_or(lx / (2.0 * an.slices as f64));
+    let geometry = SliceGeometry {
+        positions,
+        width,
+        ly,
+        boxes: an.boxes,
+        lz,
+        boxes_z: an.boxes_z,
+    };
+    let mut mixing = MixingAccumulator::new(geometry, an.batches);
+    let mut msd = MsdAccumulator::new(r.transit_time.min(r.duration), 40);
+    let warm = an.warmup_transits * r.transit_time;
+    let warm_steps = if warm.is_finite() {
+        (warm / r.dt).ceil() as u64
+    } else {
+        0
+    };
+    let measured = r.steps.saturating_sub(warm_steps).max(1);
+    let rows = s.output.time_series_rows.max(1) as u64;
+    let row_every = (r.steps / rows).max(1);
+    let snap_every = if s.output.snapshots > 0 {
+        (r.steps / s.output.snapshots as u64).max(1)
+    } else {
+        u64::MAX
+    };
+    let mut series = CsvTable::new(&[
+        "t",
+        "particles",
+        "volume_fraction",
+        "kinetic_energy",
+        "contacts_per_particle",
+        "max_overlap_ratio",
+    ]);
+    let caption = format!(
+        "{} — seed {}, {}D, Rλ = {}, ρv = {} — ductmix {}",
+        s.name,
+        s.seed,
+        D,
+        r.params.r_lambda,
+        s.particles.volume_fraction,
+        ductmix_core::VERSION
+    );
+    let mut progress = Progress::new("run");
+    let t0 = std::time::Instant::now();
+    let mut count_sum = 0.0;
+    let mut count_n = 0.0;
+    let mut failure = None;
+    let mut snap_no = 0;
+    for step in 1..=r.steps {
+        if let Err(f) = w.step_once() {
+            failure = Some(f);
+            break;
+        }
+        if step > warm_steps && step % an.sample_every == 0 {
+            let batch = (((step - warm_steps - 1) * an.batches as u64) / measured)
+                .min(an.batches as u64 - 1) as usize;
+            let it = (0..w.p.len())
+                .filter(|&i| w.p.alive[i] && w.p.species[i] != 0)
+                .map(|i| {
+                    let x = w.p.x[i];
+                    (
+                        [x[0], x[1], if D == 3 { x[2] } else { 0.0 }],
+                        w.p.species[i],
+                    )
+                });
+            mixing.sample(batch, it);
+            for i in 0..w.p.len() {
+                if w.p.alive[i] && w.p.species[i] != 0 {
+                    msd.add(w.time - w.p.entry_time[i], w.p.x[i][1] - w.p.entry_y[i]);
+                }
+            }
+            w.sample_overlaps();
+            count_sum += w.box_count() as f64;
+            count_n += 1.0;
+        }
+        if step % row_every == 0 || step == r.steps {
+            let n = w.box_count();
+            series.push(vec![
+                w.time,
+                n as f64,
+                n as f64 * r.particle_volume / r.box_volume,
+                w.kinetic_energy(),
+                w.contacts_per_particle(),
+                w.contacts.max_overlap_ratio,
+            ]);
+        }
+        if step % snap_every == 0 && step != r.steps {
+            snap_no += 1;
+            write_snapshot(
+                &w,
+                &out,
+                &format!("snapshot_{snap_no:03}"),
+                &caption,
+                lx,
+                ly,
+            )
+            .map_err(CliError::Io)?;
+        }
+        progress.tick(step, r.steps);
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    write_snapshot(&w, &out, "snapshot", &caption, lx, ly).map_err(CliError::Io)?;
+    if s.output.vtk {
+        write_vtk(&w, &out.path("snapshot.vtk"))?;
+    }
+    let fspec =
+        |csv: &str, title: &str, x: &str, xl: &str, yl: &str, curves: Vec<(&str, &str, bool)>| {
+            FigureSpec {
+                kind: "xy".into(),
+                csv: csv.into(),
+                title: title.into(),
+                caption: caption.clone(),
+                x: x.into(),
+                x_label: xl.into(),
+                y_label: yl.into(),
+                curves: curves
+                    .into_iter()
+                    .map(|(a, b, c)| (a.to_string(), b.to_string(), c))
+                    .collect(),
+                log_x: false,
+                log_y: false,
+                vlines: vec![],
+                lx: 0.0,
+                ly: 0.0,
+            }
+        };
+    fspec(
+        "time_series.csv",
+        "Particles in the box",
+        "t",
+        "t [s]",
+        "count",
+        vec![("particles", "particles", false)],
+    )
+    .write_all(&out.dir, "time_series", &series)
+    .map_err(CliError::Io)?;
+    // Mixing results.
+    let res = mixing.evaluate(r.inflow_velocity);
+    let mut lam = CsvTable::new(&["x", "lambda", "lambda_stderr", "lambda_fit", "dispersion"]);
+    for sl in &res.slices {
+        lam.push(vec![
+            sl.x,
+            sl.lambda,
+            sl.lambda_stderr,
+            res.mixing_intercept + res.mixing_slope * sl.x,
+            sl.dispersion.coefficient,
+        ]);
+    }
+    fspec(
+        "lambda.csv",
+        "Mixing zone Λ(x)",
+        "x",
+        "x [m]",
+        "Λ",
+        vec![
+            ("lambda", "Λ (particles)", true),
+            ("lambda_fit", "linear fit (Λ < 0.9 n_s)", false),
+        ],
+    )
+    .write_all(&out.dir, "lambda", &lam)
+    .map_err(CliError::Io)?;
+    if !res.slices.is_empty() {
+        let mid = res.slices.len() / 2;
+        let last = res.slices.len() - 1;
+        let mut mu = CsvTable::new(&["y", "mu_mid", "mu_last", "rho1_mid", "rho2_mid"]);
+        for k in 0..s.analysis.boxes {
+            let y = (k as f64 + 0.5) * ly / s.analysis.boxes as f64;
+            let r1 = res.slices[mid].rho1[k];
+            mu.push(vec![
+                y,
+                res.slices[mid].mu[k],
+                res.slices[last].mu[k],
+                r1,
+                1.0 - r1,
+            ]);
+        }
+        fspec(
+            "mu.csv",
+            &format!(
+                "µ_i across slices x = {:.4} m and {:.4} m",
+                res.slices[mid].x, res.slices[last].x
+            ),
+            "y",
+            "y [m]",
+            "µ_i, ρ_i,k",
+            vec![
+                ("mu_mid", "µ (centre slice)", true),
+                ("mu_last", "µ (last slice)", true),
+                ("rho1_mid", "ρ_i,1 centre", false),
+                ("rho2_mid", "ρ_i,2 centre", false),
+            ],
+        )
+        .write_all(&out.dir, "mu", &mu)
+        .map_err(CliError::Io)?;
+    }
+    let mut m = CsvTable::new(&["t", "msd", "ballistic"]);
+    let su2 = r.params.velocity_variance;
+    for (t, y2) in msd.curve() {
+        m.push(vec![t, y2, su2 * t * t]);
+    }
+    let mut f = fspec(
+        "msd.csv",
+        "Lateral MSD of particles since entry",
+        "t",
+        "t [s]",
+        "⟨Δy²⟩ [m²]",
+        vec![
+            ("msd", "particles", true),
+            ("ballistic", "fluid ballistic σ_u² t²", false),
+        ],
+    );
+    f.log_x = true;
+    f.log_y = true;
+    f.write_all(&out.dir, "msd", &m).map_err(CliError::Io)?;
+    let hist = &w.contacts.overlap_hist;
+    let total: u64 = hist.iter().sum();
+    let (mut mean_o, mut p99) = (0.0, 0.0);
+    if total > 0 {
+        let mut acc = 0u64;
+        for (b, &c) in hist.iter().enumerate() {
+            mean_o += (b as f64 + 0.5) / 1000.0 * c as f64;
+            acc += c;
+            if p99 == 0.0 && acc as f64 >= 0.99 * total as f64 {
+                p99 = (b as f64 + 1.0) / 1000.0;
+            }
+        }
+        mean_o /= total as f64;
+    }
+    let particle_steps: f64 = series.rows.iter().map(|r| r[1]).sum::<f64>()
+        / series.rows.len().max(1) as f64
+        * w.step as f64;
+    let mut summary: Value = json!({
+        "particles_mean": if count_n > 0.0 { count_sum / count_n } else { w.box_count() as f64 },
+        "particles_target": r.mean_particles,
+        "volume_fraction_measured": if count_n > 0.0 { count_sum / count_n * r.particle_volume / r.box_volume } else { f64::NAN },
+        "steps": w.step,
+        "simulated_time": w.time,
+        "wall_time_s": wall,
+        "particle_steps_per_second": particle_steps / wall,
+        "contacts_per_particle": w.contacts_per_particle(),
+        "max_overlap_ratio": w.contacts.max_overlap_ratio,
+        "overlap_ratio_mean": mean_o,
+        "overlap_ratio_p99": p99,
+        "neighbor_list_builds": w.nbr.builds,
+        "inserted": w.inserted,
+        "removed": w.removed,
+        "nonfinite_count": if failure.is_some() { 1 } else { 0 },
+        "mixing_slope": res.mixing_slope,
+        "mixing_slope_stderr": res.mixing_slope_stderr,
+        "mixing_fit_r2": res.mixing_fit_r2,
+        "mixing_fit_points": res.mixing_fit_points,
+        "mixing_length_90": res.mixing_length_90,
+        "dispersion_coefficient": res.dispersion_at(0.8 * lx),
+        "taylor_diffusivity": r.params.taylor_diffusivity,
+        "msd_exponent": msd.exponent(),
+        "analysis_samples": res.samples,
+        "statistical_errors": "batch means over analysis.batches consecutive time batches",
+    });
+    let status = if failure.is_some() { "failed" } else { "ok" };
+    if let Some(f) = &failure {
+        summary["failure"] = serde_json::to_value(f).unwrap_or_default();
+    }
+    out.finish(&summary, status)?;
+    if let Some(f) = failure {
+        return Err(CliError::Numerical(format!(
+            "{f}; what was computed up to the failure is in {}",
+            out_dir_display(&summary)
+        )));
+    }
+    println!(
+        "run `{}`: {} steps, {:.0} particles, dΛ/dx = {:.4e} ± {:.1e} 1/m (R² {:.3}), x_90 = {:.4e} m, D(0.8 Lx) = {:.3e} m²/s, {:.3e} particle-steps/s",
+        s.name,
+        w.step,
+        summary["particles_mean"].as_f64().unwrap_or(0.0),
+        res.mixing_slope,
+        res.mixing_slope_stderr,
+        res.mixing_fit_r2,
+        res.mixing_length_90,
+        res.dispersion_at(0.8 * lx),
+        particle_steps / wall
+    );
+    Ok(())
+}
+
+fn out_dir_display(_s: &Value) -> &'static str {
+    "the --out directory"
+}
+
+fn write_snapshot<const D: usize>(
+    w: &World<D>,
+    out: &OutDir,
+    stem: &str,
+    caption: &str,
+    lx: f64,
+    ly: f64,
+) -> Result<(), String> {
+    let mut t = CsvTable::new(&["x", "y", "z", "species"]);
+    for i in 0..w.p.len() {
+        if w.p.alive[i] && w.p.species[i] != 0 {
+            let x = w.p.x[i];
+            t.push(vec![
+                x[0],
+                x[1],
+                if D == 3 { x[2] } else { 0.0 },
+                w.p.species[i] as f64,
+            ]);
+        }
+    }
+    let spec = FigureSpec {
+        kind: "snapshot".into(),
+        csv: format!("{stem}.csv"),
+        title: format!("Particles seen from above, t = {:.4e} s", w.time),
+        caption: caption.into(),
+        x: "x".into(),
+        x_label: "x".into(),
+        y_label: "y".into(),
+        curves: vec![],
+        log_x: false,
+        log_y: false,
+        vlines: vec![],
+        lx,
+        ly,
+    };
+    spec.write_all(&out.dir, stem, &t)
+}
+
+fn write_vtk<const D: usize>(w: &World<D>, path: &std::path::Path) -> Result<(), CliError> {
+    let idx: Vec<usize> = (0..w.p.len())
+        .filter(|&i| w.p.alive[i] && w.p.species[i] != 0)
+        .collect();
+    let mut s = format!(
+        "# vtk DataFile Version 3.0\nductmix particles\nASCII\nDATASET POLYDATA\nPOINTS {} double\n",
+        idx.len()
+    );
+    for &i in &idx {
+        let x = w.p.x[i];
+        s.push_str(&format!(
+            "{:e} {:e} {:e}\n",
+            x[0],
+            x[1],
+            if D == 3 { x[2] } else { 0.0 }
+        ));
+    }
+    s.push_str(&format!(
+        "POINT_DATA {}\nSCALARS species int 1\nLOOKUP_TABLE default\n",
+        idx.len()
+    ));
+    for &i in &idx {
+        s.push_str(&format!("{}\n", w.p.species[i]));
+    }
+    write_atomic(path, s.as_bytes())?;
+    Ok(())
+}

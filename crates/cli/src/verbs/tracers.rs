@@ -1,0 +1,284 @@
+//! `ductmix tracers`: free tracers of the stochastic model and their statistics.
+
+use crate::common::{CliError, OutDir};
+use clap::Args;
+use ductmix_core::output::CsvTable;
+use ductmix_core::{DuctGeometry, FlowParameters, ModelConstants};
+use ductmix_figures::FigureSpec;
+use ductmix_turbulence::stats::{
+    TracerRunConfig, frozen_correlations, la_porta_pdf, model_pdf, run_tracers,
+};
+use ductmix_turbulence::{Integrator, ModelParams};
+use serde_json::json;
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct TracerArgs {
+    /// Rλ (the paper's duct and air give σ_u, ⟨ε⟩ by eqs. 13-16).
+    #[arg(long = "rl", default_value_t = 1000.0)]
+    pub r_lambda: f64,
+    #[arg(long, default_value_t = 3)]
+    pub dimension: usize,
+    #[arg(long, default_value_t = 20_000)]
+    pub tracers: usize,
+    /// Simulated time [s]; default 5 T_L(⟨ε⟩).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Step [s]; default 0.2 t_η(⟨ε⟩).
+    #[arg(long)]
+    pub step: Option<f64>,
+    /// exact | euler-ito | euler-stratonovich
+    #[arg(long, default_value = "exact")]
+    pub integrator: String,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Overwrite an --out directory that holds another configuration.
+    #[arg(long)]
+    pub force: bool,
+}
+
+pub fn tracers(a: TracerArgs) -> Result<(), CliError> {
+    let bad = |k: &str, v: String, why: &str| {
+        CliError::Input(format!("invalid value for `{k}` = {v}: {why}"))
+    };
+    if !(a.r_lambda.is_finite() && a.r_lambda > 3.4) {
+        return Err(bad(
+            "--rl",
+            a.r_lambda.to_string(),
+            "must be > 3.4 (σ_χ² = −0.354 + 0.289 ln Rλ must be positive)",
+        ));
+    }
+    if a.dimension != 2 && a.dimension != 3 {
+        return Err(bad(
+            "--dimension",
+            a.dimension.to_string(),
+            "must be 2 or 3",
+        ));
+    }
+    if a.tracers == 0 || a.tracers > 20_000_000 {
+        return Err(bad(
+            "--tracers",
+            a.tracers.to_string(),
+            "must be in 1..=2e7",
+        ));
+    }
+    let integrator = Integrator::parse(&a.integrator).ok_or_else(|| {
+        bad(
+            "--integrator",
+            a.integrator.clone(),
+            "expected exact, euler-ito or euler-stratonovich",
+        )
+    })?;
+    let flow = FlowParameters::from_r_lambda(
+        a.r_lambda,
+        1.64e-5,
+        DuctGeometry::default(),
+        ModelConstants::default(),
+    );
+    let model = ModelParams::from_flow(&flow);
+    let step = a.step.unwrap_or(0.2 * model.t_eta_mean());
+    let duration = a.duration.unwrap_or(5.0 * model.t_l_mean());
+    if !(step.is_finite() && step > 0.0) {
+        return Err(bad("--step", step.to_string(), "must be > 0"));
+    }
+    if !(duration.is_finite() && duration >= step) {
+        return Err(bad(
+            "--duration",
+            duration.to_string(),
+            "must be at least one step",
+        ));
+    }
+    let steps = duration / step;
+    if steps * a.tracers as f64 > 5e11 || steps > 5e6 {
+        return Err(bad(
+            "--duration",
+            duration.to_string(),
+            &format!(
+                "needs {steps:.3e} steps of {} tracers: too long for one run",
+                a.tracers
+            ),
+        ));
+    }
+    let cfg = TracerRunConfig {
+        dimension: a.dimension,
+        tracers: a.tracers,
+        duration,
+        step,
+        integrator,
+        seed: a.seed,
+        model,
+    };
+    let config = serde_json::to_value(&cfg).map_err(|e| CliError::Io(e.to_string()))?;
+    let mut out = OutDir::prepare(
+        &a.out,
+        "tracers",
+        "tracers",
+        &config,
+        &[format!(
+            "turbulence: reynolds, integrator {}",
+            integrator.name()
+        )],
+        a.force,
+    )?;
+    out.annotate(
+        "flow_parameters",
+        serde_json::to_value(flow).unwrap_or_default(),
+    );
+    let t0 = std::time::Instant::now();
+    let s = run_tracers(&cfg);
+    let wall = t0.elapsed().as_secs_f64();
+    let caption = format!(
+        "tracers Rλ = {}, {}D, seed {}, {} tracers, h = {:.3e} s, {} — ductmix {}",
+        a.r_lambda,
+        a.dimension,
+        a.seed,
+        a.tracers,
+        step,
+        integrator.name(),
+        ductmix_core::VERSION
+    );
+    // CSVs and figures.
+    let (tl, te) = (model.t_l_mean(), model.t_eta_mean());
+    let mut corr = CsvTable::new(&[
+        "lag_s",
+        "lag_tau_eta",
+        "rho_u",
+        "rho_a",
+        "rho_u_frozen",
+        "rho_a_frozen",
+    ]);
+    for r in &s.correlations {
+        let (fu, fa) = frozen_correlations(tl, te, r[0]);
+        corr.push(vec![r[0], r[0] / model.tau_eta(), r[1], r[2], fu, fa]);
+    }
+    let fig =
+        |csv: &str, title: &str, x: &str, xl: &str, yl: &str, curves: Vec<(&str, &str, bool)>| {
+            FigureSpec {
+                kind: "xy".into(),
+                csv: csv.into(),
+                title: title.into(),
+                caption: caption.clone(),
+                x: x.into(),
+                x_label: xl.into(),
+                y_label: yl.into(),
+                curves: curves
+                    .into_iter()
+                    .map(|(a, b, c)| (a.to_string(), b.to_string(), c))
+                    .collect(),
+                log_x: false,
+                log_y: false,
+                vlines: vec![],
+                lx: 0.0,
+                ly: 0.0,
+            }
+        };
+    let ferr = |e: String| CliError::Io(e);
+    fig(
+        "correlations.csv",
+        "Velocity and acceleration autocorrelation",
+        "lag_tau_eta",
+        "s / τ_η",
+        "ρ(s)",
+        vec![
+            ("rho_u", "ρ_u (model)", false),
+            ("rho_u_frozen", "ρ_u frozen ε", false),
+            ("rho_a", "ρ_a (model)", false),
+            ("rho_a_frozen", "ρ_a frozen ε", false),
+        ],
+    )
+    .write_all(&out.dir, "correlations", &corr)
+    .map_err(ferr)?;
+    let mut pdf = CsvTable::new(&["a_std", "pdf", "la_porta", "model_lognormal"]);
+    for p in &s.pdf {
+        pdf.push(vec![
+            p[0],
+            p[1],
+            la_porta_pdf(p[0]),
+            model_pdf(p[0], model.s2()),
+        ]);
+    }
+    let mut f = fig(
+        "acceleration_pdf.csv",
+        "Standardised acceleration PDF",
+        "a_std",
+        "a / a_rms",
+        "P",
+        vec![
+            ("pdf", "simulated", true),
+            ("la_porta", "La Porta et al. 2001 fit (Rλ = 970)", false),
+            ("model_lognormal", "model: log-normal mixture", false),
+        ],
+    );
+    f.log_y = true;
+    f.write_all(&out.dir, "acceleration_pdf", &pdf)
+        .map_err(ferr)?;
+    let mut msd = CsvTable::new(&["t", "msd", "ballistic", "diffusive"]);
+    let tint = s.velocity_integral_time * tl;
+    for r in s.msd.iter().skip(1) {
+        msd.push(vec![
+            r[0],
+            r[1],
+            model.sigma_u.powi(2) * r[0] * r[0],
+            2.0 * model.sigma_u.powi(2) * tint * r[0],
+        ]);
+    }
+    let mut f = fig(
+        "msd.csv",
+        "Lateral mean-squared displacement",
+        "t",
+        "t [s]",
+        "⟨y²⟩ [m²]",
+        vec![
+            ("msd", "tracers", false),
+            ("ballistic", "Taylor ballistic σ_u² t²", false),
+            ("diffusive", "Taylor diffusive 2σ_u² T_int t", false),
+        ],
+    );
+    f.log_x = true;
+    f.log_y = true;
+    f.vlines = vec![(
+        flow.transit_time(0.025),
+        "transit of the paper's 2D box".into(),
+    )];
+    f.write_all(&out.dir, "msd", &msd).map_err(ferr)?;
+    let mut cond = CsvTable::new(&["z_low", "z_high", "samples", "a2_ratio", "kurtosis"]);
+    for b in &s.conditional {
+        cond.push(vec![
+            b.z_low,
+            b.z_high,
+            b.samples,
+            b.acceleration_variance_ratio,
+            b.kurtosis,
+        ]);
+    }
+    cond.write(&out.path("conditional.csv"))?;
+    let mut summary = serde_json::to_value(&s).map_err(|e| CliError::Io(e.to_string()))?;
+    summary["tracer_steps"] = json!(s.steps as f64 * a.tracers as f64);
+    summary["tracer_steps_per_second"] = json!(s.steps as f64 * a.tracers as f64 / wall);
+    summary["step"] = json!(step);
+    summary["duration"] = json!(duration);
+    summary["lagrangian_time"] = json!(tl);
+    summary["kolmogorov_time"] = json!(model.tau_eta());
+    summary["model_t_eta"] = json!(te);
+    summary["model_flatness"] = json!(ductmix_turbulence::stats::model_flatness(model.s2()));
+    let status = if s.failure.is_some() { "failed" } else { "ok" };
+    out.finish(&summary, status)?;
+    if let Some(f) = s.failure {
+        return Err(CliError::Numerical(format!(
+            "{f} (statistics up to the failure are in {})",
+            a.out.display()
+        )));
+    }
+    println!(
+        "tracers: ⟨u²⟩/σ_u² = {:.4}, a0,eff = {:.3}, flatness = {:.1}, zero crossing = {:.2} τ_η, T_int = {:.2} T_L; results in {}",
+        s.velocity_variance_ratio,
+        s.a0_effective,
+        s.acceleration_flatness,
+        s.acceleration_zero_crossing,
+        s.velocity_integral_time,
+        a.out.display()
+    );
+    Ok(())
+}
