@@ -176,27 +176,43 @@ impl OutDir {
     }
 }
 
-/// Progress lines: plain log lines (stderr), at most every few seconds.
+/// Progress: a bar redrawn in place when stderr is a terminal, plain log lines
+/// (at most every 5 s) otherwise (CI, job arrays, redirected output).
 pub struct Progress {
     last: Instant,
     label: String,
+    tty: bool,
 }
 
 impl Progress {
     pub fn new(label: &str) -> Self {
+        use std::io::IsTerminal;
         Self {
             last: Instant::now(),
             label: label.to_string(),
+            tty: std::io::stderr().is_terminal(),
         }
     }
     pub fn tick(&mut self, done: u64, total: u64) {
-        if self.last.elapsed().as_secs_f64() > 5.0 {
+        let frac = done as f64 / total.max(1) as f64;
+        if self.tty {
+            if self.last.elapsed().as_secs_f64() > 0.2 || done == total {
+                self.last = Instant::now();
+                let n = (frac * 40.0) as usize;
+                eprint!(
+                    "\r{} [{}{}] {:5.1} %",
+                    self.label,
+                    "#".repeat(n),
+                    " ".repeat(40 - n.min(40)),
+                    100.0 * frac
+                );
+                if done == total {
+                    eprintln!();
+                }
+            }
+        } else if self.last.elapsed().as_secs_f64() > 5.0 {
             self.last = Instant::now();
-            eprintln!(
-                "{}: {:.1} % ({done}/{total})",
-                self.label,
-                100.0 * done as f64 / total.max(1) as f64
-            );
+            eprintln!("{}: {:.1} % ({done}/{total})", self.label, 100.0 * frac);
         }
     }
 }
