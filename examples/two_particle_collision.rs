@@ -10,25 +10,14 @@ fn main() {
     let r = 1e-5;
     let m = 4.0 / 3.0 * std::f64::consts::PI * r * r * r * 3000.0;
     let tc = std::f64::consts::PI * (m / 2.0f64).sqrt();
-    let cfg = WorldConfig::<3> {
-        lengths: [20.0 * r; 3],
-        faces: vec![[FaceKind::Periodic; 2]; 3],
-        radius: r,
-        mass: m,
-        dt: tc / 200.0,
-        contact: Some(ContactLaw {
-            stiffness: 1.0,
-            damping: 1e-6,
-            skin: 0.25 * r,
-        }),
-        drag: None,
-        turbulence: None,
-        mean_velocity: 0.0,
-        gravity: None,
-        inflow_velocity: 0.0,
-        volume_fraction: 0.0,
-        seed: 1,
-    };
+    let cfg = WorldConfig::<3>::collisions_only(
+        [20.0 * r; 3],
+        vec![[FaceKind::Periodic; 2]; 3],
+        r,
+        m,
+        tc / 200.0,
+        Some(ContactLaw::paper(r)),
+    );
     let mut w = World::new(cfg).expect("world");
     let c = Vect::<3>::repeat(10.0 * r);
     w.add_particle(

@@ -6,7 +6,6 @@ mod common;
 mod verbs;
 
 use clap::{Parser, Subcommand};
-use common::CliError;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -77,6 +76,3 @@ fn main() -> ExitCode {
         }
     }
 }
-
-#[allow(dead_code)]
-fn _assert_error_type(_: CliError) {}

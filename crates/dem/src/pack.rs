@@ -197,13 +197,8 @@ fn lattice<const D: usize>(
             let i = rem % m[k];
             rem /= m[k];
             let jit = 0.5 * (spacing[k] - 2.0 * r) / (D as f64).sqrt() * 0.999;
-            let base = if region.periodic[k] {
-                region.lo[k]
-            } else {
-                region.lo[k] + r - spacing[k] / 2.0 + r * 0.0
-            };
             let centre = if region.periodic[k] {
-                base + (i as f64 + 0.5) * spacing[k]
+                region.lo[k] + (i as f64 + 0.5) * spacing[k]
             } else {
                 // Sites from lo + r to hi − r.
                 let (a0, wk) = span(region, r, k);
@@ -213,7 +208,6 @@ fn lattice<const D: usize>(
                     a0 + wk * i as f64 / (m[k] - 1) as f64
                 }
             };
-            let _ = base;
             x[k] = centre + jit * (2.0 * rng.uniform() - 1.0);
             if !region.periodic[k] {
                 let (a0, wk) = span(region, r, k);

@@ -48,6 +48,17 @@ pub struct ContactLaw {
     pub skin: f64,
 }
 
+impl ContactLaw {
+    /// The paper's contact: k = 1 N/m, γ0 = 1e-6 kg/s, skin 0.25 r.
+    pub fn paper(radius: f64) -> Self {
+        Self {
+            stiffness: 1.0,
+            damping: 1e-6,
+            skin: 0.25 * radius,
+        }
+    }
+}
+
 /// The turbulence coupling: a pool of tracers, each particle bound to one.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TurbulenceConfig {
@@ -81,6 +92,35 @@ pub struct WorldConfig<const D: usize> {
     /// Target volume fraction ρv of the inflow.
     pub volume_fraction: f64,
     pub seed: u64,
+}
+
+impl<const D: usize> WorldConfig<D> {
+    /// A box with the given faces and contact law and no other effect: no
+    /// drag, turbulence, gravity or inflow (override fields as needed).
+    pub fn collisions_only(
+        lengths: [f64; D],
+        faces: Vec<[FaceKind; 2]>,
+        radius: f64,
+        mass: f64,
+        dt: f64,
+        contact: Option<ContactLaw>,
+    ) -> Self {
+        Self {
+            lengths,
+            faces,
+            radius,
+            mass,
+            dt,
+            contact,
+            drag: None,
+            turbulence: None,
+            mean_velocity: 0.0,
+            gravity: None,
+            inflow_velocity: 0.0,
+            volume_fraction: 0.0,
+            seed: 1,
+        }
+    }
 }
 
 mod arr {
@@ -308,19 +348,16 @@ impl<const D: usize> World<D> {
         };
         while res.upstream_edge > -1.5 * res.length {
             let origin = res.upstream_edge - res.length;
-            let pat = res.pattern.clone();
-            for q in &pat {
+            for q in &res.pattern {
                 let mut x = *q;
                 x[0] += origin;
                 let mut v = Vect::<D>::zeros();
                 v[0] = u;
-                let id = self.next_id;
+                self.p.push(self.next_id, RESERVOIR, x, v, f64::NAN);
                 self.next_id += 1;
-                self.p.push(id, RESERVOIR, x, v, f64::NAN);
             }
-            self.reservoir.as_mut().unwrap().upstream_edge = origin;
+            res.upstream_edge = origin;
             self.need_rebuild = true;
-            return self.refill_reservoir();
         }
     }
 

@@ -14,25 +14,18 @@ fn mass() -> f64 {
 }
 
 fn periodic_cfg<const D: usize>(l: f64, dt: f64, k: f64, gamma: f64) -> WorldConfig<D> {
-    WorldConfig {
-        lengths: [l; D],
-        faces: vec![[FaceKind::Periodic; 2]; D],
-        radius: R,
-        mass: mass(),
+    WorldConfig::collisions_only(
+        [l; D],
+        vec![[FaceKind::Periodic; 2]; D],
+        R,
+        mass(),
         dt,
-        contact: Some(ContactLaw {
+        Some(ContactLaw {
             stiffness: k,
             damping: gamma,
             skin: 0.25 * R,
         }),
-        drag: None,
-        turbulence: None,
-        mean_velocity: 0.0,
-        gravity: None,
-        inflow_velocity: 0.0,
-        volume_fraction: 0.0,
-        seed: 1,
-    }
+    )
 }
 
 fn contact_time() -> f64 {
@@ -231,23 +224,18 @@ fn channel_cfg<const D: usize>(phi: f64, contact: bool) -> WorldConfig<D> {
         faces.push([FaceKind::Periodic; 2]);
     }
     WorldConfig {
-        lengths,
-        faces,
-        radius: R,
-        mass: mass(),
-        dt: contact_time() / 20.0,
-        contact: contact.then_some(ContactLaw {
-            stiffness: 1.0,
-            damping: 1e-6,
-            skin: 0.25 * R,
-        }),
-        drag: None,
-        turbulence: None,
         mean_velocity: 1.0,
-        gravity: None,
         inflow_velocity: 1.0,
         volume_fraction: phi,
         seed: 7,
+        ..WorldConfig::collisions_only(
+            lengths,
+            faces,
+            R,
+            mass(),
+            contact_time() / 20.0,
+            contact.then_some(ContactLaw::paper(R)),
+        )
     }
 }
 

@@ -280,17 +280,7 @@ pub fn rerender(dir: &Path) -> Result<usize, String> {
             let csv = CsvTable::read(&dir.join(&spec.csv)).map_err(|e| e.to_string())?;
             let fig = spec.figure(&csv)?;
             if spec.kind == "snapshot" {
-                let x = csv.column("x").ok_or("snapshot CSV without x")?;
-                let y = csv.column("y").ok_or("snapshot CSV without y")?;
-                let s = csv
-                    .column("species")
-                    .ok_or("snapshot CSV without species")?;
-                let pts: Vec<(f64, f64, u8)> = x
-                    .iter()
-                    .zip(&y)
-                    .zip(&s)
-                    .map(|((x, y), s)| (*x, *y, *s as u8))
-                    .collect();
+                let pts = snapshot_points(&csv)?;
                 snapshot(
                     &dir.join(format!("{stem}.svg")),
                     &spec.title,
@@ -332,7 +322,63 @@ pub struct FigureSpec {
     pub ly: f64,
 }
 
+/// (x, y, species) of a snapshot CSV (columns x, y, species).
+fn snapshot_points(csv: &CsvTable) -> Result<Vec<(f64, f64, u8)>, String> {
+    let col = |n: &str| {
+        csv.column(n)
+            .ok_or_else(|| format!("snapshot CSV without column {n}"))
+    };
+    let (x, y, s) = (col("x")?, col("y")?, col("species")?);
+    Ok(x.iter()
+        .zip(&y)
+        .zip(&s)
+        .map(|((x, y), s)| (*x, *y, *s as u8))
+        .collect())
+}
+
 impl FigureSpec {
+    /// An x–y figure of columns of `csv` against column `x`; `curves` are
+    /// (column, legend, markers).
+    #[allow(clippy::too_many_arguments)]
+    pub fn xy(
+        csv: &str,
+        title: &str,
+        caption: &str,
+        x: &str,
+        x_label: &str,
+        y_label: &str,
+        curves: &[(&str, &str, bool)],
+    ) -> Self {
+        Self {
+            kind: "xy".into(),
+            csv: csv.into(),
+            title: title.into(),
+            caption: caption.into(),
+            x: x.into(),
+            x_label: x_label.into(),
+            y_label: y_label.into(),
+            curves: curves
+                .iter()
+                .map(|(a, b, c)| (a.to_string(), b.to_string(), *c))
+                .collect(),
+            log_x: false,
+            log_y: false,
+            vlines: vec![],
+            lx: 0.0,
+            ly: 0.0,
+        }
+    }
+
+    /// A snapshot of particles from `csv` (columns x, y, species) in a box lx × ly.
+    pub fn snapshot(csv: &str, title: &str, caption: &str, lx: f64, ly: f64) -> Self {
+        Self {
+            kind: "snapshot".into(),
+            lx,
+            ly,
+            ..Self::xy(csv, title, caption, "x", "x", "y", &[])
+        }
+    }
+
     pub fn figure(&self, csv: &CsvTable) -> Result<Figure, String> {
         let mut f = Figure::new(&self.title, &self.caption, &self.x_label, &self.y_label);
         f.log_x = self.log_x;
@@ -365,15 +411,7 @@ impl FigureSpec {
         write_atomic(&dir.join(format!("{stem}.fig.json")), json.as_bytes())
             .map_err(|e| e.to_string())?;
         if self.kind == "snapshot" {
-            let x = csv.column("x").unwrap_or_default();
-            let y = csv.column("y").unwrap_or_default();
-            let s = csv.column("species").unwrap_or_default();
-            let pts: Vec<(f64, f64, u8)> = x
-                .iter()
-                .zip(&y)
-                .zip(&s)
-                .map(|((x, y), s)| (*x, *y, *s as u8))
-                .collect();
+            let pts = snapshot_points(csv)?;
             return snapshot(
                 &dir.join(format!("{stem}.svg")),
                 &self.title,

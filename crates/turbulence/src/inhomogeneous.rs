@@ -214,7 +214,6 @@ fn step_one<F: TurbulenceField>(
             w[k] += 0.5 * h * lt.grad_sigma[k];
         }
     }
-    let nu = field.viscosity();
     let rl = lt.r_lambda.max(m.r_lambda_floor);
     let s2 = (-0.354 + 0.289 * rl.ln()).max(0.0);
     let t_chi = 2.0 * lt.sigma * lt.sigma / (m.c0 * lt.dissipation);
@@ -229,7 +228,6 @@ fn step_one<F: TurbulenceField>(
             // which equals C0 ν^{1/2}/(2 a0 ε^{1/2}) wherever Rλ is above the floor.
             let ratio = 4.0 * m.a0 * rl / (m.c0 * m.c0 * 15f64.sqrt()) * (-0.5 * chi).exp();
             let t_eta = t_l / ratio;
-            let _ = nu;
             let c = step_coefficients(t_l, t_eta, h);
             let cc = c.beta.sqrt();
             for k in 0..d {

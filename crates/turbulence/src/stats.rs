@@ -163,10 +163,11 @@ fn run_d<const D: usize>(cfg: &TracerRunConfig) -> TracerStats {
     correlations.push([0.0, 1.0, 1.0]);
     msd.push([0.0, 0.0]);
     let mut failure = None;
+    let mut old_u = pool.u.clone();
     for step in 1..=steps {
         let h = cfg.step;
         // Displacements: x += h (u_n + u_{n+1})/2, tracer-local.
-        let old_u = pool.u.clone();
+        old_u.copy_from_slice(&pool.u);
         if let Err(f) = pool.advance() {
             failure = Some(f);
         }

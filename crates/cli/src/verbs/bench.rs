@@ -191,23 +191,17 @@ fn workload_world<const D: usize>(w: &Workload, scale: f64) -> World<D> {
         faces.push([FaceKind::Periodic; 2]);
     }
     let cfg = WorldConfig {
-        lengths,
-        faces,
-        radius: r,
-        mass: 4.0 / 3.0 * std::f64::consts::PI * r * r * r * 3000.0,
-        dt: 4e-7,
-        contact: Some(ContactLaw {
-            stiffness: 1.0,
-            damping: 1e-6,
-            skin: 0.25 * r,
-        }),
-        drag: None,
-        turbulence: None,
-        mean_velocity: 0.0,
-        gravity: None,
         inflow_velocity: w.u,
         volume_fraction: 0.2,
         seed: 12345,
+        ..WorldConfig::collisions_only(
+            lengths,
+            faces,
+            r,
+            4.0 / 3.0 * std::f64::consts::PI * r * r * r * 3000.0,
+            4e-7,
+            Some(ContactLaw::paper(r)),
+        )
     };
     let mut world = World::<D>::new(cfg).expect("world");
     world.fill_random().expect("fill");

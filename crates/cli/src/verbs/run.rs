@@ -163,25 +163,8 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
         write_vtk(&w, &out.path("snapshot.vtk"))?;
     }
     let fspec =
-        |csv: &str, title: &str, x: &str, xl: &str, yl: &str, curves: Vec<(&str, &str, bool)>| {
-            FigureSpec {
-                kind: "xy".into(),
-                csv: csv.into(),
-                title: title.into(),
-                caption: caption.clone(),
-                x: x.into(),
-                x_label: xl.into(),
-                y_label: yl.into(),
-                curves: curves
-                    .into_iter()
-                    .map(|(a, b, c)| (a.to_string(), b.to_string(), c))
-                    .collect(),
-                log_x: false,
-                log_y: false,
-                vlines: vec![],
-                lx: 0.0,
-                ly: 0.0,
-            }
+        |csv: &str, title: &str, x: &str, xl: &str, yl: &str, curves: &[(&str, &str, bool)]| {
+            FigureSpec::xy(csv, title, &caption, x, xl, yl, curves)
         };
     fspec(
         "time_series.csv",
@@ -189,7 +172,7 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
         "t",
         "t [s]",
         "count",
-        vec![("particles", "particles", false)],
+        &[("particles", "particles", false)],
     )
     .write_all(&out.dir, "time_series", &series)
     .map_err(CliError::Io)?;
@@ -211,7 +194,7 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
         "x",
         "x [m]",
         "Λ",
-        vec![
+        &[
             ("lambda", "Λ (particles)", true),
             ("lambda_fit", "linear fit (Λ < 0.9 n_s)", false),
         ],
@@ -242,7 +225,7 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
             "y",
             "y [m]",
             "µ_i, ρ_i,k",
-            vec![
+            &[
                 ("mu_mid", "µ (centre slice)", true),
                 ("mu_last", "µ (last slice)", true),
                 ("rho1_mid", "ρ_i,1 centre", false),
@@ -263,7 +246,7 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
         "t",
         "t [s]",
         "⟨Δy²⟩ [m²]",
-        vec![
+        &[
             ("msd", "particles", true),
             ("ballistic", "fluid ballistic σ_u² t²", false),
         ],
@@ -319,11 +302,12 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
     if let Some(f) = &failure {
         summary["failure"] = serde_json::to_value(f).unwrap_or_default();
     }
+    let out_dir = out.dir.clone();
     out.finish(&summary, status)?;
     if let Some(f) = failure {
         return Err(CliError::Numerical(format!(
             "{f}; what was computed up to the failure is in {}",
-            out_dir_display(&summary)
+            out_dir.display()
         )));
     }
     println!(
@@ -339,10 +323,6 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
         particle_steps / wall
     );
     Ok(())
-}
-
-fn out_dir_display(_s: &Value) -> &'static str {
-    "the --out directory"
 }
 
 fn write_snapshot<const D: usize>(
@@ -365,21 +345,13 @@ fn write_snapshot<const D: usize>(
             ]);
         }
     }
-    let spec = FigureSpec {
-        kind: "snapshot".into(),
-        csv: format!("{stem}.csv"),
-        title: format!("Particles seen from above, t = {:.4e} s", w.time),
-        caption: caption.into(),
-        x: "x".into(),
-        x_label: "x".into(),
-        y_label: "y".into(),
-        curves: vec![],
-        log_x: false,
-        log_y: false,
-        vlines: vec![],
+    let spec = FigureSpec::snapshot(
+        &format!("{stem}.csv"),
+        &format!("Particles seen from above, t = {:.4e} s", w.time),
+        caption,
         lx,
         ly,
-    };
+    );
     spec.write_all(&out.dir, stem, &t)
 }
 

@@ -154,25 +154,8 @@ pub fn tracers(a: TracerArgs) -> Result<(), CliError> {
         corr.push(vec![r[0], r[0] / model.tau_eta(), r[1], r[2], fu, fa]);
     }
     let fig =
-        |csv: &str, title: &str, x: &str, xl: &str, yl: &str, curves: Vec<(&str, &str, bool)>| {
-            FigureSpec {
-                kind: "xy".into(),
-                csv: csv.into(),
-                title: title.into(),
-                caption: caption.clone(),
-                x: x.into(),
-                x_label: xl.into(),
-                y_label: yl.into(),
-                curves: curves
-                    .into_iter()
-                    .map(|(a, b, c)| (a.to_string(), b.to_string(), c))
-                    .collect(),
-                log_x: false,
-                log_y: false,
-                vlines: vec![],
-                lx: 0.0,
-                ly: 0.0,
-            }
+        |csv: &str, title: &str, x: &str, xl: &str, yl: &str, curves: &[(&str, &str, bool)]| {
+            FigureSpec::xy(csv, title, &caption, x, xl, yl, curves)
         };
     let ferr = |e: String| CliError::Io(e);
     fig(
@@ -181,7 +164,7 @@ pub fn tracers(a: TracerArgs) -> Result<(), CliError> {
         "lag_tau_eta",
         "s / τ_η",
         "ρ(s)",
-        vec![
+        &[
             ("rho_u", "ρ_u (model)", false),
             ("rho_u_frozen", "ρ_u frozen ε", false),
             ("rho_a", "ρ_a (model)", false),
@@ -205,7 +188,7 @@ pub fn tracers(a: TracerArgs) -> Result<(), CliError> {
         "a_std",
         "a / a_rms",
         "P",
-        vec![
+        &[
             ("pdf", "simulated", true),
             ("la_porta", "La Porta et al. 2001 fit (Rλ = 970)", false),
             ("model_lognormal", "model: log-normal mixture", false),
@@ -230,7 +213,7 @@ pub fn tracers(a: TracerArgs) -> Result<(), CliError> {
         "t",
         "t [s]",
         "⟨y²⟩ [m²]",
-        vec![
+        &[
             ("msd", "tracers", false),
             ("ballistic", "Taylor ballistic σ_u² t²", false),
             ("diffusive", "Taylor diffusive 2σ_u² T_int t", false),
