@@ -252,6 +252,75 @@ pub struct World<const D: usize> {
     need_rebuild: bool,
     /// Removed particles still in storage (compacted at the next rebuild).
     dead: usize,
+    /// Mean displacement since the last build, as of the previous step: the
+    /// common displacement subtracted by the rebuild criterion.
+    mean_displacement: Vect<D>,
+    /// Increment of the mean displacement over the last step: the common
+    /// displacement is predicted as `mean_displacement + mean_step`, so that
+    /// streaming never triggers a rebuild (any common vector keeps the
+    /// criterion safe: |d_i − d_j| ≤ |d_i − c| + |d_j − c|).
+    mean_step: Vect<D>,
+}
+
+/// What happened to a particle in the drift pass (bit flags).
+const EV_REBIND: u8 = 1;
+const EV_ENTERED: u8 = 2;
+const EV_REMOVED: u8 = 4;
+const EV_ESCAPE: u8 = 8;
+
+/// Per-chunk result of the drift pass.
+struct DriftChunk<const D: usize> {
+    displacement_sum: Vect<D>,
+    max_deviation2: f64,
+    /// (particle index, event flags, axis of an escape).
+    events: Vec<(u32, u8, u8)>,
+    /// First particle whose state was non-finite at the end of the previous step.
+    nonfinite: Option<usize>,
+}
+
+/// The fluid seen by the particles at one time: what the closing half of a
+/// step needs for the drag.
+#[derive(Clone, Copy)]
+struct FluidAt<'a, const D: usize> {
+    drag: Option<DragLaw>,
+    u_mean: f64,
+    pool: Option<&'a TracerPool<D>>,
+    prev: &'a [f64],
+    frac: f64,
+}
+
+impl<'a, const D: usize> FluidAt<'a, D> {
+    fn new(cfg: &WorldConfig<D>, pool: Option<&'a TracerPool<D>>, prev: &'a [f64], pool_time: f64, time: f64) -> Self {
+        Self {
+            drag: cfg.drag,
+            u_mean: cfg.mean_velocity,
+            pool,
+            prev,
+            frac: match pool {
+                Some(p) => 1.0 - (pool_time - time) / p.step,
+                None => 0.0,
+            },
+        }
+    }
+
+    /// Second half kick, then the exact drag update (box particles only).
+    #[inline(always)]
+    fn close_step(&self, v: &mut Vect<D>, f: &Vect<D>, species: u8, tracer: u32, alive: bool, half_dt_over_m: f64, dt: f64) {
+        if species == RESERVOIR {
+            return;
+        }
+        *v += half_dt_over_m * f;
+        if let (Some(law), true) = (self.drag, alive) {
+            let mut us = Vect::<D>::zeros();
+            us[0] = self.u_mean;
+            if let Some(pool) = self.pool {
+                us += World::<D>::tracer_velocity(pool, self.prev, self.frac, tracer);
+            }
+            let slip = us - *v;
+            let k = law.slip_factor(slip.norm(), dt);
+            *v = us - k * slip;
+        }
+    }
 }
 
 fn min_image<const D: usize>(d: &mut Vect<D>, lengths: &[f64; D], periodic: &[bool; D]) {
@@ -293,6 +362,8 @@ impl<const D: usize> World<D> {
             removed: 0,
             need_rebuild: true,
             dead: 0,
+            mean_displacement: Vect::zeros(),
+            mean_step: Vect::zeros(),
         };
         if w.cfg.faces[0][0] == FaceKind::Inflow {
             w.setup_reservoir()?;
@@ -460,6 +531,7 @@ impl<const D: usize> World<D> {
             for i in 0..self.p.len() {
                 self.p.x_build[i] = self.p.x[i];
             }
+            self.mean_displacement = Vect::zeros();
             self.need_rebuild = false;
             return;
         }
@@ -504,11 +576,7 @@ impl<const D: usize> World<D> {
             f
         };
         let cells: Vec<usize> = self.p.x.par_iter().map(cell_of).collect();
-        // Stable order by cell.
-        let mut order: Vec<usize> = (0..n).collect();
-        order.sort_by_key(|&i| (cells[i], i));
-        self.p.permute(&order);
-        let cells: Vec<usize> = order.iter().map(|&i| cells[i]).collect();
+        // Counting sort by cell (stable: ties keep their index order).
         let total: usize = nc.iter().product();
         let mut cstart = vec![0u32; total + 1];
         for &c in &cells {
@@ -517,289 +585,332 @@ impl<const D: usize> World<D> {
         for c in 0..total {
             cstart[c + 1] += cstart[c];
         }
+        let mut fill = cstart.clone();
+        let mut order = vec![0usize; n];
+        for (i, &c) in cells.iter().enumerate() {
+            order[fill[c] as usize] = i;
+            fill[c] += 1;
+        }
+        self.p.permute(&order);
+        let cells: Vec<usize> = order.iter().map(|&i| cells[i]).collect();
         let lengths = self.cfg.lengths;
         let x = &self.p.x;
         let rc2 = rc * rc;
         let combos = 3usize.pow(D as u32);
-        let lists: Vec<Vec<u32>> = (0..n)
+        // A periodic axis with fewer than 3 cells maps several offsets onto
+        // one cell: only then must visited cells be de-duplicated.
+        let dedupe = (0..D).any(|k| periodic[k] && nc[k] < 3);
+        const CH: usize = 2048;
+        let parts: Vec<(Vec<u32>, Vec<u32>)> = (0..n.div_ceil(CH))
             .into_par_iter()
-            .map(|i| {
-                let mut out = Vec::new();
-                let mut ci = [0usize; D];
-                let mut rem = cells[i];
-                for k in 0..D {
-                    ci[k] = rem % nc[k];
-                    rem /= nc[k];
-                }
-                let mut seen: [usize; 27] = [usize::MAX; 27];
-                let mut ns = 0;
-                'm: for m in 0..combos {
-                    let mut mm = m;
-                    let mut f = 0usize;
-                    let mut mult = 1usize;
+            .map(|chunk| {
+                let lo = chunk * CH;
+                let hi = (lo + CH).min(n);
+                let mut counts = Vec::with_capacity(hi - lo);
+                let mut index = Vec::with_capacity(4 * (hi - lo));
+                for i in lo..hi {
+                    let before = index.len();
+                    let mut ci = [0usize; D];
+                    let mut rem = cells[i];
                     for k in 0..D {
-                        let off = (mm % 3) as i64 - 1;
-                        mm /= 3;
-                        let mut c = ci[k] as i64 + off;
-                        if periodic[k] {
-                            c = c.rem_euclid(nc[k] as i64);
-                        } else if c < 0 || c >= nc[k] as i64 {
-                            continue 'm;
-                        }
-                        f += c as usize * mult;
-                        mult *= nc[k];
+                        ci[k] = rem % nc[k];
+                        rem /= nc[k];
                     }
-                    if seen[..ns].contains(&f) {
-                        continue;
-                    }
-                    seen[ns] = f;
-                    ns += 1;
-                    for j in cstart[f] as usize..cstart[f + 1] as usize {
-                        if j == i {
-                            continue;
+                    let mut seen: [usize; 27] = [usize::MAX; 27];
+                    let mut ns = 0;
+                    'm: for m in 0..combos {
+                        let mut mm = m;
+                        let mut f = 0usize;
+                        let mut mult = 1usize;
+                        for k in 0..D {
+                            let off = (mm % 3) as i64 - 1;
+                            mm /= 3;
+                            let mut c = ci[k] as i64 + off;
+                            if periodic[k] {
+                                c = c.rem_euclid(nc[k] as i64);
+                            } else if c < 0 || c >= nc[k] as i64 {
+                                continue 'm;
+                            }
+                            f += c as usize * mult;
+                            mult *= nc[k];
                         }
-                        let mut d = x[i] - x[j];
-                        min_image(&mut d, &lengths, &periodic);
-                        if d.norm_squared() < rc2 {
-                            out.push(j as u32);
+                        if dedupe {
+                            if seen[..ns].contains(&f) {
+                                continue;
+                            }
+                            seen[ns] = f;
+                            ns += 1;
+                        }
+                        for j in cstart[f] as usize..cstart[f + 1] as usize {
+                            if j == i {
+                                continue;
+                            }
+                            let mut d = x[i] - x[j];
+                            min_image(&mut d, &lengths, &periodic);
+                            if d.norm_squared() < rc2 {
+                                index.push(j as u32);
+                            }
                         }
                     }
+                    index[before..].sort_unstable();
+                    counts.push((index.len() - before) as u32);
                 }
-                out.sort_unstable();
-                out
+                (counts, index)
             })
             .collect();
         self.nbr.start.clear();
         self.nbr.index.clear();
         self.nbr.start.push(0);
-        for l in &lists {
-            self.nbr.index.extend_from_slice(l);
-            self.nbr.start.push(self.nbr.index.len() as u32);
+        let mut acc = 0u32;
+        for (counts, index) in &parts {
+            for c in counts {
+                acc += c;
+                self.nbr.start.push(acc);
+            }
+            self.nbr.index.extend_from_slice(index);
         }
         self.nbr.builds += 1;
         for i in 0..n {
             self.p.x_build[i] = self.p.x[i];
         }
+        self.mean_displacement = Vect::zeros();
         self.need_rebuild = false;
-    }
-
-    /// Whether some particle moved more than skin/2 relative to the mean
-    /// displacement since the last build.
-    fn displacement_exceeded(&self) -> bool {
-        let Some(c) = self.cfg.contact else {
-            return false;
-        };
-        let n = self.p.len();
-        if n == 0 {
-            return false;
-        }
-        let periodic = self.periodic();
-        let lengths = self.cfg.lengths;
-        const CH: usize = 4096;
-        let parts: Vec<Vect<D>> = self
-            .p
-            .x
-            .par_chunks(CH)
-            .zip(self.p.x_build.par_chunks(CH))
-            .map(|(x, b)| {
-                let mut s = Vect::<D>::zeros();
-                for (xi, bi) in x.iter().zip(b) {
-                    let mut d = xi - bi;
-                    min_image(&mut d, &lengths, &periodic);
-                    s += d;
-                }
-                s
-            })
-            .collect();
-        let mut mean = Vect::<D>::zeros();
-        for p in parts {
-            mean += p;
-        }
-        mean /= n as f64;
-        let lim2 = (0.5 * c.skin) * (0.5 * c.skin);
-        self.p
-            .x
-            .par_iter()
-            .zip(self.p.x_build.par_iter())
-            .any(|(xi, bi)| {
-                let mut d = xi - bi;
-                min_image(&mut d, &lengths, &periodic);
-                (d - mean).norm_squared() > lim2
-            })
     }
 
     /// One DEM step.
     pub fn step_once(&mut self) -> Result<(), NumericalFailure> {
-        let dt = self.cfg.dt;
-        let m = self.cfg.mass;
-        let uin = self.cfg.inflow_velocity;
+        self.advance(1)
+    }
+
+    /// `n` DEM steps. Within the run the closing half kick and drag of one
+    /// step are done in the same pass over the particles as the opening half
+    /// kick and drift of the next (the same operations in the same order, so
+    /// the results are those of `n` separate steps, with one pass fewer each).
+    pub fn advance(&mut self, n: u64) -> Result<(), NumericalFailure> {
+        if n == 0 {
+            return Ok(());
+        }
         if self.need_rebuild {
             self.rebuild();
             self.compute_forces()?;
         }
-        // 1. Half kick and drift.
-        self.p
+        let half_skin = 0.5 * self.cfg.contact.map(|c| c.skin).unwrap_or(f64::INFINITY);
+        for s in 0..n {
+            // Closing half of the previous step (s > 0), opening half of this
+            // one, faces and the displacement check, fused.
+            let deviation2 = self.drift(s > 0)?;
+            self.advance_pool()?;
+            self.refill_reservoir();
+            if self.need_rebuild || self.dead * 8 > self.p.len() || deviation2 > half_skin * half_skin {
+                self.rebuild();
+            }
+            self.compute_forces()?;
+        }
+        self.kick_and_drag()
+    }
+
+    fn nonfinite(&self, i: usize) -> NumericalFailure {
+        NumericalFailure {
+            step: self.step,
+            time: self.time,
+            entity: format!("particle {}", self.p.id[i]),
+            quantity: format!("non-finite state x = {:?}, v = {:?}", self.p.x[i].as_slice(), self.p.v[i].as_slice()),
+            cause: "a force or velocity overflowed: the time step is too large for the contact law or the drag (see `ductmix check`)".into(),
+        }
+    }
+
+    /// Half kick and drift of every particle, the faces (periodic wrap,
+    /// reflection, outflow, wall escape, entry from the reservoir), and the
+    /// largest squared deviation of a displacement since the last build from
+    /// the common (mean) displacement. Per-particle work runs in parallel;
+    /// the rare events are then applied in index order.
+    fn drift(&mut self, close_previous: bool) -> Result<f64, NumericalFailure> {
+        let dt = self.cfg.dt;
+        let m = self.cfg.mass;
+        let uin = self.cfg.inflow_velocity;
+        let r = self.cfg.radius;
+        let lengths = self.cfg.lengths;
+        let periodic = self.periodic();
+        let mut faces = [[FaceKind::Periodic; 2]; D];
+        for k in 0..D {
+            faces[k] = self.cfg.faces[k];
+        }
+        let track = self.cfg.contact.is_some();
+        let c_prev = self.mean_displacement + self.mean_step;
+        let fluid = FluidAt::new(&self.cfg, self.pool.as_ref(), &self.pool_prev, self.pool_time, self.time);
+        const CH: usize = 4096;
+        let chunks: Vec<DriftChunk<D>> = self
+            .p
             .x
-            .par_iter_mut()
-            .zip(self.p.v.par_iter_mut())
-            .zip(self.p.f.par_iter())
-            .zip(self.p.species.par_iter())
-            .for_each(|(((x, v), f), s)| {
-                if *s == RESERVOIR {
-                    x[0] += dt * uin;
-                } else {
-                    *v += (0.5 * dt / m) * f;
-                    *x += dt * *v;
+            .par_chunks_mut(CH)
+            .zip(self.p.v.par_chunks_mut(CH))
+            .zip(self.p.f.par_chunks(CH))
+            .zip(self.p.species.par_chunks(CH))
+            .zip(self.p.x_build.par_chunks(CH))
+            .zip(self.p.alive.par_chunks(CH))
+            .zip(self.p.tracer.par_chunks(CH))
+            .enumerate()
+            .map(|(ci, ((((((xs, vs), fs), ss), bs), al), ts))| {
+                let mut out = DriftChunk { displacement_sum: Vect::zeros(), max_deviation2: 0.0, events: Vec::new(), nonfinite: None };
+                for li in 0..xs.len() {
+                    let x = &mut xs[li];
+                    let v = &mut vs[li];
+                    if close_previous {
+                        fluid.close_step(v, &fs[li], ss[li], ts[li], al[li], 0.5 * dt / m, dt);
+                        if out.nonfinite.is_none() && !(v.iter().all(|c| c.is_finite()) && x.iter().all(|c| c.is_finite())) {
+                            out.nonfinite = Some(ci * CH + li);
+                        }
+                    }
+                    let mut ev = 0u8;
+                    let mut axis = 0u8;
+                    if ss[li] == RESERVOIR {
+                        x[0] += dt * uin;
+                        if x[0] >= 0.0 {
+                            ev |= EV_ENTERED;
+                        }
+                    } else if al[li] {
+                        *v += (0.5 * dt / m) * fs[li];
+                        *x += dt * *v;
+                        for k in 0..D {
+                            let [fmin, fmax] = faces[k];
+                            let l = lengths[k];
+                            if fmin == FaceKind::Periodic {
+                                if x[k] < 0.0 {
+                                    x[k] += l;
+                                } else if x[k] >= l {
+                                    x[k] -= l;
+                                }
+                                continue;
+                            }
+                            let (lo, hi) = if k == 0 { (0.0, l) } else { (r, l - r) };
+                            if x[k] < lo {
+                                match fmin {
+                                    FaceKind::Reflecting | FaceKind::Inflow => {
+                                        x[k] = 2.0 * lo - x[k];
+                                        v[k] = -v[k];
+                                        if fmin == FaceKind::Reflecting {
+                                            ev |= EV_REBIND;
+                                        }
+                                    }
+                                    FaceKind::Wall if x[k] < 0.0 => {
+                                        ev |= EV_ESCAPE;
+                                        axis = k as u8;
+                                    }
+                                    _ => {}
+                                }
+                            }
+                            if x[k] > hi {
+                                match fmax {
+                                    FaceKind::Outflow => ev |= EV_REMOVED,
+                                    FaceKind::Reflecting => {
+                                        x[k] = 2.0 * hi - x[k];
+                                        v[k] = -v[k];
+                                        ev |= EV_REBIND;
+                                    }
+                                    FaceKind::Wall if x[k] > l => {
+                                        ev |= EV_ESCAPE;
+                                        axis = k as u8;
+                                    }
+                                    _ => {}
+                                }
+                            }
+                        }
+                    }
+                    if track {
+                        let mut d = *x - bs[li];
+                        min_image(&mut d, &lengths, &periodic);
+                        out.displacement_sum += d;
+                        out.max_deviation2 = out.max_deviation2.max((d - c_prev).norm_squared());
+                    }
+                    if ev != 0 {
+                        out.events.push(((ci * CH + li) as u32, ev, axis));
+                    }
                 }
-            });
+                out
+            })
+            .collect();
+        if let Some(i) = chunks.iter().find_map(|c| c.nonfinite) {
+            return Err(self.nonfinite(i));
+        }
         self.time += dt;
         self.step += 1;
         if let Some(res) = self.reservoir.as_mut() {
             res.upstream_edge += dt * uin;
         }
-        self.advance_pool()?;
-        // 2. Boundaries.
-        self.apply_boundaries()?;
-        self.refill_reservoir();
-        // 3. Neighbour list.
-        if self.need_rebuild || self.dead * 8 > self.p.len() || self.displacement_exceeded() {
-            self.rebuild();
+        let mut sum = Vect::<D>::zeros();
+        let mut dev2: f64 = 0.0;
+        for c in &chunks {
+            sum += c.displacement_sum;
+            dev2 = dev2.max(c.max_deviation2);
         }
-        // 4. Forces.
-        self.compute_forces()?;
-        // 5. Half kick.
-        self.p
-            .v
-            .par_iter_mut()
-            .zip(self.p.f.par_iter())
-            .zip(self.p.species.par_iter())
-            .for_each(|((v, f), s)| {
-                if *s != RESERVOIR {
-                    *v += (0.5 * dt / m) * f;
+        if !self.p.is_empty() {
+            let mean = sum / self.p.len() as f64;
+            self.mean_step = mean - self.mean_displacement;
+            self.mean_displacement = mean;
+        }
+        let t = self.time;
+        for c in chunks {
+            for (i, ev, axis) in c.events {
+                let i = i as usize;
+                if ev & EV_ESCAPE != 0 {
+                    let side = if self.p.x[i][axis as usize] < 0.0 { "min" } else { "max" };
+                    return Err(self.escape(i, axis as usize, side));
                 }
-            });
-        // 6. Drag.
-        if let Some(law) = self.cfg.drag {
-            let u_mean = self.cfg.mean_velocity;
-            let frac = match &self.pool {
-                Some(p) => 1.0 - (self.pool_time - self.time) / p.step,
-                None => 0.0,
-            };
-            let pool = self.pool.as_ref();
-            let prev = &self.pool_prev;
-            self.p
-                .v
-                .par_iter_mut()
-                .zip(self.p.species.par_iter())
-                .zip(self.p.tracer.par_iter())
-                .zip(self.p.alive.par_iter())
-                .for_each(|(((v, s), t), a)| {
-                    if *s == RESERVOIR || !*a {
-                        return;
-                    }
-                    let mut us = Vect::<D>::zeros();
-                    us[0] = u_mean;
-                    if let Some(pool) = pool {
-                        us += Self::tracer_velocity(pool, prev, frac, *t);
-                    }
-                    let slip = us - *v;
-                    let s = slip.norm();
-                    let f = law.slip_factor(s, dt);
-                    *v = us - f * slip;
-                });
+                if ev & EV_REMOVED != 0 {
+                    self.p.alive[i] = false;
+                    self.removed += 1;
+                    self.dead += 1;
+                }
+                if ev & EV_REBIND != 0 {
+                    self.bind_tracer(i);
+                }
+                if ev & EV_ENTERED != 0 {
+                    let y = self.p.x[i][1];
+                    self.p.species[i] = if y < 0.5 * lengths[1] { 1 } else { 2 };
+                    self.p.entry_time[i] = t - self.p.x[i][0] / uin;
+                    self.p.entry_y[i] = y;
+                    self.bind_tracer(i);
+                    self.inserted += 1;
+                }
+            }
         }
-        self.check_finite()
+        Ok(dev2)
     }
 
-    fn apply_boundaries(&mut self) -> Result<(), NumericalFailure> {
-        let r = self.cfg.radius;
-        let lengths = self.cfg.lengths;
-        let faces = self.cfg.faces.clone();
-        let t = self.time;
-        let uin = self.cfg.inflow_velocity;
-        let mut rebind = Vec::new();
-        let mut entered = Vec::new();
-        for i in 0..self.p.len() {
-            if !self.p.alive[i] {
-                continue;
-            }
-            let sp = self.p.species[i];
-            if sp == RESERVOIR {
-                if self.p.x[i][0] >= 0.0 {
-                    entered.push(i);
-                }
-                continue;
-            }
-            for k in 0..D {
-                let [fmin, fmax] = faces[k];
-                let l = lengths[k];
-                let x = &mut self.p.x[i];
-                let v = &mut self.p.v[i];
-                match (fmin, fmax) {
-                    (FaceKind::Periodic, _) => {
-                        if x[k] < 0.0 {
-                            x[k] += l;
-                        } else if x[k] >= l {
-                            x[k] -= l;
-                        }
-                    }
-                    _ => {
-                        let (lo, hi) = if k == 0 { (0.0, l) } else { (r, l - r) };
-                        if x[k] < lo {
-                            match fmin {
-                                FaceKind::Reflecting | FaceKind::Inflow => {
-                                    x[k] = 2.0 * lo - x[k];
-                                    v[k] = -v[k];
-                                    if fmin == FaceKind::Reflecting {
-                                        rebind.push(i);
-                                    }
-                                }
-                                FaceKind::Wall => {
-                                    if x[k] < 0.0 {
-                                        return Err(self.escape(i, k, "min"));
-                                    }
-                                }
-                                _ => {}
-                            }
-                        }
-                        let x = &mut self.p.x[i];
-                        let v = &mut self.p.v[i];
-                        if x[k] > hi {
-                            match fmax {
-                                FaceKind::Outflow => {
-                                    self.p.alive[i] = false;
-                                    self.removed += 1;
-                                    self.dead += 1;
-                                }
-                                FaceKind::Reflecting => {
-                                    x[k] = 2.0 * hi - x[k];
-                                    v[k] = -v[k];
-                                    rebind.push(i);
-                                }
-                                FaceKind::Wall => {
-                                    if x[k] > l {
-                                        return Err(self.escape(i, k, "max"));
-                                    }
-                                }
-                                _ => {}
-                            }
-                        }
+    /// Closing half of the last step: second half kick, the drag update
+    /// towards the fluid velocity seen at the new time, the finite check.
+    fn kick_and_drag(&mut self) -> Result<(), NumericalFailure> {
+        let dt = self.cfg.dt;
+        let m = self.cfg.mass;
+        let fluid = FluidAt::new(&self.cfg, self.pool.as_ref(), &self.pool_prev, self.pool_time, self.time);
+        const CH: usize = 4096;
+        let bad = self
+            .p
+            .v
+            .par_chunks_mut(CH)
+            .zip(self.p.f.par_chunks(CH))
+            .zip(self.p.x.par_chunks(CH))
+            .zip(self.p.species.par_chunks(CH))
+            .zip(self.p.tracer.par_chunks(CH))
+            .zip(self.p.alive.par_chunks(CH))
+            .enumerate()
+            .map(|(ci, (((((vs, fs), xs), ss), ts), al))| {
+                let mut bad = None;
+                for li in 0..vs.len() {
+                    let v = &mut vs[li];
+                    fluid.close_step(v, &fs[li], ss[li], ts[li], al[li], 0.5 * dt / m, dt);
+                    if bad.is_none() && !(v.iter().all(|c| c.is_finite()) && xs[li].iter().all(|c| c.is_finite())) {
+                        bad = Some(ci * CH + li);
                     }
                 }
-            }
+                bad
+            })
+            .find_first(|b| b.is_some())
+            .flatten();
+        match bad {
+            Some(i) => Err(self.nonfinite(i)),
+            None => Ok(()),
         }
-        for i in rebind {
-            self.bind_tracer(i);
-        }
-        for i in entered {
-            let y = self.p.x[i][1];
-            self.p.species[i] = if y < 0.5 * lengths[1] { 1 } else { 2 };
-            self.p.entry_time[i] = t - self.p.x[i][0] / uin;
-            self.p.entry_y[i] = y;
-            self.bind_tracer(i);
-            self.inserted += 1;
-        }
-        Ok(())
     }
 
     fn escape(&self, i: usize, k: usize, side: &str) -> NumericalFailure {
@@ -810,27 +921,6 @@ impl<const D: usize> World<D> {
             quantity: format!("position component {k} = {:e} m is outside the wall at {side}", self.p.x[i][k]),
             cause: "the particle went through a contact wall: the wall stiffness is too low for its speed (raise effects.collisions.stiffness) or the step too large".into(),
         }
-    }
-
-    fn check_finite(&self) -> Result<(), NumericalFailure> {
-        let bad = self
-            .p
-            .x
-            .par_iter()
-            .zip(self.p.v.par_iter())
-            .position_first(|(x, v)| {
-                !(x.iter().all(|c| c.is_finite()) && v.iter().all(|c| c.is_finite()))
-            });
-        if let Some(i) = bad {
-            return Err(NumericalFailure {
-                step: self.step,
-                time: self.time,
-                entity: format!("particle {}", self.p.id[i]),
-                quantity: format!("non-finite state x = {:?}, v = {:?}", self.p.x[i].as_slice(), self.p.v[i].as_slice()),
-                cause: "a force or velocity overflowed: the time step is too large for the contact law or the drag (see `ductmix check`)".into(),
-            });
-        }
-        Ok(())
     }
 
     /// Contact forces (and gravity) at the current positions and velocities.

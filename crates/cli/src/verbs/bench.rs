@@ -234,9 +234,7 @@ fn dem_rate<const D: usize>(
                 let b0 = world.nbr.builds;
                 n = world.p.len();
                 let t = Instant::now();
-                for _ in 0..steps {
-                    world.step_once().expect("step");
-                }
+                world.advance(steps as u64).expect("step");
                 builds = (world.nbr.builds - b0) as f64;
                 (n * steps) as f64 / t.elapsed().as_secs_f64()
             })
