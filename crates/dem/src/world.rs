@@ -149,8 +149,6 @@ pub struct Particles<const D: usize> {
     pub x: Vec<Vect<D>>,
     pub v: Vec<Vect<D>>,
     pub f: Vec<Vect<D>>,
-    /// Position at the last neighbour-list build (unwrapped displacement base).
-    pub x_build: Vec<Vect<D>>,
     pub tracer: Vec<u32>,
     /// Number of tracer bindings so far (position of the binding stream).
     pub binds: Vec<u32>,
@@ -174,7 +172,6 @@ impl<const D: usize> Particles<D> {
         self.x.push(x);
         self.v.push(v);
         self.f.push(Vect::zeros());
-        self.x_build.push(x);
         self.tracer.push(0);
         self.binds.push(0);
         self.entry_time.push(t);
@@ -190,7 +187,6 @@ impl<const D: usize> Particles<D> {
         p(&mut self.x, order);
         p(&mut self.v, order);
         p(&mut self.f, order);
-        p(&mut self.x_build, order);
         p(&mut self.tracer, order);
         p(&mut self.binds, order);
         p(&mut self.entry_time, order);
@@ -199,8 +195,9 @@ impl<const D: usize> Particles<D> {
     }
 }
 
-/// A full (both directions) Verlet neighbour list in CSR form, so that each
-/// particle sums its own forces in a fixed order: parallel and deterministic.
+/// A half Verlet neighbour list (j > i) in CSR form, in cell order; forces
+/// are summed in a fixed order (see `compute_forces`), so results do not
+/// depend on the thread count.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct NeighborList {
     pub start: Vec<u32>,
@@ -252,14 +249,14 @@ pub struct World<const D: usize> {
     need_rebuild: bool,
     /// Removed particles still in storage (compacted at the next rebuild).
     dead: usize,
-    /// Mean displacement since the last build, as of the previous step: the
-    /// common displacement subtracted by the rebuild criterion.
-    mean_displacement: Vect<D>,
-    /// Increment of the mean displacement over the last step: the common
-    /// displacement is predicted as `mean_displacement + mean_step`, so that
-    /// streaming never triggers a rebuild (any common vector keeps the
-    /// criterion safe: |d_i − d_j| ≤ |d_i − c| + |d_j − c|).
-    mean_step: Vect<D>,
+    /// Mean velocity of all particles in the previous drift pass [m/s]:
+    /// the common motion that the rebuild criterion discounts.
+    mean_velocity: Vect<D>,
+    /// Bound on how far any particle has moved since the last build relative
+    /// to the common displacement c = Σ v̄ dt: S = Σ_steps max_i |v_i − v̄| dt
+    /// (|d_i − c| ≤ S by the triangle inequality, so the list is safe while
+    /// S ≤ skin/2; uniform streaming adds nothing to S).
+    drift_bound: f64,
 }
 
 /// What happened to a particle in the drift pass (bit flags).
@@ -270,8 +267,9 @@ const EV_ESCAPE: u8 = 8;
 
 /// Per-chunk result of the drift pass.
 struct DriftChunk<const D: usize> {
-    displacement_sum: Vect<D>,
-    max_deviation2: f64,
+    velocity_sum: Vect<D>,
+    /// Largest |v_i − v̄| of the pass (|v_i| + |v̄| for a reflected particle).
+    max_deviation: f64,
     /// (particle index, event flags, axis of an escape).
     events: Vec<(u32, u8, u8)>,
     /// First particle whose state was non-finite at the end of the previous step.
@@ -362,8 +360,8 @@ impl<const D: usize> World<D> {
             removed: 0,
             need_rebuild: true,
             dead: 0,
-            mean_displacement: Vect::zeros(),
-            mean_step: Vect::zeros(),
+            mean_velocity: Vect::zeros(),
+            drift_bound: 0.0,
         };
         if w.cfg.faces[0][0] == FaceKind::Inflow {
             w.setup_reservoir()?;
@@ -528,10 +526,7 @@ impl<const D: usize> World<D> {
         }
         self.dead = 0;
         if self.cfg.contact.is_none() {
-            for i in 0..self.p.len() {
-                self.p.x_build[i] = self.p.x[i];
-            }
-            self.mean_displacement = Vect::zeros();
+            self.drift_bound = 0.0;
             self.need_rebuild = false;
             return;
         }
@@ -592,7 +587,6 @@ impl<const D: usize> World<D> {
             fill[c] += 1;
         }
         self.p.permute(&order);
-        let cells: Vec<usize> = order.iter().map(|&i| cells[i]).collect();
         let lengths = self.cfg.lengths;
         let x = &self.p.x;
         let rc2 = rc * rc;
@@ -600,24 +594,31 @@ impl<const D: usize> World<D> {
         // A periodic axis with fewer than 3 cells maps several offsets onto
         // one cell: only then must visited cells be de-duplicated.
         let dedupe = (0..D).any(|k| periodic[k] && nc[k] < 3);
-        const CH: usize = 2048;
-        let parts: Vec<(Vec<u32>, Vec<u32>)> = (0..n.div_ceil(CH))
+        // Parallel over blocks of cells; particles are in cell order, so the
+        // concatenated lists are in particle order. The neighbour cells are
+        // found once per cell, not once per particle.
+        const CELLS_PER_BLOCK: usize = 1024;
+        let parts: Vec<(Vec<u32>, Vec<u32>)> = (0..total.div_ceil(CELLS_PER_BLOCK))
             .into_par_iter()
-            .map(|chunk| {
-                let lo = chunk * CH;
-                let hi = (lo + CH).min(n);
-                let mut counts = Vec::with_capacity(hi - lo);
-                let mut index = Vec::with_capacity(4 * (hi - lo));
-                for i in lo..hi {
-                    let before = index.len();
+            .map(|block| {
+                let c_lo = block * CELLS_PER_BLOCK;
+                let c_hi = (c_lo + CELLS_PER_BLOCK).min(total);
+                let np = (cstart[c_hi] - cstart[c_lo]) as usize;
+                let mut counts = Vec::with_capacity(np);
+                let mut index = Vec::with_capacity(4 * np);
+                let mut near = [0usize; 27];
+                for c in c_lo..c_hi {
+                    let (p_lo, p_hi) = (cstart[c] as usize, cstart[c + 1] as usize);
+                    if p_lo == p_hi {
+                        continue;
+                    }
                     let mut ci = [0usize; D];
-                    let mut rem = cells[i];
+                    let mut rem = c;
                     for k in 0..D {
                         ci[k] = rem % nc[k];
                         rem /= nc[k];
                     }
-                    let mut seen: [usize; 27] = [usize::MAX; 27];
-                    let mut ns = 0;
+                    let mut nn = 0;
                     'm: for m in 0..combos {
                         let mut mm = m;
                         let mut f = 0usize;
@@ -625,35 +626,38 @@ impl<const D: usize> World<D> {
                         for k in 0..D {
                             let off = (mm % 3) as i64 - 1;
                             mm /= 3;
-                            let mut c = ci[k] as i64 + off;
+                            let mut cc = ci[k] as i64 + off;
                             if periodic[k] {
-                                c = c.rem_euclid(nc[k] as i64);
-                            } else if c < 0 || c >= nc[k] as i64 {
+                                cc = cc.rem_euclid(nc[k] as i64);
+                            } else if cc < 0 || cc >= nc[k] as i64 {
                                 continue 'm;
                             }
-                            f += c as usize * mult;
+                            f += cc as usize * mult;
                             mult *= nc[k];
                         }
-                        if dedupe {
-                            if seen[..ns].contains(&f) {
-                                continue;
-                            }
-                            seen[ns] = f;
-                            ns += 1;
+                        // A periodic axis with fewer than 3 cells maps several
+                        // offsets onto one cell: visit each cell once.
+                        if dedupe && near[..nn].contains(&f) {
+                            continue;
                         }
-                        for j in cstart[f] as usize..cstart[f + 1] as usize {
-                            if j == i {
-                                continue;
-                            }
-                            let mut d = x[i] - x[j];
-                            min_image(&mut d, &lengths, &periodic);
-                            if d.norm_squared() < rc2 {
-                                index.push(j as u32);
-                            }
-                        }
+                        near[nn] = f;
+                        nn += 1;
                     }
-                    index[before..].sort_unstable();
-                    counts.push((index.len() - before) as u32);
+                    for i in p_lo..p_hi {
+                        let before = index.len();
+                        let xi = x[i];
+                        for &f in &near[..nn] {
+                            for j in cstart[f] as usize..cstart[f + 1] as usize {
+                                let mut d = xi - x[j];
+                                min_image(&mut d, &lengths, &periodic);
+                                if j > i && d.norm_squared() < rc2 {
+                                    index.push(j as u32);
+                                }
+                            }
+                        }
+                        index[before..].sort_unstable();
+                        counts.push((index.len() - before) as u32);
+                    }
                 }
                 (counts, index)
             })
@@ -670,10 +674,7 @@ impl<const D: usize> World<D> {
             self.nbr.index.extend_from_slice(index);
         }
         self.nbr.builds += 1;
-        for i in 0..n {
-            self.p.x_build[i] = self.p.x[i];
-        }
-        self.mean_displacement = Vect::zeros();
+        self.drift_bound = 0.0;
         self.need_rebuild = false;
     }
 
@@ -695,16 +696,32 @@ impl<const D: usize> World<D> {
             self.compute_forces()?;
         }
         let half_skin = 0.5 * self.cfg.contact.map(|c| c.skin).unwrap_or(f64::INFINITY);
+        // DUCTMIX_PROFILE=1 prints the time per particle-step of each phase.
+        let prof = std::env::var_os("DUCTMIX_PROFILE").is_some();
+        let now = || prof.then(std::time::Instant::now);
+        let mut tt = [0.0f64; 3];
         for s in 0..n {
+            let t0 = now();
             // Closing half of the previous step (s > 0), opening half of this
             // one, faces and the displacement check, fused.
-            let deviation2 = self.drift(s > 0)?;
+            self.drift(s > 0)?;
+            let t1 = now();
             self.advance_pool()?;
             self.refill_reservoir();
-            if self.need_rebuild || self.dead * 8 > self.p.len() || deviation2 > half_skin * half_skin {
+            if self.need_rebuild || self.dead * 8 > self.p.len() || self.drift_bound > half_skin {
                 self.rebuild();
             }
+            let t2 = now();
             self.compute_forces()?;
+            if let (Some(t0), Some(t1), Some(t2)) = (t0, t1, t2) {
+                tt[0] += (t1 - t0).as_secs_f64();
+                tt[1] += (t2 - t1).as_secs_f64();
+                tt[2] += t2.elapsed().as_secs_f64();
+            }
+        }
+        if prof {
+            let ps = (n as f64) * self.p.len() as f64 * 1e-9;
+            eprintln!("ns/particle-step: drift {:.1}, pool+rebuild {:.1}, forces {:.1}", tt[0] / ps, tt[1] / ps, tt[2] / ps);
         }
         self.kick_and_drag()
     }
@@ -724,19 +741,20 @@ impl<const D: usize> World<D> {
     /// largest squared deviation of a displacement since the last build from
     /// the common (mean) displacement. Per-particle work runs in parallel;
     /// the rare events are then applied in index order.
-    fn drift(&mut self, close_previous: bool) -> Result<f64, NumericalFailure> {
+    fn drift(&mut self, close_previous: bool) -> Result<(), NumericalFailure> {
         let dt = self.cfg.dt;
         let m = self.cfg.mass;
         let uin = self.cfg.inflow_velocity;
         let r = self.cfg.radius;
         let lengths = self.cfg.lengths;
-        let periodic = self.periodic();
         let mut faces = [[FaceKind::Periodic; 2]; D];
         for k in 0..D {
             faces[k] = self.cfg.faces[k];
         }
         let track = self.cfg.contact.is_some();
-        let c_prev = self.mean_displacement + self.mean_step;
+        let vbar = self.mean_velocity;
+        let mut v_res = Vect::<D>::zeros();
+        v_res[0] = uin;
         let fluid = FluidAt::new(&self.cfg, self.pool.as_ref(), &self.pool_prev, self.pool_time, self.time);
         const CH: usize = 4096;
         let chunks: Vec<DriftChunk<D>> = self
@@ -746,30 +764,30 @@ impl<const D: usize> World<D> {
             .zip(self.p.v.par_chunks_mut(CH))
             .zip(self.p.f.par_chunks(CH))
             .zip(self.p.species.par_chunks(CH))
-            .zip(self.p.x_build.par_chunks(CH))
             .zip(self.p.alive.par_chunks(CH))
             .zip(self.p.tracer.par_chunks(CH))
             .enumerate()
-            .map(|(ci, ((((((xs, vs), fs), ss), bs), al), ts))| {
-                let mut out = DriftChunk { displacement_sum: Vect::zeros(), max_deviation2: 0.0, events: Vec::new(), nonfinite: None };
-                for li in 0..xs.len() {
-                    let x = &mut xs[li];
-                    let v = &mut vs[li];
+            .map(|(ci, (((((xs, vs), fs), ss), al), ts))| {
+                let mut out = DriftChunk { velocity_sum: Vect::zeros(), max_deviation: 0.0, events: Vec::new(), nonfinite: None };
+                let mut max_dev2: f64 = 0.0;
+                let rows = xs.iter_mut().zip(vs.iter_mut()).zip(fs).zip(ss).zip(al).zip(ts);
+                for (li, (((((x, v), f), &sp), &alive), &tr)) in rows.enumerate() {
                     if close_previous {
-                        fluid.close_step(v, &fs[li], ss[li], ts[li], al[li], 0.5 * dt / m, dt);
+                        fluid.close_step(v, f, sp, tr, alive, 0.5 * dt / m, dt);
                         if out.nonfinite.is_none() && !(v.iter().all(|c| c.is_finite()) && x.iter().all(|c| c.is_finite())) {
                             out.nonfinite = Some(ci * CH + li);
                         }
                     }
                     let mut ev = 0u8;
                     let mut axis = 0u8;
-                    if ss[li] == RESERVOIR {
+                    let mut mirrored = false;
+                    if sp == RESERVOIR {
                         x[0] += dt * uin;
                         if x[0] >= 0.0 {
                             ev |= EV_ENTERED;
                         }
-                    } else if al[li] {
-                        *v += (0.5 * dt / m) * fs[li];
+                    } else if alive {
+                        *v += (0.5 * dt / m) * f;
                         *x += dt * *v;
                         for k in 0..D {
                             let [fmin, fmax] = faces[k];
@@ -788,6 +806,7 @@ impl<const D: usize> World<D> {
                                     FaceKind::Reflecting | FaceKind::Inflow => {
                                         x[k] = 2.0 * lo - x[k];
                                         v[k] = -v[k];
+                                        mirrored = true;
                                         if fmin == FaceKind::Reflecting {
                                             ev |= EV_REBIND;
                                         }
@@ -805,6 +824,7 @@ impl<const D: usize> World<D> {
                                     FaceKind::Reflecting => {
                                         x[k] = 2.0 * hi - x[k];
                                         v[k] = -v[k];
+                                        mirrored = true;
                                         ev |= EV_REBIND;
                                     }
                                     FaceKind::Wall if x[k] > l => {
@@ -817,15 +837,19 @@ impl<const D: usize> World<D> {
                         }
                     }
                     if track {
-                        let mut d = *x - bs[li];
-                        min_image(&mut d, &lengths, &periodic);
-                        out.displacement_sum += d;
-                        out.max_deviation2 = out.max_deviation2.max((d - c_prev).norm_squared());
+                        let vi = if sp == RESERVOIR { v_res } else { *v };
+                        out.velocity_sum += vi;
+                        // A mirrored particle moved at most |v| dt, so its
+                        // bound is |v| + |v̄| ≤ √(2(|v|² + |v̄|²)) (its velocity
+                        // was reversed). Squares here, one root per chunk.
+                        let dev2 = if mirrored { 2.0 * (vi.norm_squared() + vbar.norm_squared()) } else { (vi - vbar).norm_squared() };
+                        max_dev2 = max_dev2.max(dev2);
                     }
                     if ev != 0 {
                         out.events.push(((ci * CH + li) as u32, ev, axis));
                     }
                 }
+                out.max_deviation = max_dev2.sqrt();
                 out
             })
             .collect();
@@ -838,16 +862,15 @@ impl<const D: usize> World<D> {
             res.upstream_edge += dt * uin;
         }
         let mut sum = Vect::<D>::zeros();
-        let mut dev2: f64 = 0.0;
+        let mut dev: f64 = 0.0;
         for c in &chunks {
-            sum += c.displacement_sum;
-            dev2 = dev2.max(c.max_deviation2);
+            sum += c.velocity_sum;
+            dev = dev.max(c.max_deviation);
         }
         if !self.p.is_empty() {
-            let mean = sum / self.p.len() as f64;
-            self.mean_step = mean - self.mean_displacement;
-            self.mean_displacement = mean;
+            self.mean_velocity = sum / self.p.len() as f64;
         }
+        self.drift_bound += dev * dt;
         let t = self.time;
         for c in chunks {
             for (i, ev, axis) in c.events {
@@ -874,7 +897,7 @@ impl<const D: usize> World<D> {
                 }
             }
         }
-        Ok(dev2)
+        Ok(())
     }
 
     /// Closing half of the last step: second half kick, the drag update
@@ -939,42 +962,67 @@ impl<const D: usize> World<D> {
         let d2 = 4.0 * r * r;
         let periodic = self.periodic();
         let lengths = self.cfg.lengths;
-        let walls: Vec<[bool; 2]> = (0..D)
-            .map(|k| {
-                [
-                    self.cfg.faces[k][0] == FaceKind::Wall,
-                    self.cfg.faces[k][1] == FaceKind::Wall,
-                ]
-            })
-            .collect();
+        let mut walls = [[false; 2]; D];
+        for k in 0..D {
+            walls[k] = [self.cfg.faces[k][0] == FaceKind::Wall, self.cfg.faces[k][1] == FaceKind::Wall];
+        }
         let x = &self.p.x;
         let v = &self.p.v;
         let alive = &self.p.alive;
         let species = &self.p.species;
         let start = &self.nbr.start;
         let index = &self.nbr.index;
+        let mg = m * g;
         const CH: usize = 2048;
-        // Per chunk: contacts, max overlap, first pass-through (i, j, δ/r).
-        let results: Vec<(f64, f64, Option<(usize, usize, f64)>)> = self
+        // The list is a half list (j > i), each pair computed once. Per
+        // chunk: forces on the chunk's particles, with pairs whose j lies in
+        // the chunk applied at once and the others returned (few: the chunk
+        // boundaries), to be applied in chunk order after the parallel pass.
+        // The order of every sum is fixed, whatever the thread count.
+        #[allow(clippy::type_complexity)]
+        let results: Vec<(f64, f64, Option<(usize, usize, f64)>, Vec<(u32, Vect<D>)>)> = self
             .p
             .f
             .par_chunks_mut(CH)
             .enumerate()
             .map(|(ci, fc)| {
+                let lo = ci * CH;
+                let hi = lo + fc.len();
                 let mut contacts = 0.0;
                 let mut maxo: f64 = 0.0;
                 let mut bad = None;
+                let mut cross = Vec::new();
                 for (li, fi) in fc.iter_mut().enumerate() {
-                    let i = ci * CH + li;
-                    *fi = m * g;
+                    let i = lo + li;
+                    *fi = mg;
                     if species[i] == RESERVOIR || !alive[i] {
                         continue;
                     }
                     let xi = x[i];
                     let vi = v[i];
+                    for k in 0..D {
+                        if walls[k][0] && xi[k] < r {
+                            let delta = r - xi[k];
+                            fi[k] += c.stiffness * delta - c.damping * vi[k];
+                            maxo = maxo.max(delta / r);
+                        }
+                        if walls[k][1] && xi[k] > lengths[k] - r {
+                            let delta = xi[k] - (lengths[k] - r);
+                            fi[k] -= c.stiffness * delta + c.damping * vi[k];
+                            maxo = maxo.max(delta / r);
+                        }
+                    }
+                }
+                for i in lo..hi {
+                    if !alive[i] {
+                        continue;
+                    }
+                    let xi = x[i];
+                    let vi = v[i];
+                    let res_i = species[i] == RESERVOIR;
                     for &j in &index[start[i] as usize..start[i + 1] as usize] {
                         let j = j as usize;
-                        if !alive[j] {
+                        if !alive[j] || (res_i && species[j] == RESERVOIR) {
                             continue;
                         }
                         let mut d = xi - x[j];
@@ -988,31 +1036,28 @@ impl<const D: usize> World<D> {
                             }
                             let n = d / dist.max(1e-300);
                             let vn = -(vi - v[j]).dot(&n);
-                            *fi += (c.stiffness * delta + c.damping * vn) * n;
-                            contacts += 0.5;
-                            maxo = maxo.max(delta / r);
-                        }
-                    }
-                    for k in 0..D {
-                        if walls[k][0] && xi[k] < r {
-                            let delta = r - xi[k];
-                            let vn = -vi[k];
-                            fi[k] += c.stiffness * delta + c.damping * vn;
-                            maxo = maxo.max(delta / r);
-                        }
-                        if walls[k][1] && xi[k] > lengths[k] - r {
-                            let delta = xi[k] - (lengths[k] - r);
-                            let vn = vi[k];
-                            fi[k] -= c.stiffness * delta + c.damping * vn;
+                            let fij = (c.stiffness * delta + c.damping * vn) * n;
+                            fc[i - lo] += fij;
+                            if j < hi {
+                                fc[j - lo] -= fij;
+                            } else {
+                                cross.push((j as u32, fij));
+                            }
+                            contacts += 1.0;
                             maxo = maxo.max(delta / r);
                         }
                     }
                 }
-                (contacts, maxo, bad)
+                (contacts, maxo, bad, cross)
             })
             .collect();
+        for (_, _, _, cross) in &results {
+            for (j, fij) in cross {
+                self.p.f[*j as usize] -= fij;
+            }
+        }
         let mut contacts = 0.0;
-        for (cn, mo, bad) in results {
+        for (cn, mo, bad, _) in results {
             contacts += cn;
             self.contacts.max_overlap_ratio = self.contacts.max_overlap_ratio.max(mo);
             if let Some((i, j, o)) = bad {

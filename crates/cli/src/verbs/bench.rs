@@ -5,6 +5,8 @@ use crate::common::CliError;
 use clap::Args;
 use ductmix_core::rng::{CounterRng, StreamKind};
 use ductmix_core::space::Vect;
+use ductmix_dem::build::load_data;
+use ductmix_dem::lammps::{self, DataFile};
 use ductmix_dem::world::{ContactLaw, FaceKind, World, WorldConfig};
 use ductmix_turbulence::{Integrator, ModelParams, TracerPool};
 use std::time::Instant;
@@ -20,6 +22,13 @@ pub struct BenchArgs {
     /// Timed repetitions (the median is printed).
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
+    /// Folder of the peer harness (gen.py); default ../shared/bench/peers.
+    #[arg(long)]
+    pub peers: Option<std::path::PathBuf>,
+    /// Output of `run-peers.sh lmp` measured in the same sitting, for the
+    /// ratios (default: the figures of the peers README).
+    #[arg(long)]
+    pub lammps: Option<std::path::PathBuf>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -39,10 +48,10 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
     let rep = a.repeat.max(1);
     match a.what.as_str() {
         "tracers" => bench_tracers(a.smoke, rep),
-        "dem" => bench_dem(a.smoke, rep),
+        "dem" => bench_dem(&a),
         "all" => {
             bench_tracers(a.smoke, rep)?;
-            bench_dem(a.smoke, rep)
+            bench_dem(&a)
         }
         other => Err(CliError::Input(format!(
             "invalid value for `bench` = {other}: expected tracers, dem or all"
@@ -179,8 +188,11 @@ const WORKLOADS: [Workload; 4] = [
     },
 ];
 
-fn workload_world<const D: usize>(w: &Workload, scale: f64) -> World<D> {
+/// The workload's world: the gen.py start when given (the peers' exact
+/// start), else ductmix's own random packing with the same count and velocities.
+fn workload_world<const D: usize>(w: &Workload, scale: f64, start: Option<&DataFile>) -> World<D> {
     let r = 1e-5;
+    let mass = 4.0 / 3.0 * std::f64::consts::PI * r * r * r * 3000.0;
     let mut lengths = [0.0; D];
     for k in 0..D {
         lengths[k] = w.lengths[k];
@@ -190,20 +202,14 @@ fn workload_world<const D: usize>(w: &Workload, scale: f64) -> World<D> {
     if D == 3 {
         faces.push([FaceKind::Periodic; 2]);
     }
-    let cfg = WorldConfig {
-        inflow_velocity: w.u,
-        volume_fraction: 0.2,
-        seed: 12345,
-        ..WorldConfig::collisions_only(
-            lengths,
-            faces,
-            r,
-            4.0 / 3.0 * std::f64::consts::PI * r * r * r * 3000.0,
-            4e-7,
-            Some(ContactLaw::paper(r)),
-        )
-    };
+    // The peers' damping: γ_n = 159154.943 s⁻¹ times m_eff (= 79577.4715 m).
+    let contact = ContactLaw { damping: 79577.4715 * mass, ..ContactLaw::paper(r) };
+    let cfg = WorldConfig { inflow_velocity: w.u, volume_fraction: 0.2, seed: 12345, ..WorldConfig::collisions_only(lengths, faces, r, mass, 4e-7, Some(contact)) };
     let mut world = World::<D>::new(cfg).expect("world");
+    if let Some(data) = start {
+        load_data(&mut world, data).expect("gen.py start");
+        return world;
+    }
     world.fill_random().expect("fill");
     let mut rng = CounterRng::new(12345, StreamKind::Test, 1);
     for v in world.p.v.iter_mut() {
@@ -217,19 +223,46 @@ fn workload_world<const D: usize>(w: &Workload, scale: f64) -> World<D> {
     world
 }
 
+/// The gen.py start of a workload, generated once into target/peer-data.
+fn peer_start(w: &Workload, peers: &std::path::Path) -> Option<DataFile> {
+    let gen_py = peers.join("gen.py");
+    if !gen_py.is_file() {
+        return None;
+    }
+    let dir = std::path::Path::new("target/peer-data");
+    std::fs::create_dir_all(dir).ok()?;
+    let path = dir.join(format!("{}.data", w.tag));
+    if !path.is_file() {
+        eprintln!("generating {} with {} (once; cached in {})", w.tag, gen_py.display(), dir.display());
+        let l = w.lengths;
+        let status = std::process::Command::new("python3")
+            .arg(&gen_py)
+            .args([w.dim.to_string(), l[0].to_string(), l[1].to_string(), l[2].to_string(), "0.2".into(), w.u.to_string(), "0.01".into()])
+            .arg(&path)
+            .stdout(std::process::Stdio::null())
+            .status()
+            .ok()?;
+        if !status.success() {
+            return None;
+        }
+    }
+    lammps::parse(&std::fs::read_to_string(&path).ok()?).ok()
+}
+
 fn dem_rate<const D: usize>(
     w: &Workload,
     scale: f64,
     steps: usize,
     threads: usize,
     rep: usize,
+    start: Option<&DataFile>,
 ) -> (f64, usize, f64) {
     let mut n = 0;
     let mut builds = 0.0;
     let rates: Vec<f64> = (0..rep)
         .map(|_| {
             in_pool(threads, || {
-                let mut world = workload_world::<D>(w, scale);
+                let mut world = workload_world::<D>(w, scale, start);
                 world.step_once().expect("step");
                 let b0 = world.nbr.builds;
                 n = world.p.len();
@@ -243,52 +276,81 @@ fn dem_rate<const D: usize>(
     (median(rates), n, builds)
 }
 
-fn bench_dem(smoke: bool, rep: usize) -> Result<(), CliError> {
+/// Kinetic energies after 100 steps from the gen.py U = 0.01 starts on which
+/// LAMMPS and LIGGGHTS agree (peers README).
+const KE_AFTER_100: [(&str, f64); 2] = [("2d-phi0.2-U0.01", 5.9653585e-11), ("3d-phi0.2-U0.01", 3.542641e-10)];
+
+fn lammps_measured(path: &std::path::Path) -> Result<Vec<(String, usize, f64)>, CliError> {
+    let text = std::fs::read_to_string(path).map_err(|e| CliError::Input(format!("invalid value for `--lammps` = {}: {e}", path.display())))?;
+    let mut out = Vec::new();
+    for line in text.lines() {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        if w.len() >= 7 && w[0] == "lmp" {
+            let get = |k: &str| w.iter().find_map(|x| x.strip_prefix(k));
+            if let (Some(ranks), Some(rate)) = (get("ranks="), get("particle_steps_per_s=")) {
+                if let (Ok(r), Ok(x)) = (ranks.parse(), rate.parse()) {
+                    out.push((w[1].to_string(), r, x));
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn bench_dem(a: &BenchArgs) -> Result<(), CliError> {
+    let (smoke, rep) = (a.smoke, a.repeat.max(1));
+    let peers = a.peers.clone().unwrap_or_else(|| std::path::PathBuf::from("../shared/bench/peers"));
+    let measured = match &a.lammps {
+        Some(p) => Some(lammps_measured(p)?),
+        None => None,
+    };
+    println!("dem (collision only, Hooke k = 1 N/m, γ0 = 1e-6 kg/s, dt = 4e-7 s, periodic x (z), walls y; median of {rep})");
     println!(
-        "dem (collision only, Hooke k = 1 N/m, γ0 = 1e-6 kg/s, dt = 4e-7 s, periodic x (z), walls y; median of {rep})"
+        "{:>16} {:>9} {:>7} {:>7} {:>14} {:>14} {:>9} {:>9} {:>8}",
+        "case", "particles", "start", "steps", "1 thread [/s]", "2 threads [/s]", "vs LMP 1", "vs LMP 2", "rebuilds"
     );
-    println!(
-        "{:>16} {:>9} {:>7} {:>14} {:>14} {:>9} {:>9} {:>8}",
-        "case",
-        "particles",
-        "steps",
-        "1 thread [/s]",
-        "2 threads [/s]",
-        "vs LMP 1",
-        "vs LMP 2",
-        "rebuilds"
-    );
-    for w in &WORKLOADS {
-        let (scale, steps) = if smoke {
-            (0.05, 50)
-        } else {
-            (1.0, w.steps / 5)
-        };
+    let only = std::env::var("DUCTMIX_BENCH_CASE").ok();
+    let mut ke_lines = Vec::new();
+    for w in WORKLOADS.iter().filter(|w| only.as_deref().is_none_or(|o| o == w.tag)) {
+        let (scale, steps) = if smoke { (0.05, 50) } else { (1.0, w.steps) };
+        let start = if smoke { None } else { peer_start(w, &peers) };
+        if let (Some(data), Some((_, ke_ref))) = (&start, KE_AFTER_100.iter().find(|k| k.0 == w.tag)) {
+            let ke = if w.dim == 2 { ke_after::<2>(w, data) } else { ke_after::<3>(w, data) };
+            ke_lines.push(format!("{}: kinetic energy after 100 steps {ke:.8e} J, peers {ke_ref:.8e} J, relative difference {:.2e} ({})", w.tag, (ke / ke_ref - 1.0).abs(), if (ke / ke_ref - 1.0).abs() < 1e-6 { "within 1e-6" } else { "OUTSIDE 1e-6" }));
+        }
         let ((r1, n, b), (r2, _, _)) = if w.dim == 2 {
-            (
-                dem_rate::<2>(w, scale, steps, 1, rep),
-                dem_rate::<2>(w, scale, steps, 2, rep),
-            )
+            (dem_rate::<2>(w, scale, steps, 1, rep, start.as_ref()), dem_rate::<2>(w, scale, steps, 2, rep, start.as_ref()))
         } else {
-            (
-                dem_rate::<3>(w, scale, steps, 1, rep),
-                dem_rate::<3>(w, scale, steps, 2, rep),
-            )
+            (dem_rate::<3>(w, scale, steps, 1, rep, start.as_ref()), dem_rate::<3>(w, scale, steps, 2, rep, start.as_ref()))
+        };
+        let lmp = |ranks: usize, readme: f64| {
+            measured.as_ref().and_then(|m| m.iter().find(|e| e.0 == w.tag && e.1 == ranks).map(|e| e.2)).unwrap_or(readme)
         };
         println!(
-            "{:>16} {:>9} {:>7} {:>14.4e} {:>14.4e} {:>9.2} {:>9.2} {:>8}",
+            "{:>16} {:>9} {:>7} {:>7} {:>14.4e} {:>14.4e} {:>9.2} {:>9.2} {:>8}",
             w.tag,
             n,
+            if start.is_some() { "gen.py" } else { "own" },
             steps,
             r1,
             r2,
-            r1 / w.lammps.0,
-            r2 / w.lammps.1,
+            r1 / lmp(1, w.lammps.0),
+            r2 / lmp(2, w.lammps.1),
             b
         );
     }
+    for l in ke_lines {
+        println!("{l}");
+    }
     println!(
-        "(LAMMPS figures: bench/peers/README.md, measured on an idle machine of this kind; ratios are only meaningful side by side on an idle machine)"
+        "(LAMMPS: {}; ratios are only meaningful side by side on an idle machine)",
+        if a.lammps.is_some() { "measured in this sitting (--lammps)" } else { "the figures of bench/peers/README.md" }
     );
     Ok(())
+}
+
+fn ke_after<const D: usize>(w: &Workload, data: &DataFile) -> f64 {
+    let mut world = workload_world::<D>(w, 1.0, Some(data));
+    world.advance(100).expect("100 steps");
+    world.kinetic_energy()
 }
