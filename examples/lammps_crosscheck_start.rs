@@ -13,7 +13,11 @@ fn start<const D: usize>(lengths: [f64; D], phi: f64, seed: u64) -> DataFile {
     let r_pack = 0.9 * r;
     let mut periodic = [true; D];
     periodic[1] = false;
-    let region = Region { lo: [0.0; D], hi: lengths, periodic };
+    let region = Region {
+        lo: [0.0; D],
+        hi: lengths,
+        periodic,
+    };
     let vol: f64 = lengths.iter().product();
     let n = (phi * vol / ductmix::core::space::ball_volume(D, r)).round() as usize;
     let mut rng = CounterRng::new(seed, StreamKind::InitialFill, 0);
@@ -30,7 +34,14 @@ fn start<const D: usize>(lengths: [f64; D], phi: f64, seed: u64) -> DataFile {
                 x[k] = p[k];
                 v[k] = 0.1 * vr.normal();
             }
-            DataAtom { id: i as u64 + 1, kind: 1 + (i % 2) as u32, diameter: 2.0 * r, density: 3000.0, x, v }
+            DataAtom {
+                id: i as u64 + 1,
+                kind: 1 + (i % 2) as u32,
+                diameter: 2.0 * r,
+                density: 3000.0,
+                x,
+                v,
+            }
         })
         .collect();
     let mut hi = [0.0; 3];
@@ -46,10 +57,32 @@ fn start<const D: usize>(lengths: [f64; D], phi: f64, seed: u64) -> DataFile {
 }
 
 fn main() {
-    let dir = std::env::args().nth(1).unwrap_or_else(|| "tests/fixtures/lammps".into());
+    let dir = std::env::args()
+        .nth(1)
+        .unwrap_or_else(|| "tests/fixtures/lammps".into());
     let d2 = start::<2>([1.5e-3, 1.0e-3], 0.55, 2);
     let d3 = start::<3>([4e-4, 3e-4, 2e-4], 0.44, 3);
-    std::fs::write(format!("{dir}/start-2d.data"), write(&d2, 2, "ductmix LAMMPS cross-check start, 2D, dense, contact walls at y = 0 and Ly")).unwrap();
-    std::fs::write(format!("{dir}/start-3d.data"), write(&d3, 3, "ductmix LAMMPS cross-check start, 3D, dense, contact walls at y = 0 and Ly")).unwrap();
-    println!("wrote {} 2D and {} 3D atoms to {dir}", d2.atoms.len(), d3.atoms.len());
+    std::fs::write(
+        format!("{dir}/start-2d.data"),
+        write(
+            &d2,
+            2,
+            "ductmix LAMMPS cross-check start, 2D, dense, contact walls at y = 0 and Ly",
+        ),
+    )
+    .unwrap();
+    std::fs::write(
+        format!("{dir}/start-3d.data"),
+        write(
+            &d3,
+            3,
+            "ductmix LAMMPS cross-check start, 3D, dense, contact walls at y = 0 and Ly",
+        ),
+    )
+    .unwrap();
+    println!(
+        "wrote {} 2D and {} 3D atoms to {dir}",
+        d2.atoms.len(),
+        d3.atoms.len()
+    );
 }

@@ -19,7 +19,9 @@ use ductmix::dem::world::{ContactLaw, FaceKind, World, WorldConfig};
 use std::path::Path;
 
 fn fixture(name: &str) -> String {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lammps").join(name);
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/lammps")
+        .join(name);
     std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
@@ -37,7 +39,10 @@ fn parse_dump(text: &str) -> Vec<(u64, [f64; 3], [f64; 3])> {
             continue;
         }
         if atoms {
-            let w: Vec<f64> = line.split_whitespace().map(|x| x.parse().unwrap()).collect();
+            let w: Vec<f64> = line
+                .split_whitespace()
+                .map(|x| x.parse().unwrap())
+                .collect();
             out.push((w[0] as u64, [w[1], w[2], w[3]], [w[4], w[5], w[6]]));
         }
     }
@@ -56,13 +61,29 @@ fn crosscheck<const D: usize>(start: &str, reference: &str) {
     if D == 3 {
         faces.push([FaceKind::Periodic; 2]);
     }
-    let contact = ContactLaw { stiffness: 1.0, damping: 79577.4715 * mass, skin: 0.25 * r };
-    let mut w = World::<D>::new(WorldConfig::collisions_only(lengths, faces, r, mass, 4e-7, Some(contact))).unwrap();
+    let contact = ContactLaw {
+        stiffness: 1.0,
+        damping: 79577.4715 * mass,
+        skin: 0.25 * r,
+    };
+    let mut w = World::<D>::new(WorldConfig::collisions_only(
+        lengths,
+        faces,
+        r,
+        mass,
+        4e-7,
+        Some(contact),
+    ))
+    .unwrap();
     load_data(&mut w, &data).unwrap();
     for _ in 0..100 {
         w.step_once().unwrap();
     }
-    assert!(w.contacts_per_particle() > 0.3, "{D}D: the start must be dense ({} contacts per particle)", w.contacts_per_particle());
+    assert!(
+        w.contacts_per_particle() > 0.3,
+        "{D}D: the start must be dense ({} contacts per particle)",
+        w.contacts_per_particle()
+    );
     let reference = parse_dump(&fixture(reference));
     assert_eq!(reference.len(), data.atoms.len());
     let n = w.p.len();
@@ -88,9 +109,15 @@ fn crosscheck<const D: usize>(start: &str, reference: &str) {
         let ev = dv.norm() / speed.sqrt().max(1e-3 * rms);
         worst_x = worst_x.max(ex);
         worst_v = worst_v.max(ev);
-        assert!(ex < 1e-9 && ev < 1e-9, "{D}D atom {}: position error {ex:e}, velocity error {ev:e}", atom.id);
+        assert!(
+            ex < 1e-9 && ev < 1e-9,
+            "{D}D atom {}: position error {ex:e}, velocity error {ev:e}",
+            atom.id
+        );
     }
-    eprintln!("{D}D: {n} particles, worst relative position error {worst_x:e}, velocity error {worst_v:e}");
+    eprintln!(
+        "{D}D: {n} particles, worst relative position error {worst_x:e}, velocity error {worst_v:e}"
+    );
 }
 
 #[test]

@@ -34,7 +34,11 @@ pub fn config_from_scene<const D: usize>(r: &Resolved) -> WorldConfig<D> {
     let contact = e.collisions.as_ref().map(|c| ContactLaw {
         stiffness: c.stiffness,
         damping: c.damping,
-        skin: c.skin.unwrap_or(0.25 * p.radius),
+        skin: c.skin.unwrap_or(if e.turbulence.is_some() {
+            p.radius
+        } else {
+            0.25 * p.radius
+        }),
     });
     let drag = e.drag.as_ref().map(|d| match d {
         Drag::Quadratic { drag_coefficient } => {

@@ -257,6 +257,9 @@ pub struct World<const D: usize> {
     /// (|d_i − c| ≤ S by the triangle inequality, so the list is safe while
     /// S ≤ skin/2; uniform streaming adds nothing to S).
     drift_bound: f64,
+    /// Fastest approach of a neighbour pair at the last build: (speed [m/s],
+    /// ids); a pair closing more than r/2 in one step can pass through.
+    pub fastest_approach: Option<(f64, u64, u64)>,
 }
 
 /// What happened to a particle in the drift pass (bit flags).
@@ -288,7 +291,13 @@ struct FluidAt<'a, const D: usize> {
 }
 
 impl<'a, const D: usize> FluidAt<'a, D> {
-    fn new(cfg: &WorldConfig<D>, pool: Option<&'a TracerPool<D>>, prev: &'a [f64], pool_time: f64, time: f64) -> Self {
+    fn new(
+        cfg: &WorldConfig<D>,
+        pool: Option<&'a TracerPool<D>>,
+        prev: &'a [f64],
+        pool_time: f64,
+        time: f64,
+    ) -> Self {
         Self {
             drag: cfg.drag,
             u_mean: cfg.mean_velocity,
@@ -303,7 +312,16 @@ impl<'a, const D: usize> FluidAt<'a, D> {
 
     /// Second half kick, then the exact drag update (box particles only).
     #[inline(always)]
-    fn close_step(&self, v: &mut Vect<D>, f: &Vect<D>, species: u8, tracer: u32, alive: bool, half_dt_over_m: f64, dt: f64) {
+    fn close_step(
+        &self,
+        v: &mut Vect<D>,
+        f: &Vect<D>,
+        species: u8,
+        tracer: u32,
+        alive: bool,
+        half_dt_over_m: f64,
+        dt: f64,
+    ) {
         if species == RESERVOIR {
             return;
         }
@@ -362,6 +380,7 @@ impl<const D: usize> World<D> {
             dead: 0,
             mean_velocity: Vect::zeros(),
             drift_bound: 0.0,
+            fastest_approach: None,
         };
         if w.cfg.faces[0][0] == FaceKind::Inflow {
             w.setup_reservoir()?;
@@ -598,7 +617,10 @@ impl<const D: usize> World<D> {
         // concatenated lists are in particle order. The neighbour cells are
         // found once per cell, not once per particle.
         const CELLS_PER_BLOCK: usize = 1024;
-        let parts: Vec<(Vec<u32>, Vec<u32>)> = (0..total.div_ceil(CELLS_PER_BLOCK))
+        let vel = &self.p.v;
+        #[allow(clippy::type_complexity)]
+        let parts: Vec<(Vec<u32>, Vec<u32>, (f64, usize, usize))> = (0..total
+            .div_ceil(CELLS_PER_BLOCK))
             .into_par_iter()
             .map(|block| {
                 let c_lo = block * CELLS_PER_BLOCK;
@@ -607,6 +629,8 @@ impl<const D: usize> World<D> {
                 let mut counts = Vec::with_capacity(np);
                 let mut index = Vec::with_capacity(4 * np);
                 let mut near = [0usize; 27];
+                // Fastest approach of a neighbour pair (speed, i, j).
+                let mut fastest = (0.0f64, 0usize, 0usize);
                 for c in c_lo..c_hi {
                     let (p_lo, p_hi) = (cstart[c] as usize, cstart[c + 1] as usize);
                     if p_lo == p_hi {
@@ -650,8 +674,14 @@ impl<const D: usize> World<D> {
                             for j in cstart[f] as usize..cstart[f + 1] as usize {
                                 let mut d = xi - x[j];
                                 min_image(&mut d, &lengths, &periodic);
-                                if j > i && d.norm_squared() < rc2 {
+                                let rr = d.norm_squared();
+                                if j > i && rr < rc2 {
                                     index.push(j as u32);
+                                    let approach =
+                                        -(vel[i] - vel[j]).dot(&d) / rr.sqrt().max(1e-300);
+                                    if approach > fastest.0 {
+                                        fastest = (approach, i, j);
+                                    }
                                 }
                             }
                         }
@@ -659,20 +689,26 @@ impl<const D: usize> World<D> {
                         counts.push((index.len() - before) as u32);
                     }
                 }
-                (counts, index)
+                (counts, index, fastest)
             })
             .collect();
         self.nbr.start.clear();
         self.nbr.index.clear();
         self.nbr.start.push(0);
         let mut acc = 0u32;
-        for (counts, index) in &parts {
+        let mut fastest = (0.0f64, 0usize, 0usize);
+        for (counts, index, f) in &parts {
             for c in counts {
                 acc += c;
                 self.nbr.start.push(acc);
             }
             self.nbr.index.extend_from_slice(index);
+            if f.0 > fastest.0 {
+                fastest = *f;
+            }
         }
+        self.fastest_approach =
+            (fastest.0 > 0.0).then(|| (fastest.0, self.p.id[fastest.1], self.p.id[fastest.2]));
         self.nbr.builds += 1;
         self.drift_bound = 0.0;
         self.need_rebuild = false;
@@ -693,6 +729,7 @@ impl<const D: usize> World<D> {
         }
         if self.need_rebuild {
             self.rebuild();
+            self.check_approach()?;
             self.compute_forces()?;
         }
         let half_skin = 0.5 * self.cfg.contact.map(|c| c.skin).unwrap_or(f64::INFINITY);
@@ -710,6 +747,7 @@ impl<const D: usize> World<D> {
             self.refill_reservoir();
             if self.need_rebuild || self.dead * 8 > self.p.len() || self.drift_bound > half_skin {
                 self.rebuild();
+                self.check_approach()?;
             }
             let t2 = now();
             self.compute_forces()?;
@@ -721,9 +759,42 @@ impl<const D: usize> World<D> {
         }
         if prof {
             let ps = (n as f64) * self.p.len() as f64 * 1e-9;
-            eprintln!("ns/particle-step: drift {:.1}, pool+rebuild {:.1}, forces {:.1}", tt[0] / ps, tt[1] / ps, tt[2] / ps);
+            eprintln!(
+                "ns/particle-step: drift {:.1}, pool+rebuild {:.1}, forces {:.1}",
+                tt[0] / ps,
+                tt[1] / ps,
+                tt[2] / ps
+            );
         }
         self.kick_and_drag()
+    }
+
+    /// A neighbour pair that closes more than half a radius in one step can
+    /// jump through each other between two force evaluations (the overlap
+    /// check would never see it): stop with the pair and the advice.
+    fn check_approach(&self) -> Result<(), NumericalFailure> {
+        let (Some((speed, a, b)), Some(c)) = (self.fastest_approach, self.cfg.contact) else {
+            return Ok(());
+        };
+        let r = self.cfg.radius;
+        if speed * self.cfg.dt > 0.5 * r {
+            let m_eff = 0.5 * self.cfg.mass;
+            return Err(NumericalFailure {
+                step: self.step,
+                time: self.time,
+                entity: format!("particles {a} and {b}"),
+                quantity: format!(
+                    "approach speed {speed:.4e} m/s closes {:.3} r in one step",
+                    speed * self.cfg.dt / r
+                ),
+                cause: format!(
+                    "the particles would pass through each other: the head-on overlap δ_max = v_n √(m_eff/k) = {:.3} r; raise effects.collisions.stiffness above {:.3e} N/m (δ_max < 0.1 r) and let the step follow t_c/20",
+                    speed * (m_eff / c.stiffness).sqrt() / r,
+                    m_eff * (speed / (0.1 * r)).powi(2)
+                ),
+            });
+        }
+        Ok(())
     }
 
     fn nonfinite(&self, i: usize) -> NumericalFailure {
@@ -755,7 +826,13 @@ impl<const D: usize> World<D> {
         let vbar = self.mean_velocity;
         let mut v_res = Vect::<D>::zeros();
         v_res[0] = uin;
-        let fluid = FluidAt::new(&self.cfg, self.pool.as_ref(), &self.pool_prev, self.pool_time, self.time);
+        let fluid = FluidAt::new(
+            &self.cfg,
+            self.pool.as_ref(),
+            &self.pool_prev,
+            self.pool_time,
+            self.time,
+        );
         const CH: usize = 4096;
         let chunks: Vec<DriftChunk<D>> = self
             .p
@@ -768,13 +845,26 @@ impl<const D: usize> World<D> {
             .zip(self.p.tracer.par_chunks(CH))
             .enumerate()
             .map(|(ci, (((((xs, vs), fs), ss), al), ts))| {
-                let mut out = DriftChunk { velocity_sum: Vect::zeros(), max_deviation: 0.0, events: Vec::new(), nonfinite: None };
+                let mut out = DriftChunk {
+                    velocity_sum: Vect::zeros(),
+                    max_deviation: 0.0,
+                    events: Vec::new(),
+                    nonfinite: None,
+                };
                 let mut max_dev2: f64 = 0.0;
-                let rows = xs.iter_mut().zip(vs.iter_mut()).zip(fs).zip(ss).zip(al).zip(ts);
+                let rows = xs
+                    .iter_mut()
+                    .zip(vs.iter_mut())
+                    .zip(fs)
+                    .zip(ss)
+                    .zip(al)
+                    .zip(ts);
                 for (li, (((((x, v), f), &sp), &alive), &tr)) in rows.enumerate() {
                     if close_previous {
                         fluid.close_step(v, f, sp, tr, alive, 0.5 * dt / m, dt);
-                        if out.nonfinite.is_none() && !(v.iter().all(|c| c.is_finite()) && x.iter().all(|c| c.is_finite())) {
+                        if out.nonfinite.is_none()
+                            && !(v.iter().all(|c| c.is_finite()) && x.iter().all(|c| c.is_finite()))
+                        {
                             out.nonfinite = Some(ci * CH + li);
                         }
                     }
@@ -842,7 +932,11 @@ impl<const D: usize> World<D> {
                         // A mirrored particle moved at most |v| dt, so its
                         // bound is |v| + |v̄| ≤ √(2(|v|² + |v̄|²)) (its velocity
                         // was reversed). Squares here, one root per chunk.
-                        let dev2 = if mirrored { 2.0 * (vi.norm_squared() + vbar.norm_squared()) } else { (vi - vbar).norm_squared() };
+                        let dev2 = if mirrored {
+                            2.0 * (vi.norm_squared() + vbar.norm_squared())
+                        } else {
+                            (vi - vbar).norm_squared()
+                        };
                         max_dev2 = max_dev2.max(dev2);
                     }
                     if ev != 0 {
@@ -876,7 +970,11 @@ impl<const D: usize> World<D> {
             for (i, ev, axis) in c.events {
                 let i = i as usize;
                 if ev & EV_ESCAPE != 0 {
-                    let side = if self.p.x[i][axis as usize] < 0.0 { "min" } else { "max" };
+                    let side = if self.p.x[i][axis as usize] < 0.0 {
+                        "min"
+                    } else {
+                        "max"
+                    };
                     return Err(self.escape(i, axis as usize, side));
                 }
                 if ev & EV_REMOVED != 0 {
@@ -905,7 +1003,13 @@ impl<const D: usize> World<D> {
     fn kick_and_drag(&mut self) -> Result<(), NumericalFailure> {
         let dt = self.cfg.dt;
         let m = self.cfg.mass;
-        let fluid = FluidAt::new(&self.cfg, self.pool.as_ref(), &self.pool_prev, self.pool_time, self.time);
+        let fluid = FluidAt::new(
+            &self.cfg,
+            self.pool.as_ref(),
+            &self.pool_prev,
+            self.pool_time,
+            self.time,
+        );
         const CH: usize = 4096;
         let bad = self
             .p
@@ -922,7 +1026,10 @@ impl<const D: usize> World<D> {
                 for li in 0..vs.len() {
                     let v = &mut vs[li];
                     fluid.close_step(v, &fs[li], ss[li], ts[li], al[li], 0.5 * dt / m, dt);
-                    if bad.is_none() && !(v.iter().all(|c| c.is_finite()) && xs[li].iter().all(|c| c.is_finite())) {
+                    if bad.is_none()
+                        && !(v.iter().all(|c| c.is_finite())
+                            && xs[li].iter().all(|c| c.is_finite()))
+                    {
                         bad = Some(ci * CH + li);
                     }
                 }
@@ -964,7 +1071,10 @@ impl<const D: usize> World<D> {
         let lengths = self.cfg.lengths;
         let mut walls = [[false; 2]; D];
         for k in 0..D {
-            walls[k] = [self.cfg.faces[k][0] == FaceKind::Wall, self.cfg.faces[k][1] == FaceKind::Wall];
+            walls[k] = [
+                self.cfg.faces[k][0] == FaceKind::Wall,
+                self.cfg.faces[k][1] == FaceKind::Wall,
+            ];
         }
         let x = &self.p.x;
         let v = &self.p.v;

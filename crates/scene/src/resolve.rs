@@ -387,7 +387,8 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
             tr * transit_time
         }
     };
-    let steps_f = (duration / dt).ceil();
+    // Round-off in duration/dt must not add a step (4e-5/4e-7 = 100.00000000000001).
+    let steps_f = (duration / dt * (1.0 - 1e-12)).ceil().max(1.0);
     if steps_f > 1e13 {
         return Err(InputError::new(
             "time.duration",

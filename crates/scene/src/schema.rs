@@ -334,8 +334,12 @@ pub struct Collisions {
     /// Dashpot coefficient γ0 [kg/s]; the paper's 1e-6 (restitution 0.53).
     #[serde(default = "Collisions::d_g")]
     pub damping: f64,
-    /// Neighbour-list skin [m]; default 0.25 r, enough for many steps at the
-    /// relative speeds of neighbours since uniform streaming does not count.
+    /// Neighbour-list skin [m]. Default 0.25 r without turbulence (uniform
+    /// streaming never triggers a rebuild, so only the slow relative motion
+    /// counts), r with turbulence: there neighbours move apart at up to σ_u
+    /// (4.26 m/s at Rλ = 1000) and a thin skin rebuilds every step; on the
+    /// paper's 2D scene at Rλ = 1000 skin r runs 1.5× faster than 0.25 r
+    /// (`ductmix bench effects`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub skin: Option<f64>,
 }

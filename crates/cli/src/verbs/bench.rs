@@ -49,12 +49,16 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
     match a.what.as_str() {
         "tracers" => bench_tracers(a.smoke, rep),
         "dem" => bench_dem(&a),
+        "memory" => bench_memory(a.smoke),
+        "effects" => bench_effects(a.smoke, rep),
         "all" => {
             bench_tracers(a.smoke, rep)?;
-            bench_dem(&a)
+            bench_dem(&a)?;
+            bench_effects(a.smoke, rep)?;
+            bench_memory(a.smoke)
         }
         other => Err(CliError::Input(format!(
-            "invalid value for `bench` = {other}: expected tracers, dem or all"
+            "invalid value for `bench` = {other}: expected tracers, dem, effects, memory or all"
         ))),
     }
 }
@@ -203,8 +207,16 @@ fn workload_world<const D: usize>(w: &Workload, scale: f64, start: Option<&DataF
         faces.push([FaceKind::Periodic; 2]);
     }
     // The peers' damping: γ_n = 159154.943 s⁻¹ times m_eff (= 79577.4715 m).
-    let contact = ContactLaw { damping: 79577.4715 * mass, ..ContactLaw::paper(r) };
-    let cfg = WorldConfig { inflow_velocity: w.u, volume_fraction: 0.2, seed: 12345, ..WorldConfig::collisions_only(lengths, faces, r, mass, 4e-7, Some(contact)) };
+    let contact = ContactLaw {
+        damping: 79577.4715 * mass,
+        ..ContactLaw::paper(r)
+    };
+    let cfg = WorldConfig {
+        inflow_velocity: w.u,
+        volume_fraction: 0.2,
+        seed: 12345,
+        ..WorldConfig::collisions_only(lengths, faces, r, mass, 4e-7, Some(contact))
+    };
     let mut world = World::<D>::new(cfg).expect("world");
     if let Some(data) = start {
         load_data(&mut world, data).expect("gen.py start");
@@ -233,11 +245,24 @@ fn peer_start(w: &Workload, peers: &std::path::Path) -> Option<DataFile> {
     std::fs::create_dir_all(dir).ok()?;
     let path = dir.join(format!("{}.data", w.tag));
     if !path.is_file() {
-        eprintln!("generating {} with {} (once; cached in {})", w.tag, gen_py.display(), dir.display());
+        eprintln!(
+            "generating {} with {} (once; cached in {})",
+            w.tag,
+            gen_py.display(),
+            dir.display()
+        );
         let l = w.lengths;
         let status = std::process::Command::new("python3")
             .arg(&gen_py)
-            .args([w.dim.to_string(), l[0].to_string(), l[1].to_string(), l[2].to_string(), "0.2".into(), w.u.to_string(), "0.01".into()])
+            .args([
+                w.dim.to_string(),
+                l[0].to_string(),
+                l[1].to_string(),
+                l[2].to_string(),
+                "0.2".into(),
+                w.u.to_string(),
+                "0.01".into(),
+            ])
             .arg(&path)
             .stdout(std::process::Stdio::null())
             .status()
@@ -278,10 +303,18 @@ fn dem_rate<const D: usize>(
 
 /// Kinetic energies after 100 steps from the gen.py U = 0.01 starts on which
 /// LAMMPS and LIGGGHTS agree (peers README).
-const KE_AFTER_100: [(&str, f64); 2] = [("2d-phi0.2-U0.01", 5.9653585e-11), ("3d-phi0.2-U0.01", 3.542641e-10)];
+const KE_AFTER_100: [(&str, f64); 2] = [
+    ("2d-phi0.2-U0.01", 5.9653585e-11),
+    ("3d-phi0.2-U0.01", 3.542641e-10),
+];
 
 fn lammps_measured(path: &std::path::Path) -> Result<Vec<(String, usize, f64)>, CliError> {
-    let text = std::fs::read_to_string(path).map_err(|e| CliError::Input(format!("invalid value for `--lammps` = {}: {e}", path.display())))?;
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        CliError::Input(format!(
+            "invalid value for `--lammps` = {}: {e}",
+            path.display()
+        ))
+    })?;
     let mut out = Vec::new();
     for line in text.lines() {
         let w: Vec<&str> = line.split_whitespace().collect();
@@ -299,32 +332,63 @@ fn lammps_measured(path: &std::path::Path) -> Result<Vec<(String, usize, f64)>, 
 
 fn bench_dem(a: &BenchArgs) -> Result<(), CliError> {
     let (smoke, rep) = (a.smoke, a.repeat.max(1));
-    let peers = a.peers.clone().unwrap_or_else(|| std::path::PathBuf::from("../shared/bench/peers"));
+    let peers = a
+        .peers
+        .clone()
+        .unwrap_or_else(|| std::path::PathBuf::from("../shared/bench/peers"));
     let measured = match &a.lammps {
         Some(p) => Some(lammps_measured(p)?),
         None => None,
     };
-    println!("dem (collision only, Hooke k = 1 N/m, γ0 = 1e-6 kg/s, dt = 4e-7 s, periodic x (z), walls y; median of {rep})");
+    println!(
+        "dem (collision only, Hooke k = 1 N/m, γ0 = 1e-6 kg/s, dt = 4e-7 s, periodic x (z), walls y; median of {rep})"
+    );
     println!(
         "{:>16} {:>9} {:>7} {:>7} {:>14} {:>14} {:>9} {:>9} {:>8}",
-        "case", "particles", "start", "steps", "1 thread [/s]", "2 threads [/s]", "vs LMP 1", "vs LMP 2", "rebuilds"
+        "case",
+        "particles",
+        "start",
+        "steps",
+        "1 thread [/s]",
+        "2 threads [/s]",
+        "vs LMP 1",
+        "vs LMP 2",
+        "rebuilds"
     );
     let only = std::env::var("DUCTMIX_BENCH_CASE").ok();
     let mut ke_lines = Vec::new();
-    for w in WORKLOADS.iter().filter(|w| only.as_deref().is_none_or(|o| o == w.tag)) {
+    for w in WORKLOADS
+        .iter()
+        .filter(|w| only.as_deref().is_none_or(|o| o == w.tag))
+    {
         let (scale, steps) = if smoke { (0.05, 50) } else { (1.0, w.steps) };
         let start = if smoke { None } else { peer_start(w, &peers) };
-        if let (Some(data), Some((_, ke_ref))) = (&start, KE_AFTER_100.iter().find(|k| k.0 == w.tag)) {
-            let ke = if w.dim == 2 { ke_after::<2>(w, data) } else { ke_after::<3>(w, data) };
+        if let (Some(data), Some((_, ke_ref))) =
+            (&start, KE_AFTER_100.iter().find(|k| k.0 == w.tag))
+        {
+            let ke = if w.dim == 2 {
+                ke_after::<2>(w, data)
+            } else {
+                ke_after::<3>(w, data)
+            };
             ke_lines.push(format!("{}: kinetic energy after 100 steps {ke:.8e} J, peers {ke_ref:.8e} J, relative difference {:.2e} ({})", w.tag, (ke / ke_ref - 1.0).abs(), if (ke / ke_ref - 1.0).abs() < 1e-6 { "within 1e-6" } else { "OUTSIDE 1e-6" }));
         }
         let ((r1, n, b), (r2, _, _)) = if w.dim == 2 {
-            (dem_rate::<2>(w, scale, steps, 1, rep, start.as_ref()), dem_rate::<2>(w, scale, steps, 2, rep, start.as_ref()))
+            (
+                dem_rate::<2>(w, scale, steps, 1, rep, start.as_ref()),
+                dem_rate::<2>(w, scale, steps, 2, rep, start.as_ref()),
+            )
         } else {
-            (dem_rate::<3>(w, scale, steps, 1, rep, start.as_ref()), dem_rate::<3>(w, scale, steps, 2, rep, start.as_ref()))
+            (
+                dem_rate::<3>(w, scale, steps, 1, rep, start.as_ref()),
+                dem_rate::<3>(w, scale, steps, 2, rep, start.as_ref()),
+            )
         };
         let lmp = |ranks: usize, readme: f64| {
-            measured.as_ref().and_then(|m| m.iter().find(|e| e.0 == w.tag && e.1 == ranks).map(|e| e.2)).unwrap_or(readme)
+            measured
+                .as_ref()
+                .and_then(|m| m.iter().find(|e| e.0 == w.tag && e.1 == ranks).map(|e| e.2))
+                .unwrap_or(readme)
         };
         println!(
             "{:>16} {:>9} {:>7} {:>7} {:>14.4e} {:>14.4e} {:>9.2} {:>9.2} {:>8}",
@@ -344,7 +408,11 @@ fn bench_dem(a: &BenchArgs) -> Result<(), CliError> {
     }
     println!(
         "(LAMMPS: {}; ratios are only meaningful side by side on an idle machine)",
-        if a.lammps.is_some() { "measured in this sitting (--lammps)" } else { "the figures of bench/peers/README.md" }
+        if a.lammps.is_some() {
+            "measured in this sitting (--lammps)"
+        } else {
+            "the figures of bench/peers/README.md"
+        }
     );
     Ok(())
 }
@@ -353,4 +421,140 @@ fn ke_after<const D: usize>(w: &Workload, data: &DataFile) -> f64 {
     let mut world = workload_world::<D>(w, 1.0, Some(data));
     world.advance(100).expect("100 steps");
     world.kinetic_energy()
+}
+
+/// Peak resident memory of this process [bytes] (VmHWM of /proc/self/status).
+fn peak_rss() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024.0)
+}
+
+/// In a child process (so that the peak belongs to this world alone): a 3D
+/// box of `n` spheres at ρv = 0.2 with all effects on (collisions, quadratic
+/// drag, turbulence with the default pool of two tracers per particle),
+/// filled and stepped; prints the peak memory per particle.
+fn memory_child(n: usize) -> Result<(), CliError> {
+    let base = peak_rss().unwrap_or(0.0);
+    let r = 1e-5;
+    let (ly, lz) = (1e-3, 3e-4);
+    let lx = n as f64 * ductmix_core::space::ball_volume(3, r) / (0.2 * ly * lz);
+    let mass = 4.0 / 3.0 * std::f64::consts::PI * r * r * r * 3000.0;
+    let flow = ductmix_core::FlowParameters::from_r_lambda(
+        1000.0,
+        1.64e-5,
+        Default::default(),
+        Default::default(),
+    );
+    let model = ModelParams::from_flow(&flow);
+    let faces = vec![
+        [FaceKind::Periodic; 2],
+        [FaceKind::Reflecting; 2],
+        [FaceKind::Periodic; 2],
+    ];
+    let cfg = WorldConfig {
+        drag: Some(ductmix_dem::DragLaw::quadratic(r, 3000.0, 1.14, 0.45)),
+        turbulence: Some(ductmix_dem::world::TurbulenceConfig {
+            model,
+            integrator: Integrator::Exact,
+            pool_size: 2 * n,
+            step: 0.2 * model.t_eta_mean(),
+        }),
+        mean_velocity: flow.mean_velocity,
+        inflow_velocity: flow.mean_velocity,
+        volume_fraction: 0.2,
+        ..WorldConfig::collisions_only(
+            [lx, ly, lz],
+            faces,
+            r,
+            mass,
+            4e-7,
+            Some(ContactLaw::paper(r)),
+        )
+    };
+    let mut w = World::<3>::new(cfg).map_err(CliError::Input)?;
+    w.fill_random().map_err(CliError::Input)?;
+    w.advance(20).map_err(CliError::from)?;
+    let peak = peak_rss().unwrap_or(0.0);
+    println!(
+        "MEMORY particles={} peak_bytes={:.0} baseline_bytes={:.0} bytes_per_particle={:.1}",
+        w.p.len(),
+        peak,
+        base,
+        (peak - base) / w.p.len() as f64
+    );
+    Ok(())
+}
+
+fn bench_memory(smoke: bool) -> Result<(), CliError> {
+    if let Ok(n) = std::env::var("DUCTMIX_MEMORY_CHILD") {
+        return memory_child(n.parse().unwrap_or(1_000_000));
+    }
+    let n = if smoke { 20_000 } else { 1_000_000 };
+    let exe = std::env::current_exe().map_err(|e| CliError::Io(e.to_string()))?;
+    let out = std::process::Command::new(exe)
+        .args(["bench", "memory"])
+        .env("DUCTMIX_MEMORY_CHILD", n.to_string())
+        .output()
+        .map_err(|e| CliError::Io(e.to_string()))?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("MEMORY"))
+        .ok_or_else(|| {
+            CliError::Io(format!(
+                "memory child failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            ))
+        })?;
+    println!(
+        "memory (3D, ρv = 0.2, all effects, tracer pool of 2 per particle, after fill and 20 steps; peak RSS above the process baseline):"
+    );
+    println!("  {}", line.trim_start_matches("MEMORY "));
+    Ok(())
+}
+
+/// Cost per particle-step of the paper's 2D scene at Rλ = 1000 with every
+/// effect on, against the same scene with collisions only.
+fn bench_effects(smoke: bool, rep: usize) -> Result<(), CliError> {
+    let path = std::path::Path::new("configs/paper-2d.toml");
+    let mut overrides = vec!["flow.r_lambda=1000".to_string()];
+    if smoke {
+        overrides.push("domain.length=[0.004, 0.001]".into());
+    }
+    let scene = ductmix_scene::load_scene_file(path, &overrides).map_err(CliError::from)?;
+    let resolved = ductmix_scene::resolve(&scene, path.parent()).map_err(CliError::from)?;
+    let steps = if smoke { 50 } else { 2000 };
+    let time = |all: bool| -> Result<(f64, usize, u64), CliError> {
+        let mut cfg = ductmix_dem::build::config_from_scene::<2>(&resolved);
+        if !all {
+            cfg.drag = None;
+            cfg.turbulence = None;
+        }
+        let mut rates = Vec::new();
+        let mut n = 0;
+        let mut builds = 0;
+        for _ in 0..rep {
+            let mut w = World::<2>::new(cfg.clone()).map_err(CliError::Input)?;
+            w.fill_random().map_err(CliError::Input)?;
+            w.advance(10).map_err(CliError::from)?;
+            n = w.box_count();
+            let t = Instant::now();
+            w.advance(steps).map_err(CliError::from)?;
+            rates.push(w.p.len() as f64 * steps as f64 / t.elapsed().as_secs_f64());
+            builds = w.nbr.builds;
+        }
+        Ok((median(rates), n, builds))
+    };
+    let (full, n, b_full) = time(true)?;
+    let (bare, _, b_bare) = time(false)?;
+    println!(
+        "effects (configs/paper-2d.toml at Rλ = 1000, {n} disks, {steps} steps, all threads; median of {rep}):"
+    );
+    println!(
+        "  collisions + quadratic drag + turbulence: {full:.4e} particle-steps/s; collisions only: {bare:.4e}; cost ratio all/collisions-only = {:.2}; neighbour-list builds {b_full} vs {b_bare}",
+        bare / full
+    );
+    Ok(())
 }

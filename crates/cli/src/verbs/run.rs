@@ -105,11 +105,28 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
     let mut count_n = 0.0;
     let mut failure = None;
     let mut snap_no = 0;
-    for step in 1..=r.steps {
-        if let Err(f) = w.step_once() {
+    // Advance in runs of steps up to the next step that samples, writes a
+    // row or a snapshot (at most 1000 steps, for the progress report), so
+    // that the world can fuse the end of one step with the start of the next.
+    let next_multiple = |s: u64, every: u64| {
+        if every == u64::MAX {
+            u64::MAX
+        } else {
+            (s / every + 1) * every
+        }
+    };
+    let mut step = 0u64;
+    while step < r.steps {
+        let mut next = (step + 1000).min(r.steps);
+        next = next
+            .min(next_multiple(step, row_every))
+            .min(next_multiple(step, snap_every));
+        next = next.min(next_multiple(step.max(warm_steps), an.sample_every));
+        if let Err(f) = w.advance(next - step) {
             failure = Some(f);
             break;
         }
+        step = next;
         if step > warm_steps && step % an.sample_every == 0 {
             let batch = (((step - warm_steps - 1) * an.batches as u64) / measured)
                 .min(an.batches as u64 - 1) as usize;
