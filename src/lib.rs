@@ -9,3 +9,4 @@ pub use ductmix_dem as dem;
 pub use ductmix_figures as figures;
 pub use ductmix_scene as scene;
 pub use ductmix_turbulence as turbulence;
+pub use ductmix_pde as pde;

@@ -39,6 +39,9 @@ pub struct MixingAccumulator {
     /// [batch][slice][box_y * boxes_z + box_z][species 0/1].
     counts: Vec<f64>,
     pub samples: u64,
+    /// Fewest particles a box needs to enter the D fit (20 for particle
+    /// counts; 0 for PDE densities, which carry no counting noise).
+    pub min_box_count: f64,
 }
 
 impl MixingAccumulator {
@@ -49,6 +52,7 @@ impl MixingAccumulator {
             batches,
             counts: vec![0.0; n],
             samples: 0,
+            min_box_count: 20.0,
         }
     }
 
@@ -106,6 +110,16 @@ impl MixingAccumulator {
         self.samples += 1;
     }
 
+    /// Add amounts (n1, n2) of the two species to box (y box `ky`, z box
+    /// `kz`) of slice `s` in batch `batch`: the PDE's densities times cell
+    /// volumes, measured with the same yardstick as particle counts.
+    pub fn add_amounts(&mut self, batch: usize, s: usize, ky: usize, kz: usize, n1: f64, n2: f64) {
+        let k = ky * self.geometry.boxes_z + kz;
+        let i = self.idx(batch, s, k, 0);
+        self.counts[i] += n1;
+        self.counts[i + 1] += n2;
+    }
+
     /// Counts N_{i,k} of one slice summed over z boxes (eqs. 35-36 average
     /// the relative densities over z; with equal z boxes the count sum is the
     /// count-weighted version of that average), for a set of batches.
@@ -138,7 +152,7 @@ impl MixingAccumulator {
                 .collect();
             let lambda_err = batch_error(&per_batch);
             let y: Vec<f64> = (0..g.boxes).map(|k| (k as f64 + 0.5) * g.ly / ns).collect();
-            let d = fit_dispersion(&y, &rho, &counts, xs, mean_velocity);
+            let d = fit_dispersion(&y, &rho, &counts, xs, mean_velocity, self.min_box_count);
             slices.push(SliceResult {
                 x: xs,
                 lambda,
@@ -227,12 +241,13 @@ pub fn fit_dispersion(
     counts: &[[f64; 2]],
     x: f64,
     u: f64,
+    min_count: f64,
 ) -> DispersionFit {
     let pts: Vec<(f64, f64)> = y
         .iter()
         .zip(rho1)
         .zip(counts)
-        .filter(|((_, r), c)| r.is_finite() && **r > 0.01 && **r < 0.99 && c[0] + c[1] >= 20.0)
+        .filter(|((_, r), c)| r.is_finite() && **r > 0.01 && **r < 0.99 && c[0] + c[1] >= min_count)
         .map(|((y, r), _)| (*y, erf_inv(1.0 - 2.0 * r)))
         .collect();
     if pts.len() < 3 || x <= 0.0 {
@@ -451,7 +466,7 @@ mod tests {
             .map(|y| 0.5 * (1.0 - erf((y - 0.5) / (2.0 * (d * x / u).sqrt()))))
             .collect();
         let counts = vec![[1000.0, 1000.0]; n];
-        let f = fit_dispersion(&y, &rho, &counts, x, u);
+        let f = fit_dispersion(&y, &rho, &counts, x, u, 20.0);
         assert!(
             (f.coefficient / d - 1.0).abs() < 1e-9,
             "{} vs {d}",
