@@ -15,6 +15,7 @@
 
 mod solve1d;
 mod solve2d;
+pub mod yardstick;
 
 pub use solve1d::{Solver1d, tridiagonal_solve};
 pub use solve2d::{CrossSection, Solver2d};
