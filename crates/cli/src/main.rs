@@ -43,6 +43,8 @@ enum Verb {
     Tracers(verbs::tracers::TracerArgs),
     /// Run a particle scene to the end.
     Run(verbs::run::RunArgs),
+    /// Solve the advection-diffusion equation (eq. 29) on a scene's box.
+    Pde(verbs::pde::PdeArgs),
     /// Re-render a run's figures from its CSVs.
     Figures { dir: PathBuf },
     /// Benchmarks (tracers, dem, or all).
@@ -65,6 +67,7 @@ fn main() -> ExitCode {
         Verb::Params { json, scene, set } => verbs::params::params(json, scene.as_deref(), &set),
         Verb::Tracers(a) => verbs::tracers::tracers(a),
         Verb::Run(a) => verbs::run::run(a),
+        Verb::Pde(a) => verbs::pde::pde(a),
         Verb::Figures { dir } => verbs::figures::figures(&dir),
         Verb::Bench(a) => verbs::bench::bench(a),
     };

@@ -312,16 +312,31 @@ fn effects_that_are_off_do_nothing() {
 fn drag_relaxation_in_the_world_matches_analytic() {
     use ductmix_dem::DragLaw;
     fn run<const D: usize>(law: DragLaw, dt: f64, steps: usize) -> f64 {
-        let cfg = WorldConfig { drag: Some(law), mean_velocity: 2.0, ..WorldConfig::collisions_only([1.0; D], vec![[FaceKind::Periodic; 2]; D], R, mass(), dt, None) };
+        let cfg = WorldConfig {
+            drag: Some(law),
+            mean_velocity: 2.0,
+            ..WorldConfig::collisions_only(
+                [1.0; D],
+                vec![[FaceKind::Periodic; 2]; D],
+                R,
+                mass(),
+                dt,
+                None,
+            )
+        };
         let mut w = World::<D>::new(cfg).unwrap();
         w.add_particle(Vect::<D>::repeat(0.5), Vect::<D>::zeros(), Some(1));
         w.advance(steps as u64).unwrap();
         w.p.v[0][0]
     }
     let stokes = DragLaw::stokes(R, RHO, 1.64e-5, 1.14);
-    let DragLaw::Stokes { tau } = stokes else { unreachable!() };
+    let DragLaw::Stokes { tau } = stokes else {
+        unreachable!()
+    };
     let quad = DragLaw::quadratic(R, RHO, 1.14, 0.45);
-    let DragLaw::Quadratic { k } = quad else { unreachable!() };
+    let DragLaw::Quadratic { k } = quad else {
+        unreachable!()
+    };
     for (dt, steps) in [(tau / 50.0, 100), (10.0 * tau, 3)] {
         let t = dt * steps as f64;
         let want = 2.0 * (1.0 - (-t / tau).exp());

@@ -43,8 +43,20 @@ impl Solver1d {
     /// Start from the Heaviside inflow profile.
     pub fn new(ly: f64, cells: usize, velocity: f64, diffusivity: f64, marching: Marching) -> Self {
         let dy = ly / cells as f64;
-        let rho = (0..cells).map(|i| crate::heaviside((i as f64 + 0.5) * dy, ly)).collect();
-        Self { ly, cells, velocity, diffusivity, marching, rho, x: 0.0, steps_done: 0, scratch: Vec::new() }
+        let rho = (0..cells)
+            .map(|i| crate::heaviside((i as f64 + 0.5) * dy, ly))
+            .collect();
+        Self {
+            ly,
+            cells,
+            velocity,
+            diffusivity,
+            marching,
+            rho,
+            x: 0.0,
+            steps_done: 0,
+            scratch: Vec::new(),
+        }
     }
 
     pub fn dy(&self) -> f64 {
@@ -65,8 +77,16 @@ impl Solver1d {
         let mut rhs = vec![0.0; n];
         let (mut a, mut b, mut c) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         for i in 0..n {
-            let left = if i > 0 { self.rho[i - 1] - self.rho[i] } else { 0.0 };
-            let right = if i + 1 < n { self.rho[i + 1] - self.rho[i] } else { 0.0 };
+            let left = if i > 0 {
+                self.rho[i - 1] - self.rho[i]
+            } else {
+                0.0
+            };
+            let right = if i + 1 < n {
+                self.rho[i + 1] - self.rho[i]
+            } else {
+                0.0
+            };
             rhs[i] = self.rho[i] + (1.0 - theta) * r * (left + right);
             let nl = if i > 0 { 1.0 } else { 0.0 };
             let nr = if i + 1 < n { 1.0 } else { 0.0 };
@@ -107,11 +127,25 @@ impl Solver1d {
         for &xt in xs {
             while self.x < xt {
                 prev = (self.x, self.rho.clone());
-                let (h, theta) = if self.steps_done < self.marching.start_steps { (0.5 * dx, 1.0) } else { (dx, 0.5) };
+                let (h, theta) = if self.steps_done < self.marching.start_steps {
+                    (0.5 * dx, 1.0)
+                } else {
+                    (dx, 0.5)
+                };
                 self.step(h, theta);
             }
-            let w = if self.x > prev.0 { (xt - prev.0) / (self.x - prev.0) } else { 1.0 };
-            out.push(prev.1.iter().zip(&self.rho).map(|(a, b)| a + w * (b - a)).collect());
+            let w = if self.x > prev.0 {
+                (xt - prev.0) / (self.x - prev.0)
+            } else {
+                1.0
+            };
+            out.push(
+                prev.1
+                    .iter()
+                    .zip(&self.rho)
+                    .map(|(a, b)| a + w * (b - a))
+                    .collect(),
+            );
         }
         out
     }

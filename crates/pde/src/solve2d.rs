@@ -22,7 +22,10 @@ pub struct CrossSection {
 impl CrossSection {
     /// Uniform cells.
     pub fn uniform(ly: f64, ny: usize, lz: f64, nz: usize) -> Self {
-        Self { y_faces: (0..=ny).map(|i| ly * i as f64 / ny as f64).collect(), z_faces: (0..=nz).map(|i| lz * i as f64 / nz as f64).collect() }
+        Self {
+            y_faces: (0..=ny).map(|i| ly * i as f64 / ny as f64).collect(),
+            z_faces: (0..=nz).map(|i| lz * i as f64 / nz as f64).collect(),
+        }
     }
     pub fn ny(&self) -> usize {
         self.y_faces.len() - 1
@@ -81,58 +84,111 @@ pub struct Solver2d {
 
 impl std::fmt::Debug for Solver2d {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Solver2d").field("cells", &self.grid.cells()).field("x", &self.x).finish()
+        f.debug_struct("Solver2d")
+            .field("cells", &self.grid.cells())
+            .field("x", &self.x)
+            .finish()
     }
 }
 
 impl Solver2d {
     /// Start from ρ0 (per cell).
-    pub fn new(grid: CrossSection, velocity: Vec<f64>, diffusivity: Vec<f64>, marching: Marching, rho0: Vec<f64>) -> Result<Self, String> {
+    pub fn new(
+        grid: CrossSection,
+        velocity: Vec<f64>,
+        diffusivity: Vec<f64>,
+        marching: Marching,
+        rho0: Vec<f64>,
+    ) -> Result<Self, String> {
         let n = grid.cells();
         if velocity.len() != n || diffusivity.len() != n || rho0.len() != n {
             return Err(format!("fields must have one value per cell ({n})"));
         }
         if let Some(p) = velocity.iter().position(|u| !(u.is_finite() && *u > 0.0)) {
-            return Err(format!("u must be > 0 in every cell to march in x (cell {p}: {})", velocity[p]));
+            return Err(format!(
+                "u must be > 0 in every cell to march in x (cell {p}: {})",
+                velocity[p]
+            ));
         }
-        if let Some(p) = diffusivity.iter().position(|d| !(d.is_finite() && *d >= 0.0)) {
+        if let Some(p) = diffusivity
+            .iter()
+            .position(|d| !(d.is_finite() && *d >= 0.0))
+        {
             return Err(format!("D must be ≥ 0 (cell {p}: {})", diffusivity[p]));
         }
         let (ny, nz) = (grid.ny(), grid.nz());
         let mut faces = Vec::new();
-        let harm = |a: f64, b: f64| if a + b > 0.0 { 2.0 * a * b / (a + b) } else { 0.0 };
+        let harm = |a: f64, b: f64| {
+            if a + b > 0.0 {
+                2.0 * a * b / (a + b)
+            } else {
+                0.0
+            }
+        };
         for k in 0..nz {
             for j in 0..ny {
                 let p = grid.index(j, k);
                 if j + 1 < ny {
                     let q = grid.index(j + 1, k);
                     let dist = grid.yc(j + 1) - grid.yc(j);
-                    faces.push((p, q, harm(diffusivity[p], diffusivity[q]) * grid.dz(k) / dist));
+                    faces.push((
+                        p,
+                        q,
+                        harm(diffusivity[p], diffusivity[q]) * grid.dz(k) / dist,
+                    ));
                 }
                 if k + 1 < nz {
                     let q = grid.index(j, k + 1);
                     let dist = grid.zc(k + 1) - grid.zc(k);
-                    faces.push((p, q, harm(diffusivity[p], diffusivity[q]) * grid.dy(j) / dist));
+                    faces.push((
+                        p,
+                        q,
+                        harm(diffusivity[p], diffusivity[q]) * grid.dy(j) / dist,
+                    ));
                 }
             }
         }
-        Ok(Self { grid, velocity, diffusivity, marching, rho: rho0, x: 0.0, steps_done: 0, faces, factors: Vec::new(), factorisations: 0 })
+        Ok(Self {
+            grid,
+            velocity,
+            diffusivity,
+            marching,
+            rho: rho0,
+            x: 0.0,
+            steps_done: 0,
+            faces,
+            factors: Vec::new(),
+            factorisations: 0,
+        })
     }
 
     /// Start from the Heaviside inflow in y (species 1 below L_y/2).
-    pub fn heaviside(grid: CrossSection, velocity: Vec<f64>, diffusivity: Vec<f64>, marching: Marching) -> Result<Self, String> {
+    pub fn heaviside(
+        grid: CrossSection,
+        velocity: Vec<f64>,
+        diffusivity: Vec<f64>,
+        marching: Marching,
+    ) -> Result<Self, String> {
         let ly = *grid.y_faces.last().unwrap();
-        let rho0 = (0..grid.cells()).map(|p| crate::heaviside(grid.yc(p % grid.ny()), ly)).collect();
+        let rho0 = (0..grid.cells())
+            .map(|p| crate::heaviside(grid.yc(p % grid.ny()), ly))
+            .collect();
         Self::new(grid, velocity, diffusivity, marching, rho0)
     }
 
     fn mass_diag(&self, h: f64) -> Vec<f64> {
         let ny = self.grid.ny();
-        (0..self.grid.cells()).map(|p| self.grid.area(p % ny, p / ny) * self.velocity[p] / h).collect()
+        (0..self.grid.cells())
+            .map(|p| self.grid.area(p % ny, p / ny) * self.velocity[p] / h)
+            .collect()
     }
 
     fn factor(&mut self, h: f64, theta: f64) -> Result<usize, String> {
-        if let Some(i) = self.factors.iter().position(|f| f.h == h && f.theta == theta) {
+        if let Some(i) = self
+            .factors
+            .iter()
+            .position(|f| f.h == h && f.theta == theta)
+        {
             return Ok(i);
         }
         let n = self.grid.cells();
@@ -148,8 +204,11 @@ impl Solver2d {
         for (p, d) in diag.iter().enumerate() {
             trips.push(Triplet::new(p, p, *d));
         }
-        let a = SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &trips).map_err(|e| format!("matrix assembly: {e:?}"))?;
-        let llt = a.sp_cholesky(Side::Lower).map_err(|e| format!("Cholesky factorisation failed: {e:?}"))?;
+        let a = SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &trips)
+            .map_err(|e| format!("matrix assembly: {e:?}"))?;
+        let llt = a
+            .sp_cholesky(Side::Lower)
+            .map_err(|e| format!("Cholesky factorisation failed: {e:?}"))?;
         self.factorisations += 1;
         self.factors.push(Factor { h, theta, llt });
         Ok(self.factors.len() - 1)
@@ -172,7 +231,11 @@ impl Solver2d {
             self.rho[p] = x[p];
         }
         if let Some(p) = self.rho.iter().position(|r| !r.is_finite()) {
-            return Err(format!("non-finite ρ in cell {p} at x = {:e} m (step {})", self.x, self.steps_done + 1));
+            return Err(format!(
+                "non-finite ρ in cell {p} at x = {:e} m (step {})",
+                self.x,
+                self.steps_done + 1
+            ));
         }
         self.x += h;
         self.steps_done += 1;
@@ -206,11 +269,25 @@ impl Solver2d {
         for &xt in xs {
             while self.x < xt {
                 prev = (self.x, self.rho.clone());
-                let (h, theta) = if self.steps_done < self.marching.start_steps { (0.5 * dx, 1.0) } else { (dx, 0.5) };
+                let (h, theta) = if self.steps_done < self.marching.start_steps {
+                    (0.5 * dx, 1.0)
+                } else {
+                    (dx, 0.5)
+                };
                 self.step(h, theta)?;
             }
-            let w = if self.x > prev.0 { (xt - prev.0) / (self.x - prev.0) } else { 1.0 };
-            out.push(prev.1.iter().zip(&self.rho).map(|(a, b)| a + w * (b - a)).collect());
+            let w = if self.x > prev.0 {
+                (xt - prev.0) / (self.x - prev.0)
+            } else {
+                1.0
+            };
+            out.push(
+                prev.1
+                    .iter()
+                    .zip(&self.rho)
+                    .map(|(a, b)| a + w * (b - a))
+                    .collect(),
+            );
         }
         Ok(out)
     }
@@ -218,6 +295,10 @@ impl Solver2d {
     /// ∫ ρ dA [m²].
     pub fn integral(&self) -> f64 {
         let ny = self.grid.ny();
-        self.rho.iter().enumerate().map(|(p, r)| r * self.grid.area(p % ny, p / ny)).sum()
+        self.rho
+            .iter()
+            .enumerate()
+            .map(|(p, r)| r * self.grid.area(p % ny, p / ny))
+            .sum()
     }
 }

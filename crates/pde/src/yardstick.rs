@@ -7,20 +7,36 @@ use ductmix_analysis::{MixingAccumulator, MixingResult, SliceGeometry};
 
 /// Amounts of the two species in the boxes of one slice from a cell field:
 /// each cell goes to the box containing its centre, weighted by its area.
-fn add_field(acc: &mut MixingAccumulator, batch: usize, s: usize, grid: &CrossSection, rho: &[f64]) {
+fn add_field(
+    acc: &mut MixingAccumulator,
+    batch: usize,
+    s: usize,
+    grid: &CrossSection,
+    rho: &[f64],
+) {
     let g = acc.geometry.clone();
     let ny = grid.ny();
     for (p, &r) in rho.iter().enumerate() {
         let (j, k) = (p % ny, p / ny);
         let ky = ((grid.yc(j) / g.ly * g.boxes as f64) as usize).min(g.boxes - 1);
-        let kz = if g.boxes_z > 1 { ((grid.zc(k) / g.lz * g.boxes_z as f64) as usize).min(g.boxes_z - 1) } else { 0 };
+        let kz = if g.boxes_z > 1 {
+            ((grid.zc(k) / g.lz * g.boxes_z as f64) as usize).min(g.boxes_z - 1)
+        } else {
+            0
+        };
         let w = grid.area(j, k);
         acc.add_amounts(batch, s, ky, kz, r * w, (1.0 - r) * w);
     }
 }
 
 /// Λ(x), its fit and D from the 1D solver with diffusivity `d`.
-pub fn mixing_1d(geometry: &SliceGeometry, cells: usize, velocity: f64, d: f64, marching: Marching) -> MixingResult {
+pub fn mixing_1d(
+    geometry: &SliceGeometry,
+    cells: usize,
+    velocity: f64,
+    d: f64,
+    marching: Marching,
+) -> MixingResult {
     let mut solver = Solver1d::new(geometry.ly, cells, velocity, d, marching);
     let fields = solver.sample(&geometry.positions);
     let grid = CrossSection::uniform(geometry.ly, cells, 1.0, 1);
@@ -37,7 +53,14 @@ pub fn mixing_1d(geometry: &SliceGeometry, cells: usize, velocity: f64, d: f64, 
 }
 
 /// Λ(x), its fit and D from the cross-section solver.
-pub fn mixing_2d(geometry: &SliceGeometry, grid: CrossSection, velocity: Vec<f64>, d: Vec<f64>, mean_velocity: f64, marching: Marching) -> Result<MixingResult, String> {
+pub fn mixing_2d(
+    geometry: &SliceGeometry,
+    grid: CrossSection,
+    velocity: Vec<f64>,
+    d: Vec<f64>,
+    mean_velocity: f64,
+    marching: Marching,
+) -> Result<MixingResult, String> {
     let mut solver = Solver2d::heaviside(grid.clone(), velocity, d, marching)?;
     let fields = solver.sample(&geometry.positions)?;
     let mut acc = MixingAccumulator::new(geometry.clone(), 2);

@@ -7,8 +7,20 @@ use statrs::function::erf::erf;
 
 /// 5-point Gauss–Legendre average of f over [a, b].
 fn cell_average(a: f64, b: f64, f: impl Fn(f64) -> f64) -> f64 {
-    let nodes = [0.0, 0.538469310105683, -0.538469310105683, 0.906179845938664, -0.906179845938664];
-    let w = [0.568888888888889, 0.478628670499366, 0.478628670499366, 0.236926885056189, 0.236926885056189];
+    let nodes = [
+        0.0,
+        0.538469310105683,
+        -0.538469310105683,
+        0.906179845938664,
+        -0.906179845938664,
+    ];
+    let w = [
+        0.568888888888889,
+        0.478628670499366,
+        0.478628670499366,
+        0.236926885056189,
+        0.236926885056189,
+    ];
     let (m, h) = (0.5 * (a + b), 0.5 * (b - a));
     (0..5).map(|i| w[i] * f(m + h * nodes[i])).sum::<f64>() * 0.5
 }
@@ -20,7 +32,11 @@ fn erf_solution(y: f64, x: f64, d_over_u: f64) -> f64 {
 
 fn max_error(s: &Solver1d, exact: impl Fn(f64) -> f64) -> f64 {
     let dy = s.dy();
-    s.rho.iter().enumerate().map(|(i, r)| (r - cell_average(i as f64 * dy, (i + 1) as f64 * dy, &exact)).abs()).fold(0.0, f64::max)
+    s.rho
+        .iter()
+        .enumerate()
+        .map(|(i, r)| (r - cell_average(i as f64 * dy, (i + 1) as f64 * dy, &exact)).abs())
+        .fold(0.0, f64::max)
 }
 
 const D_OVER_U: f64 = 1.25e-3; // spreading σ = √(2 D x/u) = 0.05 at x = 1: the walls (0.5 away) do not matter
@@ -32,7 +48,16 @@ fn erf_solution_second_order_in_dy() {
     let errs: Vec<f64> = [50, 100, 200]
         .iter()
         .map(|&n| {
-            let mut s = Solver1d::new(1.0, n, 1.0, D_OVER_U, Marching { dx: 2e-4, start_steps: 4 });
+            let mut s = Solver1d::new(
+                1.0,
+                n,
+                1.0,
+                D_OVER_U,
+                Marching {
+                    dx: 2e-4,
+                    start_steps: 4,
+                },
+            );
             s.march_to(1.0);
             max_error(&s, |y| erf_solution(y, 1.0, D_OVER_U))
         })
@@ -49,14 +74,27 @@ fn erf_solution_second_order_in_dy() {
 #[test]
 fn second_order_in_dx_after_the_start() {
     let n = 400;
-    let mut fine = Solver1d::new(1.0, n, 1.0, D_OVER_U, Marching { dx: 0.1 / 64.0, start_steps: 4 });
+    let mut fine = Solver1d::new(
+        1.0,
+        n,
+        1.0,
+        D_OVER_U,
+        Marching {
+            dx: 0.1 / 64.0,
+            start_steps: 4,
+        },
+    );
     fine.march_to(1.0);
     let errs: Vec<f64> = [0.1, 0.05, 0.025]
         .iter()
         .map(|&dx| {
             let mut s = Solver1d::new(1.0, n, 1.0, D_OVER_U, Marching { dx, start_steps: 4 });
             s.march_to(1.0);
-            s.rho.iter().zip(&fine.rho).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
+            s.rho
+                .iter()
+                .zip(&fine.rho)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max)
         })
         .collect();
     for w in errs.windows(2) {
@@ -78,7 +116,16 @@ fn wall_bounded_solution_matches_fourier_series() {
         }
         s
     };
-    let mut s = Solver1d::new(1.0, 400, 1.0, d_over_u, Marching { dx: 1e-3, start_steps: 4 });
+    let mut s = Solver1d::new(
+        1.0,
+        400,
+        1.0,
+        d_over_u,
+        Marching {
+            dx: 1e-3,
+            start_steps: 4,
+        },
+    );
     s.march_to(x);
     let e = max_error(&s, series);
     assert!(e < 1e-5, "max error {e}");
@@ -88,7 +135,16 @@ fn wall_bounded_solution_matches_fourier_series() {
 /// and the front stays sharp.
 #[test]
 fn maximum_principle_at_peclet_1e8() {
-    let mut s = Solver1d::new(1.0, 200, 1.0, 1e-8, Marching { dx: 0.01, start_steps: 4 });
+    let mut s = Solver1d::new(
+        1.0,
+        200,
+        1.0,
+        1e-8,
+        Marching {
+            dx: 0.01,
+            start_steps: 4,
+        },
+    );
     s.march_to(1.0);
     for (i, r) in s.rho.iter().enumerate() {
         assert!((0.0..=1.0).contains(r), "cell {i}: ρ = {r:e}");
@@ -97,7 +153,16 @@ fn maximum_principle_at_peclet_1e8() {
     // The same in 2D.
     let g = CrossSection::uniform(1.0, 100, 0.5, 4);
     let n = g.cells();
-    let mut s2 = Solver2d::heaviside(g, vec![1.0; n], vec![1e-8; n], Marching { dx: 0.01, start_steps: 4 }).unwrap();
+    let mut s2 = Solver2d::heaviside(
+        g,
+        vec![1.0; n],
+        vec![1e-8; n],
+        Marching {
+            dx: 0.01,
+            start_steps: 4,
+        },
+    )
+    .unwrap();
     s2.march_to(1.0).unwrap();
     // Round-off of the sparse solves only (1e-12), no overshoot.
     assert!(s2.rho.iter().all(|r| *r >= -1e-12 && *r <= 1.0 + 1e-12));
@@ -106,18 +171,46 @@ fn maximum_principle_at_peclet_1e8() {
 /// ∫ ρ dy is conserved to round-off: the fluxes cancel in pairs.
 #[test]
 fn conservation_to_round_off() {
-    let mut s = Solver1d::new(2e-3, 300, 4.26, 0.3, Marching { dx: 1e-5, start_steps: 4 });
+    let mut s = Solver1d::new(
+        2e-3,
+        300,
+        4.26,
+        0.3,
+        Marching {
+            dx: 1e-5,
+            start_steps: 4,
+        },
+    );
     let m0 = s.integral();
     s.march_to(0.025);
     // Round-off: at most ε per cell and step (300 cells × 2500 steps × 1.1e-16 = 8e-11).
-    assert!((s.integral() - m0).abs() < 8e-11 * m0, "{} vs {m0}", s.integral());
+    assert!(
+        (s.integral() - m0).abs() < 8e-11 * m0,
+        "{} vs {m0}",
+        s.integral()
+    );
     let g = CrossSection::uniform(2e-3, 40, 1e-3, 20);
     let n = g.cells();
     let u: Vec<f64> = (0..n).map(|p| 1.0 + 0.1 * (p % 7) as f64).collect();
     let d: Vec<f64> = (0..n).map(|p| 1e-4 * (1.0 + (p % 5) as f64)).collect();
-    let mut s2 = Solver2d::heaviside(g, u, d, Marching { dx: 1e-4, start_steps: 4 }).unwrap();
+    let mut s2 = Solver2d::heaviside(
+        g,
+        u,
+        d,
+        Marching {
+            dx: 1e-4,
+            start_steps: 4,
+        },
+    )
+    .unwrap();
     // With non-uniform u the conserved amount is ∫ u ρ dA.
-    let flux = |s: &Solver2d| s.rho.iter().enumerate().map(|(p, r)| r * s.velocity[p] * s.grid.area(p % s.grid.ny(), p / s.grid.ny())).sum::<f64>();
+    let flux = |s: &Solver2d| {
+        s.rho
+            .iter()
+            .enumerate()
+            .map(|(p, r)| r * s.velocity[p] * s.grid.area(p % s.grid.ny(), p / s.grid.ny()))
+            .sum::<f64>()
+    };
     let f0 = flux(&s2);
     s2.march_to(0.01).unwrap();
     assert!((flux(&s2) - f0).abs() < 1e-12 * f0, "{} vs {f0}", flux(&s2));
@@ -127,7 +220,10 @@ fn conservation_to_round_off() {
 #[test]
 fn two_d_reduces_to_one_d() {
     let (ly, ny, u, d) = (1.0, 80, 2.0, 3e-3);
-    let m = Marching { dx: 0.01, start_steps: 4 };
+    let m = Marching {
+        dx: 0.01,
+        start_steps: 4,
+    };
     let mut s1 = Solver1d::new(ly, ny, u, d, m);
     s1.march_to(0.5);
     let g = CrossSection::uniform(ly, ny, 0.3, 6);
@@ -137,8 +233,15 @@ fn two_d_reduces_to_one_d() {
     for k in 0..6 {
         for j in 0..ny {
             let a = s2.rho[s2.grid.index(j, k)];
-            assert!((a - s1.rho[j]).abs() < 1e-10, "({j}, {k}): {a} vs {}", s1.rho[j]);
+            assert!(
+                (a - s1.rho[j]).abs() < 1e-10,
+                "({j}, {k}): {a} vs {}",
+                s1.rho[j]
+            );
         }
     }
-    assert_eq!(s2.factorisations, 2, "one factorisation per step size and θ");
+    assert_eq!(
+        s2.factorisations, 2,
+        "one factorisation per step size and θ"
+    );
 }

@@ -547,6 +547,53 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
             "must be <= 1e6",
         ));
     }
+    if let Some(pde) = &s.pde {
+        if pde.dimension != 1 && pde.dimension != 2 {
+            return Err(InputError::new(
+                "pde.dimension",
+                pde.dimension,
+                "must be 1 (in y) or 2 (the y–z cross-section)",
+            ));
+        }
+        if pde.dimension == 2 && d != 3 {
+            return Err(InputError::new(
+                "pde.dimension",
+                2,
+                "the cross-section solver needs a 3D scene (a z extent)",
+            ));
+        }
+        if !(2..=100_000).contains(&pde.cells_y) {
+            return Err(InputError::new(
+                "pde.cells_y",
+                pde.cells_y,
+                "must be in 2..=1e5",
+            ));
+        }
+        if pde.dimension == 2 && (pde.cells_z == 0 || pde.cells_y * pde.cells_z > 4_000_000) {
+            return Err(InputError::new(
+                "pde.cells_z",
+                pde.cells_z,
+                "must be >= 1 with cells_y × cells_z ≤ 4e6",
+            ));
+        }
+        if !(1..=10_000_000).contains(&pde.steps) {
+            return Err(InputError::new(
+                "pde.steps",
+                pde.steps,
+                "must be in 1..=1e7",
+            ));
+        }
+        if let Some(dv) = pde.diffusivity {
+            positive("pde.diffusivity", dv)?;
+        }
+        if inflow_velocity <= 0.0 {
+            return Err(InputError::new(
+                "pde",
+                "on",
+                "the PDE marches in x with ⟨u_s⟩ > 0: give the scene a positive streaming velocity",
+            ));
+        }
+    }
     // Initial state.
     let initial_data = match (p.initial, &p.initial_data) {
         (InitialState::LammpsData, None) => {

@@ -39,6 +39,69 @@ pub struct Scene {
     pub analysis: Analysis,
     #[serde(default)]
     pub output: Output,
+    /// The advection-diffusion solver run alongside (or by `ductmix pde`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pde: Option<Pde>,
+}
+
+/// The finite-difference solver of eq. 29 on the scene's box, sampled on the
+/// analysis slices and boxes. In `ductmix run` it runs twice, with the D
+/// fitted from the particles and with Taylor's D_E; `ductmix pde` runs it
+/// with `diffusivity` (default D_E).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pde {
+    /// 1: in y only (eq. 29); 2: the y–z cross-section (3D scenes).
+    #[serde(default = "Pde::d_dim")]
+    pub dimension: usize,
+    /// D [m²/s] for `ductmix pde`; default D_E of eq. 33.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diffusivity: Option<f64>,
+    /// Cells across y; default 400 (10 per box of the default 20 boxes at least).
+    #[serde(default = "Pde::d_cy")]
+    pub cells_y: usize,
+    /// Cells across z (dimension 2); default 10.
+    #[serde(default = "Pde::d_cz")]
+    pub cells_z: usize,
+    /// x-steps over L_x; default 4000 (Crank–Nicolson is second order, and
+    /// D_E mixes the paper's box within tens of micrometres: 4000 steps of
+    /// 6 µm resolve it).
+    #[serde(default = "Pde::d_steps")]
+    pub steps: usize,
+    /// Implicit-Euler half steps at the start (Rannacher); default 4.
+    #[serde(default = "Pde::d_start")]
+    pub start_steps: usize,
+}
+
+impl Pde {
+    fn d_dim() -> usize {
+        1
+    }
+    fn d_cy() -> usize {
+        400
+    }
+    fn d_cz() -> usize {
+        10
+    }
+    fn d_steps() -> usize {
+        4000
+    }
+    fn d_start() -> usize {
+        4
+    }
+}
+
+impl Default for Pde {
+    fn default() -> Self {
+        Self {
+            dimension: 1,
+            diffusivity: None,
+            cells_y: 400,
+            cells_z: 10,
+            steps: 4000,
+            start_steps: 4,
+        }
+    }
 }
 
 /// The simulation box [m] and what each face is.
@@ -646,6 +709,10 @@ impl Scene {
                 ..Analysis::default()
             },
             output: Output::default(),
+            pde: Some(Pde {
+                diffusivity: Some(1.0),
+                ..Pde::default()
+            }),
         }
     }
 }

@@ -51,14 +51,16 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
         "dem" => bench_dem(&a),
         "memory" => bench_memory(a.smoke),
         "effects" => bench_effects(a.smoke, rep),
+        "pde" => bench_pde(a.smoke, rep),
         "all" => {
             bench_tracers(a.smoke, rep)?;
             bench_dem(&a)?;
             bench_effects(a.smoke, rep)?;
+            bench_pde(a.smoke, rep)?;
             bench_memory(a.smoke)
         }
         other => Err(CliError::Input(format!(
-            "invalid value for `bench` = {other}: expected tracers, dem, effects, memory or all"
+            "invalid value for `bench` = {other}: expected tracers, dem, effects, pde, memory or all"
         ))),
     }
 }
@@ -556,5 +558,101 @@ fn bench_effects(smoke: bool, rep: usize) -> Result<(), CliError> {
         "  collisions + quadratic drag + turbulence: {full:.4e} particle-steps/s; collisions only: {bare:.4e}; cost ratio all/collisions-only = {:.2}; neighbour-list builds {b_full} vs {b_bare}",
         bare / full
     );
+    Ok(())
+}
+
+/// The PDE solvers: time per x-step at three sizes, and the ratio of the cost
+/// per step and cell to that of the smallest size (1 = linear in the cells).
+fn bench_pde(smoke: bool, rep: usize) -> Result<(), CliError> {
+    use ductmix_pde::{CrossSection, Marching, Solver1d, Solver2d};
+    let steps = if smoke { 20 } else { 1000 };
+    println!(
+        "pde ({steps} x-steps per run, Crank–Nicolson after 4 implicit-Euler half steps; median of {rep})"
+    );
+    println!(
+        "{:>10} {:>10} {:>16} {:>18} {:>14}",
+        "solver", "cells", "time/step [s]", "time/(step·cell)", "vs linear"
+    );
+    let sizes_1d: [usize; 3] = if smoke {
+        [50, 100, 200]
+    } else {
+        [250, 500, 1000]
+    };
+    let mut base = None;
+    for n in sizes_1d {
+        let t = median(
+            (0..rep)
+                .map(|_| {
+                    let mut s = Solver1d::new(
+                        2e-3,
+                        n,
+                        4.26,
+                        1e-5,
+                        Marching {
+                            dx: 1e-5,
+                            start_steps: 4,
+                        },
+                    );
+                    let t0 = Instant::now();
+                    s.march_to(1e-5 * (steps as f64 - 2.0));
+                    t0.elapsed().as_secs_f64() / steps as f64
+                })
+                .collect(),
+        );
+        let per = t / n as f64;
+        let b = *base.get_or_insert(per);
+        println!(
+            "{:>10} {:>10} {:>16.4e} {:>18.4e} {:>14.2}",
+            "1D",
+            n,
+            t,
+            per,
+            per / b
+        );
+    }
+    let sizes_2d: [(usize, usize); 3] = if smoke {
+        [(10, 18), (20, 36), (40, 72)]
+    } else {
+        [(50, 90), (100, 179), (200, 358)]
+    };
+    let mut base = None;
+    for (ny, nz) in sizes_2d {
+        let mut fact = 0.0;
+        let t = median(
+            (0..rep)
+                .map(|_| {
+                    let g = CrossSection::uniform(0.2, ny, 0.358, nz);
+                    let n = g.cells();
+                    let mut s = Solver2d::heaviside(
+                        g,
+                        vec![4.26; n],
+                        vec![1e-3; n],
+                        Marching {
+                            dx: 1e-3,
+                            start_steps: 4,
+                        },
+                    )
+                    .expect("solver");
+                    let t0 = Instant::now();
+                    s.march_to(2e-3).expect("start");
+                    fact = t0.elapsed().as_secs_f64();
+                    let t1 = Instant::now();
+                    s.march_to(1e-3 * (steps as f64 - 2.0)).expect("march");
+                    t1.elapsed().as_secs_f64() / (steps as f64 - 4.0)
+                })
+                .collect(),
+        );
+        let cells = ny * nz;
+        let per = t / cells as f64;
+        let b = *base.get_or_insert(per);
+        println!(
+            "{:>10} {:>10} {:>16.4e} {:>18.4e} {:>14.2}   (start incl. 2 factorisations: {fact:.3} s)",
+            "2D",
+            format!("{ny}×{nz}"),
+            t,
+            per,
+            per / b
+        );
+    }
     Ok(())
 }

@@ -315,6 +315,9 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
         "analysis_samples": res.samples,
         "statistical_errors": "batch means over analysis.batches consecutive time batches",
     });
+    if let (Some(pde), None) = (&s.pde, &failure) {
+        alongside_pde(r, pde, &res, &out, &caption, &mut summary)?;
+    }
     let status = if failure.is_some() { "failed" } else { "ok" };
     if let Some(f) = &failure {
         summary["failure"] = serde_json::to_value(f).unwrap_or_default();
@@ -397,5 +400,104 @@ fn write_vtk<const D: usize>(w: &World<D>, path: &std::path::Path) -> Result<(),
         s.push_str(&format!("{}\n", w.p.species[i]));
     }
     write_atomic(path, s.as_bytes())?;
+    Ok(())
+}
+
+/// The PDE beside the particles: with the D fitted from the particle run
+/// (at x_ref = 0.8 L_x; the median over slices if that one has no fit) and
+/// with Taylor's D_E; summary fields and the two overlay figures.
+fn alongside_pde(
+    r: &Resolved,
+    pde: &ductmix_scene::Pde,
+    res: &ductmix_analysis::MixingResult,
+    out: &OutDir,
+    caption: &str,
+    summary: &mut Value,
+) -> Result<(), CliError> {
+    let lx = r.scene.domain.length[0];
+    let mut d_fit = res.dispersion_at(0.8 * lx);
+    if !(d_fit.is_finite() && d_fit > 0.0) {
+        let mut ds: Vec<f64> = res
+            .slices
+            .iter()
+            .map(|s| s.dispersion.coefficient)
+            .filter(|d| d.is_finite() && *d > 0.0)
+            .collect();
+        ds.sort_by(|a, b| a.total_cmp(b));
+        d_fit = ds.get(ds.len() / 2).copied().unwrap_or(f64::NAN);
+    }
+    let d_e = r.params.taylor_diffusivity;
+    let taylor = super::pde::solve(r, pde, d_e)?;
+    let fitted = if d_fit.is_finite() {
+        Some(super::pde::solve(r, pde, d_fit)?)
+    } else {
+        None
+    };
+    summary["pde_diffusivity_fitted"] = json!(d_fit);
+    summary["pde_mixing_slope"] = json!(fitted.as_ref().map(|f| f.mixing_slope));
+    summary["pde_mixing_length_90"] = json!(fitted.as_ref().map(|f| f.mixing_length_90));
+    summary["pde_mixing_slope_taylor"] = json!(taylor.mixing_slope);
+    summary["pde_mixing_length_90_taylor"] = json!(taylor.mixing_length_90);
+    let nan = f64::NAN;
+    let mut lam = CsvTable::new(&[
+        "x",
+        "lambda_particles",
+        "lambda_pde_fitted",
+        "lambda_pde_taylor",
+    ]);
+    for (i, s) in res.slices.iter().enumerate() {
+        let f = fitted.as_ref().map(|f| f.slices[i].lambda).unwrap_or(nan);
+        lam.push(vec![s.x, s.lambda, f, taylor.slices[i].lambda]);
+    }
+    FigureSpec::xy(
+        "lambda_compare.csv",
+        "Λ(x): particles and the PDE",
+        caption,
+        "x",
+        "x [m]",
+        "Λ",
+        &[
+            ("lambda_particles", "particles", true),
+            (
+                "lambda_pde_fitted",
+                "PDE, D fitted from the particles",
+                false,
+            ),
+            ("lambda_pde_taylor", "PDE, D = D_E (Taylor)", false),
+        ],
+    )
+    .write_all(&out.dir, "lambda_compare", &lam)
+    .map_err(CliError::Io)?;
+    let mid = res.slices.len() / 2;
+    let boxes = r.scene.analysis.boxes;
+    let ly = r.scene.domain.length[1];
+    let mut prof = CsvTable::new(&["y", "rho1_particles", "rho1_pde_fitted", "rho1_pde_taylor"]);
+    for k in 0..boxes {
+        let f = fitted
+            .as_ref()
+            .map(|f| f.slices[mid].rho1[k])
+            .unwrap_or(nan);
+        prof.push(vec![
+            (k as f64 + 0.5) * ly / boxes as f64,
+            res.slices[mid].rho1[k],
+            f,
+            taylor.slices[mid].rho1[k],
+        ]);
+    }
+    FigureSpec::xy(
+        "profile_compare.csv",
+        &format!("ρ_i,1 across the slice x = {:.4e} m", res.slices[mid].x),
+        caption,
+        "y",
+        "y [m]",
+        "ρ_i,1",
+        &[
+            ("rho1_particles", "particles", true),
+            ("rho1_pde_fitted", "PDE, D fitted", false),
+            ("rho1_pde_taylor", "PDE, D_E", false),
+        ],
+    )
+    .write_all(&out.dir, "profile_compare", &prof)
+    .map_err(CliError::Io)?;
     Ok(())
 }
