@@ -13,11 +13,11 @@
 //!   erf⁻¹ amplifies counting noise without bound) or with fewer than 20
 //!   particles are excluded, and a slice needs three boxes.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use statrs::function::erf::erf_inv;
 
 /// Slices and boxes.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SliceGeometry {
     /// Slice centres x_s [m].
     pub positions: Vec<f64>,
@@ -32,7 +32,7 @@ pub struct SliceGeometry {
 }
 
 /// Counts per batch, slice, box (y, z) and species.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MixingAccumulator {
     pub geometry: SliceGeometry,
     pub batches: usize,
@@ -350,7 +350,7 @@ impl MixingResult {
 }
 
 /// Mean-squared lateral displacement against time since entry.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MsdAccumulator {
     pub bin_width: f64,
     pub sum: Vec<f64>,

@@ -17,6 +17,8 @@ pub enum CliError {
     Input(String),
     Numerical(String),
     Io(String),
+    /// Stopped by SIGINT or SIGTERM after writing a checkpoint.
+    Interrupted(String),
 }
 
 impl CliError {
@@ -25,6 +27,7 @@ impl CliError {
             CliError::Input(_) => exit::BAD_INPUT,
             CliError::Numerical(_) => exit::NUMERICAL,
             CliError::Io(_) => 1,
+            CliError::Interrupted(_) => 130,
         }
     }
 }
@@ -32,7 +35,10 @@ impl CliError {
 impl fmt::Display for CliError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            CliError::Input(s) | CliError::Numerical(s) | CliError::Io(s) => f.write_str(s),
+            CliError::Input(s)
+            | CliError::Numerical(s)
+            | CliError::Io(s)
+            | CliError::Interrupted(s) => f.write_str(s),
         }
     }
 }
@@ -163,6 +169,12 @@ impl OutDir {
     /// Extra manifest fields (e.g. resolved parameters).
     pub fn annotate(&mut self, key: &str, value: Value) {
         self.manifest[key] = value;
+    }
+
+    /// Record a status in the manifest without finishing (e.g. "interrupted").
+    pub fn mark(&mut self, status: &str) -> Result<(), CliError> {
+        self.manifest["status"] = json!(status);
+        self.write_manifest()
     }
 
     /// Write `summary.json` and close the manifest with the given status.

@@ -223,14 +223,34 @@ fn small_run_writes_results_and_protects_out() {
 #[test]
 fn extreme_values_work_or_are_refused() {
     let q = root().join("configs/quickstart.toml");
-    let out = ductmix().arg("check").arg(&q).args(["--set", "flow.r_lambda=1e6"]).output().unwrap();
+    let out = ductmix()
+        .arg("check")
+        .arg(&q)
+        .args(["--set", "flow.r_lambda=1e6"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("fewer than 10 steps"));
-    let out = ductmix().arg("check").arg(&q).args(["--set", "analysis.slices=1000000"]).output().unwrap();
+    let out = ductmix()
+        .arg("check")
+        .arg(&q)
+        .args(["--set", "analysis.slices=1000000"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("analysis.slices"));
     let dir = std::env::temp_dir().join(format!("ductmix-tiny-{}", std::process::id()));
-    let out = ductmix().arg("run").arg(&q).args(["--set", "domain.length=[2e-5, 2e-5]", "--force", "--out"]).arg(&dir).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = ductmix()
+        .arg("run")
+        .arg(&q)
+        .args(["--set", "domain.length=[2e-5, 2e-5]", "--force", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -33,7 +33,7 @@ pub fn write_json_atomic<T: serde::Serialize>(path: &Path, value: &T) -> io::Res
 }
 
 /// A CSV table built in memory and written atomically.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CsvTable {
     pub header: Vec<String>,
     pub rows: Vec<Vec<f64>>,

@@ -540,6 +540,7 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
             "must be <= 1000",
         ));
     }
+    positive("output.checkpoint_interval", s.output.checkpoint_interval)?;
     if s.output.time_series_rows > 1_000_000 {
         return Err(InputError::new(
             "output.time_series_rows",

@@ -626,6 +626,10 @@ pub struct Output {
     /// Time-series rows over the run; default 200.
     #[serde(default = "Output::d_rows")]
     pub time_series_rows: usize,
+    /// Wall-clock seconds between checkpoints; default 300. A checkpoint is
+    /// also written on SIGINT or SIGTERM.
+    #[serde(default = "Output::d_ckpt")]
+    pub checkpoint_interval: f64,
 }
 
 impl Output {
@@ -635,6 +639,9 @@ impl Output {
     fn d_rows() -> usize {
         200
     }
+    fn d_ckpt() -> f64 {
+        300.0
+    }
 }
 
 impl Default for Output {
@@ -643,6 +650,7 @@ impl Default for Output {
             snapshots: Self::d_snap(),
             vtk: false,
             time_series_rows: Self::d_rows(),
+            checkpoint_interval: Self::d_ckpt(),
         }
     }
 }

@@ -21,7 +21,25 @@ fn corpus() -> Vec<String> {
 
 /// Values that stress the validator: zero, negative, huge, tiny, NaN-like,
 /// wrong types.
-const VALUES: &[&str] = &["0", "-1", "1e308", "1e-308", "nan", "inf", "-inf", "\"x\"", "[]", "[1e6, 1e6]", "true", "{}", "3", "1000000", "0.64", "0.84", "2.5"];
+const VALUES: &[&str] = &[
+    "0",
+    "-1",
+    "1e308",
+    "1e-308",
+    "nan",
+    "inf",
+    "-inf",
+    "\"x\"",
+    "[]",
+    "[1e6, 1e6]",
+    "true",
+    "{}",
+    "3",
+    "1000000",
+    "0.64",
+    "0.84",
+    "2.5",
+];
 
 fn run(text: &str, overrides: &[String]) {
     if let Ok(scene) = parse_scene(text, "fuzz", overrides) {

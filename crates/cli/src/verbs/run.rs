@@ -6,47 +6,188 @@ use ductmix_analysis::{MixingAccumulator, MsdAccumulator, SliceGeometry};
 use ductmix_core::output::{CsvTable, write_atomic};
 use ductmix_dem::World;
 use ductmix_figures::FigureSpec;
-use ductmix_scene::Resolved;
+use ductmix_scene::{Resolved, Scene, load_scene_file};
+use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
 pub struct RunArgs {
-    pub scene: PathBuf,
+    /// The scene (with --resume: optional, and checked against the checkpoint's).
+    pub scene: Option<PathBuf>,
     #[arg(long)]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Overwrite an --out directory that holds another scene's results.
     #[arg(long)]
     pub force: bool,
+    /// Continue the run in DIR from its latest checkpoint (bit-identical to
+    /// an uninterrupted run, at any thread count).
+    #[arg(long, value_name = "DIR")]
+    pub resume: Option<PathBuf>,
+    /// Wall-clock seconds between checkpoints (overrides output.checkpoint_interval).
+    #[arg(long, value_name = "SECONDS")]
+    pub checkpoint_every: Option<f64>,
+}
+
+/// Everything a run needs to continue exactly: the scene, the world (particles,
+/// tracers and their random streams, neighbour list), the accumulators and
+/// the step reached. Written with postcard (bit-exact, NaN included).
+#[derive(Serialize, Deserialize)]
+struct RunState<const D: usize> {
+    /// The scene as JSON (the scene's optional fields are skipped when
+    /// absent, which a non-self-describing format cannot read back).
+    scene: String,
+    base_dir: Option<PathBuf>,
+    step: u64,
+    world: World<D>,
+    mixing: MixingAccumulator,
+    msd: MsdAccumulator,
+    series: CsvTable,
+    count_sum: f64,
+    count_n: f64,
+    snap_no: usize,
+}
+
+const CHECKPOINT: &str = "checkpoint.bin";
+
+fn write_checkpoint<const D: usize>(dir: &Path, state: &RunState<D>) -> Result<(), CliError> {
+    let mut bytes = vec![D as u8];
+    bytes.extend(postcard::to_stdvec(state).map_err(|e| CliError::Io(format!("checkpoint: {e}")))?);
+    // Temporary name, sync, rename: the previous checkpoint stays until the new one is complete.
+    write_atomic(&dir.join(CHECKPOINT), &bytes)?;
+    Ok(())
+}
+
+/// Keys whose values differ between two scenes (output settings excepted).
+fn differing_keys(a: &Value, b: &Value, prefix: &str, out: &mut Vec<String>) {
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            for k in keys {
+                let p = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                if p == "output" {
+                    continue;
+                }
+                differing_keys(
+                    x.get(k).unwrap_or(&Value::Null),
+                    y.get(k).unwrap_or(&Value::Null),
+                    &p,
+                    out,
+                );
+            }
+        }
+        _ if a != b => out.push(format!("{prefix} ({a} in the checkpoint, {b} now)")),
+        _ => {}
+    }
 }
 
 pub fn run(a: RunArgs) -> Result<(), CliError> {
-    let r = load_resolved(&a.scene, &a.set)?;
+    if let Some(dir) = a.resume.clone() {
+        return resume(a, &dir);
+    }
+    let scene_path = a
+        .scene
+        .clone()
+        .ok_or_else(|| CliError::Input("`ductmix run` needs a SCENE (or --resume DIR)".into()))?;
+    let out_dir = a
+        .out
+        .clone()
+        .ok_or_else(|| CliError::Input("`ductmix run` needs --out DIR".into()))?;
+    let r = load_resolved(&scene_path, &a.set)?;
+    let out = prepare_out(&r, &out_dir, a.force)?;
+    let base = scene_path.parent().map(|p| p.to_path_buf());
+    match r.scene.dimension {
+        2 => run_d::<2>(&r, out, None, base, a.checkpoint_every),
+        _ => run_d::<3>(&r, out, None, base, a.checkpoint_every),
+    }
+}
+
+fn resume(a: RunArgs, dir: &Path) -> Result<(), CliError> {
+    let path = dir.join(CHECKPOINT);
+    let bytes = std::fs::read(&path).map_err(|e| {
+        CliError::Input(format!(
+            "invalid value for `--resume` = {}: no checkpoint ({e}); a finished run keeps none",
+            dir.display()
+        ))
+    })?;
+    let bad = |e: postcard::Error| {
+        CliError::Input(format!(
+            "invalid value for `--resume` = {}: unreadable checkpoint: {e}",
+            dir.display()
+        ))
+    };
+    match bytes.first() {
+        Some(2) => {
+            let st: RunState<2> = postcard::from_bytes(&bytes[1..]).map_err(bad)?;
+            resume_d(a, dir, st)
+        }
+        Some(3) => {
+            let st: RunState<3> = postcard::from_bytes(&bytes[1..]).map_err(bad)?;
+            resume_d(a, dir, st)
+        }
+        _ => Err(CliError::Input(format!(
+            "invalid value for `--resume` = {}: not a ductmix checkpoint",
+            dir.display()
+        ))),
+    }
+}
+
+fn resume_d<const D: usize>(a: RunArgs, dir: &Path, st: RunState<D>) -> Result<(), CliError> {
+    if let Some(scene_path) = &a.scene {
+        let given = load_scene_file(scene_path, &a.set)?;
+        let (x, y) = (
+            serde_json::from_str::<Value>(&st.scene).unwrap_or_default(),
+            serde_json::to_value(&given).unwrap_or_default(),
+        );
+        let mut diff = Vec::new();
+        differing_keys(&x, &y, "", &mut diff);
+        if !diff.is_empty() {
+            return Err(CliError::Input(format!(
+                "invalid value for `--resume` = {}: the scene differs from the checkpoint's in {}; only output settings may change",
+                dir.display(),
+                diff.join(", ")
+            )));
+        }
+    }
+    let scene: Scene = serde_json::from_str(&st.scene).map_err(|e| {
+        CliError::Input(format!(
+            "invalid value for `--resume` = {}: checkpoint scene: {e}",
+            dir.display()
+        ))
+    })?;
+    let r = ductmix_scene::resolve(&scene, st.base_dir.as_deref())?;
+    let out = prepare_out(&r, dir, false)?;
+    let base = st.base_dir.clone();
+    run_d::<D>(&r, out, Some(st), base, a.checkpoint_every)
+}
+
+fn prepare_out(r: &Resolved, dir: &Path, force: bool) -> Result<OutDir, CliError> {
     let config = serde_json::to_value(&r.scene).map_err(|e| CliError::Io(e.to_string()))?;
-    let mut out = OutDir::prepare(
-        &a.out,
-        "run",
-        &r.scene.name,
-        &config,
-        &r.effects_on,
-        a.force,
-    )?;
+    let mut out = OutDir::prepare(dir, "run", &r.scene.name, &config, &r.effects_on, force)?;
     out.annotate("resolved", json!({
         "dt": r.dt, "steps": r.steps, "duration": r.duration, "mass": r.mass,
         "mass_2d_convention": format!("{:?}", r.scene.particles.mass_2d),
         "mean_particles": r.mean_particles, "pool_size": r.pool_size, "tracer_step": r.tracer_step,
         "flow_parameters": r.params, "warnings": r.warnings,
     }));
-    match r.scene.dimension {
-        2 => run_d::<2>(&r, out),
-        _ => run_d::<3>(&r, out),
-    }
+    Ok(out)
 }
 
-fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
-    let mut w: World<D> = ductmix_dem::world_from_scene(r).map_err(CliError::Input)?;
+fn run_d<const D: usize>(
+    r: &Resolved,
+    mut out: OutDir,
+    state: Option<RunState<D>>,
+    base_dir: Option<PathBuf>,
+    checkpoint_every: Option<f64>,
+) -> Result<(), CliError> {
     let s = &r.scene;
     let lx = s.domain.length[0];
     let ly = s.domain.length[1];
@@ -66,8 +207,40 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
         lz,
         boxes_z: an.boxes_z,
     };
-    let mut mixing = MixingAccumulator::new(geometry, an.batches);
-    let mut msd = MsdAccumulator::new(r.transit_time.min(r.duration), 40);
+    let st = match state {
+        Some(st) => st,
+        None => RunState {
+            scene: serde_json::to_string(s).map_err(|e| CliError::Io(e.to_string()))?,
+            base_dir,
+            step: 0,
+            world: ductmix_dem::world_from_scene(r).map_err(CliError::Input)?,
+            mixing: MixingAccumulator::new(geometry, an.batches),
+            msd: MsdAccumulator::new(r.transit_time.min(r.duration), 40),
+            series: CsvTable::new(&[
+                "t",
+                "particles",
+                "volume_fraction",
+                "kinetic_energy",
+                "contacts_per_particle",
+                "max_overlap_ratio",
+            ]),
+            count_sum: 0.0,
+            count_n: 0.0,
+            snap_no: 0,
+        },
+    };
+    let RunState {
+        scene: st_scene,
+        base_dir: st_base,
+        mut step,
+        world: mut w,
+        mut mixing,
+        mut msd,
+        mut series,
+        mut count_sum,
+        mut count_n,
+        mut snap_no,
+    } = st;
     let warm = an.warmup_transits * r.transit_time;
     let warm_steps = if warm.is_finite() {
         (warm / r.dt).ceil() as u64
@@ -82,14 +255,6 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
     } else {
         u64::MAX
     };
-    let mut series = CsvTable::new(&[
-        "t",
-        "particles",
-        "volume_fraction",
-        "kinetic_energy",
-        "contacts_per_particle",
-        "max_overlap_ratio",
-    ]);
     let caption = format!(
         "{} — seed {}, {}D, Rλ = {}, ρv = {} — ductmix {}",
         s.name,
@@ -101,10 +266,14 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
     );
     let mut progress = Progress::new("run");
     let t0 = std::time::Instant::now();
-    let mut count_sum = 0.0;
-    let mut count_n = 0.0;
     let mut failure = None;
-    let mut snap_no = 0;
+    // Checkpoints: periodically (wall clock) and on SIGINT or SIGTERM.
+    let interval = checkpoint_every.unwrap_or(s.output.checkpoint_interval);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, std::sync::Arc::clone(&stop));
+    }
+    let mut last_ckpt = std::time::Instant::now();
     // Advance in runs of steps up to the next step that samples, writes a
     // row or a snapshot (at most 1000 steps, for the progress report), so
     // that the world can fuse the end of one step with the start of the next.
@@ -115,8 +284,39 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
             (s / every + 1) * every
         }
     };
-    let mut step = 0u64;
     while step < r.steps {
+        let interrupted = stop.load(std::sync::atomic::Ordering::Relaxed);
+        if interrupted || last_ckpt.elapsed().as_secs_f64() >= interval {
+            let state = RunState {
+                scene: st_scene.clone(),
+                base_dir: st_base.clone(),
+                step,
+                world: w,
+                mixing,
+                msd,
+                series,
+                count_sum,
+                count_n,
+                snap_no,
+            };
+            write_checkpoint(&out.dir, &state)?;
+            RunState {
+                world: w,
+                mixing,
+                msd,
+                series,
+                ..
+            } = state;
+            last_ckpt = std::time::Instant::now();
+            if interrupted {
+                out.mark("interrupted")?;
+                return Err(CliError::Interrupted(format!(
+                    "interrupted at step {step} of {}: checkpoint written; continue with `ductmix run --resume {}`",
+                    r.steps,
+                    out.dir.display()
+                )));
+            }
+        }
         let mut next = (step + 1000).min(r.steps);
         next = next
             .min(next_multiple(step, row_every))
@@ -319,6 +519,10 @@ fn run_d<const D: usize>(r: &Resolved, out: OutDir) -> Result<(), CliError> {
         alongside_pde(r, pde, &res, &out, &caption, &mut summary)?;
     }
     let status = if failure.is_some() { "failed" } else { "ok" };
+    if failure.is_none() {
+        // A finished run needs no checkpoint; a failed one keeps its last good one.
+        let _ = std::fs::remove_file(out.dir.join(CHECKPOINT));
+    }
     if let Some(f) = &failure {
         summary["failure"] = serde_json::to_value(f).unwrap_or_default();
     }
