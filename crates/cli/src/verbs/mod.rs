@@ -4,4 +4,5 @@ pub mod figures;
 pub mod params;
 pub mod pde;
 pub mod run;
+pub mod sweep;
 pub mod tracers;

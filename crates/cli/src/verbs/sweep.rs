@@ -1,0 +1,292 @@
+//! `ductmix sweep plan|run|merge`: parameter sweeps as Slurm job arrays.
+//!
+//! A sweep file names a base scene, axes (any `--set` path, a list of values
+//! each) and fixed overrides. The cases are the Cartesian product in a stable
+//! order (axes sorted by path, values in the order given); a case id is a hash
+//! of the canonical case configuration and the program version. `run` does
+//! one share (`--shard I/N`, default from SLURM_ARRAY_TASK_ID −
+//! SLURM_ARRAY_TASK_MIN and SLURM_ARRAY_TASK_COUNT), one directory per case,
+//! skipping finished cases and resuming interrupted ones; `merge` collects
+//! the cases in plan order into tables and figures that are byte-identical
+//! for any number of shards.
+
+use crate::common::CliError;
+use crate::verbs::run::{RunArgs, run};
+use clap::{Args, Subcommand};
+use ductmix_core::output::{CsvTable, write_json_atomic};
+use ductmix_figures::{Figure, Series};
+use ductmix_scene::load_scene_file;
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Args, Debug)]
+pub struct SweepArgs {
+    #[command(subcommand)]
+    pub action: SweepAction,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum SweepAction {
+    /// Print the ordered case list and its count.
+    Plan { sweep: PathBuf },
+    /// Run one share of the cases into DIR/cases/.
+    Run {
+        sweep: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// I/N (I from 0); default from the Slurm array variables, else 0/1.
+        #[arg(long)]
+        shard: Option<String>,
+    },
+    /// Collect the cases of DIR in plan order: tables, figures, missing and failed cases.
+    Merge { dir: PathBuf },
+}
+
+/// The sweep file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepFile {
+    /// Base scene, relative to the sweep file.
+    base: String,
+    /// Axis path → values.
+    axes: BTreeMap<String, Vec<toml::Value>>,
+    /// Fixed overrides for every case.
+    #[serde(default)]
+    set: BTreeMap<String, toml::Value>,
+}
+
+/// One case of the plan.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Case {
+    pub index: usize,
+    pub id: String,
+    /// (path, value as written with --set).
+    pub axes: Vec<(String, String)>,
+    pub overrides: Vec<String>,
+}
+
+/// The plan, written to DIR/sweep.json by every shard (identically).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Plan {
+    pub base: PathBuf,
+    pub axes: Vec<String>,
+    pub cases: Vec<Case>,
+}
+
+/// FNV-1a, 64 bit: a stable hash of the canonical case configuration.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for b in bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+fn plan(sweep: &Path) -> Result<Plan, CliError> {
+    let text = std::fs::read_to_string(sweep).map_err(|e| CliError::Input(format!("cannot read sweep file {}: {e}", sweep.display())))?;
+    let sf: SweepFile = toml::from_str(&text).map_err(|e| CliError::Input(format!("{}: {e}", sweep.display())))?;
+    let base = sweep.parent().unwrap_or(Path::new(".")).join(&sf.base);
+    let fixed: Vec<String> = sf.set.iter().map(|(k, v)| format!("{k}={v}")).collect();
+    let axes: Vec<(String, Vec<String>)> = sf.axes.iter().map(|(k, vs)| (k.clone(), vs.iter().map(|v| v.to_string()).collect())).collect();
+    if let Some((k, _)) = axes.iter().find(|(_, v)| v.is_empty()) {
+        return Err(CliError::Input(format!("invalid value for `axes.{k}` = []: an axis needs at least one value")));
+    }
+    let total: usize = axes.iter().map(|(_, v)| v.len()).product();
+    if total > 100_000 {
+        return Err(CliError::Input(format!("invalid value for `axes` = {total} cases: more than 100,000")));
+    }
+    let mut cases = Vec::with_capacity(total);
+    for index in 0..total {
+        let mut rem = index;
+        let mut picks = Vec::new();
+        // The last axis varies fastest.
+        let mut digits = vec![0; axes.len()];
+        for (a, (_, vs)) in axes.iter().enumerate().rev() {
+            digits[a] = rem % vs.len();
+            rem /= vs.len();
+        }
+        for (a, (k, vs)) in axes.iter().enumerate() {
+            picks.push((k.clone(), vs[digits[a]].clone()));
+        }
+        let mut overrides = fixed.clone();
+        overrides.extend(picks.iter().map(|(k, v)| format!("{k}={v}")));
+        // Validates every case now, with the key named on error.
+        let scene = load_scene_file(&base, &overrides).map_err(|e| CliError::Input(format!("case {index}: {e}")))?;
+        let canonical = serde_json::to_string(&scene).map_err(|e| CliError::Io(e.to_string()))?;
+        let id = format!("{:016x}", fnv1a(format!("{canonical}\n{}", ductmix_core::VERSION).as_bytes()));
+        cases.push(Case { index, id, axes: picks, overrides });
+    }
+    Ok(Plan { base, axes: axes.into_iter().map(|(k, _)| k).collect(), cases })
+}
+
+fn shard_of(arg: Option<&str>) -> Result<(usize, usize), CliError> {
+    let parse = |s: &str| -> Option<(usize, usize)> {
+        let (i, n) = s.split_once('/')?;
+        let (i, n) = (i.trim().parse().ok()?, n.trim().parse().ok()?);
+        (n > 0 && i < n).then_some((i, n))
+    };
+    if let Some(s) = arg {
+        return parse(s).ok_or_else(|| CliError::Input(format!("invalid value for `--shard` = {s}: expected I/N with 0 ≤ I < N")));
+    }
+    let var = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<usize>().ok());
+    match (var("SLURM_ARRAY_TASK_ID"), var("SLURM_ARRAY_TASK_COUNT")) {
+        (Some(id), Some(n)) if n > 0 => {
+            let min = var("SLURM_ARRAY_TASK_MIN").unwrap_or(0);
+            let i = id.checked_sub(min).filter(|i| *i < n).ok_or_else(|| CliError::Input(format!("SLURM_ARRAY_TASK_ID = {id} is outside the array (min {min}, count {n})")))?;
+            Ok((i, n))
+        }
+        _ => Ok((0, 1)),
+    }
+}
+
+fn case_dir(out: &Path, c: &Case) -> PathBuf {
+    out.join("cases").join(format!("case-{}", c.id))
+}
+
+fn case_status(dir: &Path) -> &'static str {
+    let m: Option<Value> = std::fs::read_to_string(dir.join("manifest.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+    match m.as_ref().and_then(|m| m["status"].as_str()) {
+        Some("ok") if dir.join("summary.json").is_file() => "ok",
+        Some("failed") => "failed",
+        _ if dir.join("checkpoint.bin").is_file() => "interrupted",
+        Some(_) => "incomplete",
+        None => "missing",
+    }
+}
+
+pub fn sweep(a: SweepArgs) -> Result<(), CliError> {
+    match a.action {
+        SweepAction::Plan { sweep } => {
+            let p = plan(&sweep)?;
+            for c in &p.cases {
+                let axes: Vec<String> = c.axes.iter().map(|(k, v)| format!("{k}={v}")).collect();
+                println!("{:>5}  {}  {}", c.index, c.id, axes.join(" "));
+            }
+            println!("{} cases", p.cases.len());
+            Ok(())
+        }
+        SweepAction::Run { sweep, out, shard } => {
+            let p = plan(&sweep)?;
+            let (i, n) = shard_of(shard.as_deref())?;
+            std::fs::create_dir_all(out.join("cases"))?;
+            write_json_atomic(&out.join("sweep.json"), &p)?;
+            let mut failed = 0;
+            for c in p.cases.iter().filter(|c| c.index % n == i) {
+                let dir = case_dir(&out, c);
+                let status = case_status(&dir);
+                let args = |resume: bool| RunArgs {
+                    scene: Some(p.base.clone()),
+                    out: (!resume).then(|| dir.clone()),
+                    set: c.overrides.clone(),
+                    force: true,
+                    resume: resume.then(|| dir.clone()),
+                    checkpoint_every: None,
+                };
+                let result = match status {
+                    "ok" => {
+                        eprintln!("case {} ({}): finished, skipped", c.index, c.id);
+                        continue;
+                    }
+                    "failed" => {
+                        eprintln!("case {} ({}): failed before, skipped (see its summary.json)", c.index, c.id);
+                        failed += 1;
+                        continue;
+                    }
+                    "interrupted" => run(args(true)),
+                    _ => run(args(false)),
+                };
+                match result {
+                    Ok(()) => {}
+                    Err(e @ CliError::Interrupted(_)) => return Err(e),
+                    Err(e) => {
+                        eprintln!("case {} ({}): {e}", c.index, c.id);
+                        failed += 1;
+                    }
+                }
+            }
+            if failed > 0 {
+                return Err(CliError::Numerical(format!("{failed} case(s) of shard {i}/{n} failed")));
+            }
+            Ok(())
+        }
+        SweepAction::Merge { dir } => merge(&dir),
+    }
+}
+
+/// Headline numbers of a case, in the table's column order.
+const COLUMNS: [&str; 10] = [
+    "mixing_slope",
+    "mixing_slope_stderr",
+    "mixing_fit_r2",
+    "mixing_length_90",
+    "dispersion_coefficient",
+    "taylor_diffusivity",
+    "msd_exponent",
+    "volume_fraction_measured",
+    "max_overlap_ratio",
+    "particles_mean",
+];
+
+fn merge(dir: &Path) -> Result<(), CliError> {
+    let text = std::fs::read_to_string(dir.join("sweep.json")).map_err(|e| CliError::Input(format!("invalid value for `DIR` = {}: no sweep.json ({e}); run `ductmix sweep run` first", dir.display())))?;
+    let p: Plan = serde_json::from_str(&text).map_err(|e| CliError::Input(format!("sweep.json: {e}")))?;
+    let mut header: Vec<&str> = vec!["case"];
+    let axis_cols: Vec<String> = p.axes.clone();
+    for a in &axis_cols {
+        header.push(a);
+    }
+    header.extend(COLUMNS);
+    let mut table = CsvTable::new(&header);
+    let mut missing = Vec::new();
+    let mut failed = Vec::new();
+    let mut rows: Vec<(Vec<(String, String)>, BTreeMap<String, f64>)> = Vec::new();
+    for c in &p.cases {
+        let cd = case_dir(dir, c);
+        match case_status(&cd) {
+            "ok" => {}
+            "failed" => {
+                failed.push(json!({"index": c.index, "id": c.id}));
+                continue;
+            }
+            other => {
+                missing.push(json!({"index": c.index, "id": c.id, "status": other}));
+                continue;
+            }
+        }
+        let s: Value = serde_json::from_str(&std::fs::read_to_string(cd.join("summary.json"))?).map_err(|e| CliError::Io(e.to_string()))?;
+        let mut row = vec![c.index as f64];
+        for (_, v) in &c.axes {
+            row.push(v.parse::<f64>().unwrap_or(f64::NAN));
+        }
+        let mut vals = BTreeMap::new();
+        for k in COLUMNS {
+            let x = s[k].as_f64().unwrap_or(f64::NAN);
+            row.push(x);
+            vals.insert(k.to_string(), x);
+        }
+        table.push(row);
+        rows.push((c.axes.clone(), vals));
+    }
+    table.write(&dir.join("sweep.csv"))?;
+    let report = json!({ "cases": p.cases.len(), "merged": rows.len(), "missing": missing, "failed": failed });
+    write_json_atomic(&dir.join("merge.json"), &report)?;
+    // dΛ/dx against the first axis, one curve per combination of the others.
+    if let Some(first) = p.axes.first() {
+        let mut groups: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+        for (axes, vals) in &rows {
+            let x = axes[0].1.parse::<f64>().unwrap_or(f64::NAN);
+            let key: Vec<String> = axes[1..].iter().map(|(k, v)| format!("{k} = {v}")).collect();
+            groups.entry(if key.is_empty() { "cases".into() } else { key.join(", ") }).or_default().push((x, vals["mixing_slope"]));
+        }
+        let mut f = Figure::new(&format!("dΛ/dx against {first}"), &format!("sweep {} — {} of {} cases — ductmix {}", p.base.display(), rows.len(), p.cases.len(), ductmix_core::VERSION), first, "dΛ/dx [1/m]");
+        for (name, pts) in groups {
+            f.series.push(Series::markers(&name, pts));
+        }
+        f.write(&dir.join("mixing_slope.svg")).map_err(CliError::Io)?;
+    }
+    println!("merged {} of {} cases into {}; missing {}, failed {}", rows.len(), p.cases.len(), dir.join("sweep.csv").display(), missing.len(), failed.len());
+    Ok(())
+}
