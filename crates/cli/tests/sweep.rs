@@ -22,7 +22,11 @@ fn sweep_file(dir: &Path) -> PathBuf {
 
 fn ok(c: &mut Command) -> String {
     let out = c.output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).to_string()
 }
 
@@ -33,23 +37,55 @@ fn merge_is_shard_count_independent() {
     let sweep = sweep_file(&root);
     let plan = ok(ductmix().args(["sweep", "plan"]).arg(&sweep));
     assert!(plan.contains("4 cases"), "{plan}");
-    assert_eq!(plan, ok(ductmix().args(["sweep", "plan"]).arg(&sweep)), "the plan is stable");
+    assert_eq!(
+        plan,
+        ok(ductmix().args(["sweep", "plan"]).arg(&sweep)),
+        "the plan is stable"
+    );
     let (a, b) = (root.join("one"), root.join("two"));
-    ok(ductmix().args(["sweep", "run"]).arg(&sweep).arg("--out").arg(&a));
-    ok(ductmix().args(["sweep", "run"]).arg(&sweep).arg("--out").arg(&b).args(["--shard", "1/2"]));
+    ok(ductmix()
+        .args(["sweep", "run"])
+        .arg(&sweep)
+        .arg("--out")
+        .arg(&a));
+    ok(ductmix()
+        .args(["sweep", "run"])
+        .arg(&sweep)
+        .arg("--out")
+        .arg(&b)
+        .args(["--shard", "1/2"]));
     // Before the second shard, merge lists the missing cases.
     ok(ductmix().args(["sweep", "merge"]).arg(&b));
-    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(b.join("merge.json")).unwrap()).unwrap();
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(b.join("merge.json")).unwrap()).unwrap();
     assert_eq!(m["missing"].as_array().unwrap().len(), 2);
     // Slurm variables choose the shard.
-    ok(ductmix().args(["sweep", "run"]).arg(&sweep).arg("--out").arg(&b).env("SLURM_ARRAY_TASK_ID", "5").env("SLURM_ARRAY_TASK_MIN", "5").env("SLURM_ARRAY_TASK_COUNT", "2"));
+    ok(ductmix()
+        .args(["sweep", "run"])
+        .arg(&sweep)
+        .arg("--out")
+        .arg(&b)
+        .env("SLURM_ARRAY_TASK_ID", "5")
+        .env("SLURM_ARRAY_TASK_MIN", "5")
+        .env("SLURM_ARRAY_TASK_COUNT", "2"));
     // A rerun skips finished cases.
-    let out = ductmix().args(["sweep", "run"]).arg(&sweep).arg("--out").arg(&b).args(["--shard", "0/2"]).output().unwrap();
+    let out = ductmix()
+        .args(["sweep", "run"])
+        .arg(&sweep)
+        .arg("--out")
+        .arg(&b)
+        .args(["--shard", "0/2"])
+        .output()
+        .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("finished, skipped"));
     ok(ductmix().args(["sweep", "merge"]).arg(&a));
     ok(ductmix().args(["sweep", "merge"]).arg(&b));
     for f in ["sweep.csv", "merge.json", "mixing_slope.svg"] {
-        assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{f} differs between 1 and 2 shards");
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between 1 and 2 shards"
+        );
     }
     let csv = std::fs::read_to_string(a.join("sweep.csv")).unwrap();
     assert_eq!(csv.lines().count(), 5, "{csv}");

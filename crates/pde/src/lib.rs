@@ -33,3 +33,63 @@ pub struct Marching {
 pub fn heaviside(y: f64, ly: f64) -> f64 {
     if y < 0.5 * ly { 1.0 } else { 0.0 }
 }
+
+/// What the x-marching needs of a solver; the march and the sampling are
+/// written once for both solvers.
+pub(crate) trait Marcher {
+    fn position(&self) -> f64;
+    fn steps_done(&self) -> usize;
+    fn marching(&self) -> Marching;
+    fn field(&self) -> &[f64];
+    fn take_step(&mut self, h: f64, theta: f64) -> Result<(), String>;
+}
+
+/// March to `x_end`: Rannacher start (implicit Euler, half steps), then
+/// Crank–Nicolson; the last step is shortened to land on `x_end` (a
+/// remainder within 1e-9 of a full step is a full step, so no extra
+/// factorisation is made for round-off).
+pub(crate) fn march_to<M: Marcher>(m: &mut M, x_end: f64) -> Result<(), String> {
+    let dx = m.marching().dx;
+    let size = |full: f64, rem: f64| if rem > full * (1.0 - 1e-9) { full } else { rem };
+    while m.steps_done() < m.marching().start_steps && x_end - m.position() > 1e-9 * dx {
+        let h = size(0.5 * dx, x_end - m.position());
+        m.take_step(h, 1.0)?;
+    }
+    while x_end - m.position() > 1e-9 * dx {
+        let h = size(dx, x_end - m.position());
+        m.take_step(h, 0.5)?;
+    }
+    Ok(())
+}
+
+/// Fields at increasing positions `xs`: full steps, with linear interpolation
+/// between the two steps around each position (second order, like the scheme).
+pub(crate) fn sample<M: Marcher>(m: &mut M, xs: &[f64]) -> Result<Vec<Vec<f64>>, String> {
+    let mut out = Vec::with_capacity(xs.len());
+    let mut prev = (m.position(), m.field().to_vec());
+    let dx = m.marching().dx;
+    for &xt in xs {
+        while m.position() < xt {
+            prev = (m.position(), m.field().to_vec());
+            let (h, theta) = if m.steps_done() < m.marching().start_steps {
+                (0.5 * dx, 1.0)
+            } else {
+                (dx, 0.5)
+            };
+            m.take_step(h, theta)?;
+        }
+        let w = if m.position() > prev.0 {
+            (xt - prev.0) / (m.position() - prev.0)
+        } else {
+            1.0
+        };
+        out.push(
+            prev.1
+                .iter()
+                .zip(m.field())
+                .map(|(a, b)| a + w * (b - a))
+                .collect(),
+        );
+    }
+    Ok(out)
+}

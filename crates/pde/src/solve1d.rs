@@ -100,58 +100,38 @@ impl Solver1d {
         self.steps_done += 1;
     }
 
-    /// March to `x_end`: Rannacher start, then Crank–Nicolson; the last step
-    /// is shortened to land on `x_end` exactly.
+    /// March to `x_end` (Rannacher start, then Crank–Nicolson).
     pub fn march_to(&mut self, x_end: f64) {
-        let dx = self.marching.dx;
-        // A remainder within 1e-9 of a full step is a full step (no extra
-        // factorisation for a step that differs from dx by round-off).
-        let size = |full: f64, rem: f64| if rem > full * (1.0 - 1e-9) { full } else { rem };
-        while self.steps_done < self.marching.start_steps && x_end - self.x > 1e-9 * dx {
-            let h = size(0.5 * dx, x_end - self.x);
-            self.step(h, 1.0);
-        }
-        while x_end - self.x > 1e-9 * dx {
-            let h = size(dx, x_end - self.x);
-            self.step(h, 0.5);
-        }
+        crate::march_to(self, x_end).expect("the 1D step cannot fail");
     }
 
-    /// Profiles at increasing positions `xs` [m]: full steps, with linear
-    /// interpolation between the two steps around each position (second
-    /// order, like the scheme).
+    /// Profiles at increasing positions `xs` [m] (full steps, linear
+    /// interpolation between the two steps around each position).
     pub fn sample(&mut self, xs: &[f64]) -> Vec<Vec<f64>> {
-        let mut out = Vec::with_capacity(xs.len());
-        let mut prev = (self.x, self.rho.clone());
-        let dx = self.marching.dx;
-        for &xt in xs {
-            while self.x < xt {
-                prev = (self.x, self.rho.clone());
-                let (h, theta) = if self.steps_done < self.marching.start_steps {
-                    (0.5 * dx, 1.0)
-                } else {
-                    (dx, 0.5)
-                };
-                self.step(h, theta);
-            }
-            let w = if self.x > prev.0 {
-                (xt - prev.0) / (self.x - prev.0)
-            } else {
-                1.0
-            };
-            out.push(
-                prev.1
-                    .iter()
-                    .zip(&self.rho)
-                    .map(|(a, b)| a + w * (b - a))
-                    .collect(),
-            );
-        }
-        out
+        crate::sample(self, xs).expect("the 1D step cannot fail")
     }
 
     /// ∫ ρ dy [m].
     pub fn integral(&self) -> f64 {
         self.rho.iter().sum::<f64>() * self.dy()
+    }
+}
+
+impl crate::Marcher for Solver1d {
+    fn position(&self) -> f64 {
+        self.x
+    }
+    fn steps_done(&self) -> usize {
+        self.steps_done
+    }
+    fn marching(&self) -> Marching {
+        self.marching
+    }
+    fn field(&self) -> &[f64] {
+        &self.rho
+    }
+    fn take_step(&mut self, h: f64, theta: f64) -> Result<(), String> {
+        self.step(h, theta);
+        Ok(())
     }
 }

@@ -86,17 +86,27 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 }
 
 fn plan(sweep: &Path) -> Result<Plan, CliError> {
-    let text = std::fs::read_to_string(sweep).map_err(|e| CliError::Input(format!("cannot read sweep file {}: {e}", sweep.display())))?;
-    let sf: SweepFile = toml::from_str(&text).map_err(|e| CliError::Input(format!("{}: {e}", sweep.display())))?;
+    let text = std::fs::read_to_string(sweep)
+        .map_err(|e| CliError::Input(format!("cannot read sweep file {}: {e}", sweep.display())))?;
+    let sf: SweepFile =
+        toml::from_str(&text).map_err(|e| CliError::Input(format!("{}: {e}", sweep.display())))?;
     let base = sweep.parent().unwrap_or(Path::new(".")).join(&sf.base);
     let fixed: Vec<String> = sf.set.iter().map(|(k, v)| format!("{k}={v}")).collect();
-    let axes: Vec<(String, Vec<String>)> = sf.axes.iter().map(|(k, vs)| (k.clone(), vs.iter().map(|v| v.to_string()).collect())).collect();
+    let axes: Vec<(String, Vec<String>)> = sf
+        .axes
+        .iter()
+        .map(|(k, vs)| (k.clone(), vs.iter().map(|v| v.to_string()).collect()))
+        .collect();
     if let Some((k, _)) = axes.iter().find(|(_, v)| v.is_empty()) {
-        return Err(CliError::Input(format!("invalid value for `axes.{k}` = []: an axis needs at least one value")));
+        return Err(CliError::Input(format!(
+            "invalid value for `axes.{k}` = []: an axis needs at least one value"
+        )));
     }
     let total: usize = axes.iter().map(|(_, v)| v.len()).product();
     if total > 100_000 {
-        return Err(CliError::Input(format!("invalid value for `axes` = {total} cases: more than 100,000")));
+        return Err(CliError::Input(format!(
+            "invalid value for `axes` = {total} cases: more than 100,000"
+        )));
     }
     let mut cases = Vec::with_capacity(total);
     for index in 0..total {
@@ -114,12 +124,25 @@ fn plan(sweep: &Path) -> Result<Plan, CliError> {
         let mut overrides = fixed.clone();
         overrides.extend(picks.iter().map(|(k, v)| format!("{k}={v}")));
         // Validates every case now, with the key named on error.
-        let scene = load_scene_file(&base, &overrides).map_err(|e| CliError::Input(format!("case {index}: {e}")))?;
+        let scene = load_scene_file(&base, &overrides)
+            .map_err(|e| CliError::Input(format!("case {index}: {e}")))?;
         let canonical = serde_json::to_string(&scene).map_err(|e| CliError::Io(e.to_string()))?;
-        let id = format!("{:016x}", fnv1a(format!("{canonical}\n{}", ductmix_core::VERSION).as_bytes()));
-        cases.push(Case { index, id, axes: picks, overrides });
+        let id = format!(
+            "{:016x}",
+            fnv1a(format!("{canonical}\n{}", ductmix_core::VERSION).as_bytes())
+        );
+        cases.push(Case {
+            index,
+            id,
+            axes: picks,
+            overrides,
+        });
     }
-    Ok(Plan { base, axes: axes.into_iter().map(|(k, _)| k).collect(), cases })
+    Ok(Plan {
+        base,
+        axes: axes.into_iter().map(|(k, _)| k).collect(),
+        cases,
+    })
 }
 
 fn shard_of(arg: Option<&str>) -> Result<(usize, usize), CliError> {
@@ -129,13 +152,21 @@ fn shard_of(arg: Option<&str>) -> Result<(usize, usize), CliError> {
         (n > 0 && i < n).then_some((i, n))
     };
     if let Some(s) = arg {
-        return parse(s).ok_or_else(|| CliError::Input(format!("invalid value for `--shard` = {s}: expected I/N with 0 ≤ I < N")));
+        return parse(s).ok_or_else(|| {
+            CliError::Input(format!(
+                "invalid value for `--shard` = {s}: expected I/N with 0 ≤ I < N"
+            ))
+        });
     }
     let var = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<usize>().ok());
     match (var("SLURM_ARRAY_TASK_ID"), var("SLURM_ARRAY_TASK_COUNT")) {
         (Some(id), Some(n)) if n > 0 => {
             let min = var("SLURM_ARRAY_TASK_MIN").unwrap_or(0);
-            let i = id.checked_sub(min).filter(|i| *i < n).ok_or_else(|| CliError::Input(format!("SLURM_ARRAY_TASK_ID = {id} is outside the array (min {min}, count {n})")))?;
+            let i = id.checked_sub(min).filter(|i| *i < n).ok_or_else(|| {
+                CliError::Input(format!(
+                    "SLURM_ARRAY_TASK_ID = {id} is outside the array (min {min}, count {n})"
+                ))
+            })?;
             Ok((i, n))
         }
         _ => Ok((0, 1)),
@@ -147,7 +178,9 @@ fn case_dir(out: &Path, c: &Case) -> PathBuf {
 }
 
 fn case_status(dir: &Path) -> &'static str {
-    let m: Option<Value> = std::fs::read_to_string(dir.join("manifest.json")).ok().and_then(|t| serde_json::from_str(&t).ok());
+    let m: Option<Value> = std::fs::read_to_string(dir.join("manifest.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
     match m.as_ref().and_then(|m| m["status"].as_str()) {
         Some("ok") if dir.join("summary.json").is_file() => "ok",
         Some("failed") => "failed",
@@ -191,7 +224,10 @@ pub fn sweep(a: SweepArgs) -> Result<(), CliError> {
                         continue;
                     }
                     "failed" => {
-                        eprintln!("case {} ({}): failed before, skipped (see its summary.json)", c.index, c.id);
+                        eprintln!(
+                            "case {} ({}): failed before, skipped (see its summary.json)",
+                            c.index, c.id
+                        );
                         failed += 1;
                         continue;
                     }
@@ -208,7 +244,9 @@ pub fn sweep(a: SweepArgs) -> Result<(), CliError> {
                 }
             }
             if failed > 0 {
-                return Err(CliError::Numerical(format!("{failed} case(s) of shard {i}/{n} failed")));
+                return Err(CliError::Numerical(format!(
+                    "{failed} case(s) of shard {i}/{n} failed"
+                )));
             }
             Ok(())
         }
@@ -231,8 +269,14 @@ const COLUMNS: [&str; 10] = [
 ];
 
 fn merge(dir: &Path) -> Result<(), CliError> {
-    let text = std::fs::read_to_string(dir.join("sweep.json")).map_err(|e| CliError::Input(format!("invalid value for `DIR` = {}: no sweep.json ({e}); run `ductmix sweep run` first", dir.display())))?;
-    let p: Plan = serde_json::from_str(&text).map_err(|e| CliError::Input(format!("sweep.json: {e}")))?;
+    let text = std::fs::read_to_string(dir.join("sweep.json")).map_err(|e| {
+        CliError::Input(format!(
+            "invalid value for `DIR` = {}: no sweep.json ({e}); run `ductmix sweep run` first",
+            dir.display()
+        ))
+    })?;
+    let p: Plan =
+        serde_json::from_str(&text).map_err(|e| CliError::Input(format!("sweep.json: {e}")))?;
     let mut header: Vec<&str> = vec!["case"];
     let axis_cols: Vec<String> = p.axes.clone();
     for a in &axis_cols {
@@ -256,7 +300,8 @@ fn merge(dir: &Path) -> Result<(), CliError> {
                 continue;
             }
         }
-        let s: Value = serde_json::from_str(&std::fs::read_to_string(cd.join("summary.json"))?).map_err(|e| CliError::Io(e.to_string()))?;
+        let s: Value = serde_json::from_str(&std::fs::read_to_string(cd.join("summary.json"))?)
+            .map_err(|e| CliError::Io(e.to_string()))?;
         let mut row = vec![c.index as f64];
         for (_, v) in &c.axes {
             row.push(v.parse::<f64>().unwrap_or(f64::NAN));
@@ -278,15 +323,44 @@ fn merge(dir: &Path) -> Result<(), CliError> {
         let mut groups: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
         for (axes, vals) in &rows {
             let x = axes[0].1.parse::<f64>().unwrap_or(f64::NAN);
-            let key: Vec<String> = axes[1..].iter().map(|(k, v)| format!("{k} = {v}")).collect();
-            groups.entry(if key.is_empty() { "cases".into() } else { key.join(", ") }).or_default().push((x, vals["mixing_slope"]));
+            let key: Vec<String> = axes[1..]
+                .iter()
+                .map(|(k, v)| format!("{k} = {v}"))
+                .collect();
+            groups
+                .entry(if key.is_empty() {
+                    "cases".into()
+                } else {
+                    key.join(", ")
+                })
+                .or_default()
+                .push((x, vals["mixing_slope"]));
         }
-        let mut f = Figure::new(&format!("dΛ/dx against {first}"), &format!("sweep {} — {} of {} cases — ductmix {}", p.base.display(), rows.len(), p.cases.len(), ductmix_core::VERSION), first, "dΛ/dx [1/m]");
+        let mut f = Figure::new(
+            &format!("dΛ/dx against {first}"),
+            &format!(
+                "sweep {} — {} of {} cases — ductmix {}",
+                p.base.display(),
+                rows.len(),
+                p.cases.len(),
+                ductmix_core::VERSION
+            ),
+            first,
+            "dΛ/dx [1/m]",
+        );
         for (name, pts) in groups {
             f.series.push(Series::markers(&name, pts));
         }
-        f.write(&dir.join("mixing_slope.svg")).map_err(CliError::Io)?;
+        f.write(&dir.join("mixing_slope.svg"))
+            .map_err(CliError::Io)?;
     }
-    println!("merged {} of {} cases into {}; missing {}, failed {}", rows.len(), p.cases.len(), dir.join("sweep.csv").display(), missing.len(), failed.len());
+    println!(
+        "merged {} of {} cases into {}; missing {}, failed {}",
+        rows.len(),
+        p.cases.len(),
+        dir.join("sweep.csv").display(),
+        missing.len(),
+        failed.len()
+    );
     Ok(())
 }
