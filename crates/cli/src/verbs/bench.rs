@@ -243,7 +243,9 @@ fn peer_start(w: &Workload, peers: &std::path::Path) -> Option<DataFile> {
     if !gen_py.is_file() {
         return None;
     }
-    let dir = std::path::Path::new("target/peer-data");
+    // A cache outside the repository and outside any --out: the temporary folder.
+    let dir_buf = std::env::temp_dir().join("ductmix-peer-data");
+    let dir = dir_buf.as_path();
     std::fs::create_dir_all(dir).ok()?;
     let path = dir.join(format!("{}.data", w.tag));
     if !path.is_file() {
