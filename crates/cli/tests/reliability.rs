@@ -286,3 +286,78 @@ fn sigkill_loop_leaves_no_corrupt_file() {
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }
+
+/// `ductmix tracers` checkpoints on SIGINT and resumes bit-identically on
+/// another thread count (summary: all but tracer_steps_per_second).
+#[test]
+fn tracers_interrupt_and_resume_is_bit_identical() {
+    let args = [
+        "tracers",
+        "--rl",
+        "300",
+        "--tracers",
+        "30000",
+        "--dimension",
+        "3",
+    ];
+    let a = tmp("tracers-a");
+    let out = ductmix()
+        .args(["--threads", "2"])
+        .args(args)
+        .arg("--out")
+        .arg(&a)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let b = tmp("tracers-b");
+    let mut child = ductmix()
+        .args(["--threads", "1"])
+        .args(args)
+        .arg("--out")
+        .arg(&b)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(700));
+    let _ = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let st = child.wait().unwrap();
+    if st.code() == Some(130) {
+        let out = ductmix()
+            .args(["--threads", "2"])
+            .args(args)
+            .arg("--out")
+            .arg(&b)
+            .arg("--resume")
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let strip = |p: &Path| {
+        let mut v = stable_json(p);
+        v.as_object_mut().unwrap().remove("tracer_steps_per_second");
+        v
+    };
+    for e in std::fs::read_dir(&a).unwrap() {
+        let n = e.unwrap().file_name().into_string().unwrap();
+        if n == "summary.json" {
+            assert_eq!(strip(&a.join(&n)), strip(&b.join(&n)));
+        } else if n != "manifest.json" {
+            assert!(
+                std::fs::read(a.join(&n)).unwrap() == std::fs::read(b.join(&n)).unwrap(),
+                "{n} differs"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}

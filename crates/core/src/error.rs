@@ -4,7 +4,7 @@
 //! failure (exit code 3) names the step, the entity, the quantity and the likely
 //! cause with the setting to change.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// A value in a scene (or on the command line) that cannot be accepted.
@@ -46,7 +46,7 @@ impl std::error::Error for InputError {}
 
 /// A run that became numerically invalid. Serialised into `summary.json` as the
 /// failure record.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NumericalFailure {
     /// Step (or iteration) at which the failure was detected.
     pub step: u64,

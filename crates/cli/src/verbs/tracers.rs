@@ -5,9 +5,7 @@ use clap::Args;
 use ductmix_core::output::CsvTable;
 use ductmix_core::{DuctGeometry, FlowParameters, ModelConstants};
 use ductmix_figures::FigureSpec;
-use ductmix_turbulence::stats::{
-    TracerRunConfig, frozen_correlations, la_porta_pdf, model_pdf, run_tracers,
-};
+use ductmix_turbulence::stats::{TracerRunConfig, frozen_correlations, la_porta_pdf, model_pdf};
 use ductmix_turbulence::{Integrator, ModelParams};
 use serde_json::json;
 use std::path::PathBuf;
@@ -37,6 +35,92 @@ pub struct TracerArgs {
     /// Overwrite an --out directory that holds another configuration.
     #[arg(long)]
     pub force: bool,
+    /// Continue from the checkpoint in --out (the same arguments are required:
+    /// a different configuration is refused with the differing keys named).
+    #[arg(long)]
+    pub resume: bool,
+    /// Wall-clock seconds between checkpoints; default 300.
+    #[arg(long, value_name = "SECONDS", default_value_t = 300.0)]
+    pub checkpoint_every: f64,
+}
+
+/// Advance a tracer run to the end, checkpointing every `interval` wall
+/// seconds and on SIGINT/SIGTERM (bit-identical continuation).
+fn drive<const D: usize>(
+    cfg: &TracerRunConfig,
+    out: &mut OutDir,
+    resume: bool,
+    interval: f64,
+) -> Result<ductmix_turbulence::stats::TracerStats, CliError> {
+    use ductmix_turbulence::stats::TracerRun;
+    let ck = out.path("checkpoint.bin");
+    let mut run = if resume {
+        let bytes = std::fs::read(&ck).map_err(|e| {
+            CliError::Input(format!(
+                "invalid value for `--resume`: no checkpoint in {} ({e})",
+                out.dir.display()
+            ))
+        })?;
+        if bytes.first() != Some(&(D as u8)) {
+            return Err(CliError::Input(format!(
+                "invalid value for `--resume`: the checkpoint in {} is not a {D}D tracer run",
+                out.dir.display()
+            )));
+        }
+        let run: TracerRun<D> = postcard::from_bytes(&bytes[1..]).map_err(|e| {
+            CliError::Input(format!(
+                "invalid value for `--resume`: unreadable checkpoint: {e}"
+            ))
+        })?;
+        let (x, y) = (
+            serde_json::to_value(&run.cfg).unwrap_or_default(),
+            serde_json::to_value(cfg).unwrap_or_default(),
+        );
+        if x != y {
+            let keys: Vec<String> = x
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter(|(k, v)| y.get(k.as_str()) != Some(*v))
+                .map(|(k, _)| k.clone())
+                .collect();
+            return Err(CliError::Input(format!(
+                "invalid value for `--resume`: the arguments differ from the checkpoint's in {}",
+                keys.join(", ")
+            )));
+        }
+        run
+    } else {
+        TracerRun::<D>::new(cfg.clone())
+    };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, std::sync::Arc::clone(&stop));
+    }
+    let mut last = std::time::Instant::now();
+    let mut progress = crate::common::Progress::new("tracers");
+    while !run.is_done() {
+        let interrupted = stop.load(std::sync::atomic::Ordering::Relaxed);
+        if interrupted || last.elapsed().as_secs_f64() >= interval {
+            let mut bytes = vec![D as u8];
+            bytes.extend(
+                postcard::to_stdvec(&run).map_err(|e| CliError::Io(format!("checkpoint: {e}")))?,
+            );
+            ductmix_core::output::write_atomic(&ck, &bytes)?;
+            last = std::time::Instant::now();
+            if interrupted {
+                out.mark("interrupted")?;
+                return Err(CliError::Interrupted(format!(
+                    "interrupted at step {} of {}: checkpoint written; continue with the same arguments and --resume",
+                    run.step, run.steps
+                )));
+            }
+        }
+        run.advance(20);
+        progress.tick(run.step, run.steps);
+    }
+    let _ = std::fs::remove_file(&ck);
+    Ok(run.finish())
 }
 
 pub fn tracers(a: TracerArgs) -> Result<(), CliError> {
@@ -120,14 +204,17 @@ pub fn tracers(a: TracerArgs) -> Result<(), CliError> {
             "turbulence: reynolds, integrator {}",
             integrator.name()
         )],
-        a.force,
+        a.force || a.resume,
     )?;
     out.annotate(
         "flow_parameters",
         serde_json::to_value(flow).unwrap_or_default(),
     );
     let t0 = std::time::Instant::now();
-    let s = run_tracers(&cfg);
+    let s = match a.dimension {
+        2 => drive::<2>(&cfg, &mut out, a.resume, a.checkpoint_every)?,
+        _ => drive::<3>(&cfg, &mut out, a.resume, a.checkpoint_every)?,
+    };
     let wall = t0.elapsed().as_secs_f64();
     let caption = format!(
         "tracers Rλ = {}, {}D, seed {}, {} tracers, h = {:.3e} s, {} — ductmix {}",
