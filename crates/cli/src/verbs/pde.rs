@@ -79,7 +79,15 @@ pub fn pde(a: PdeArgs) -> Result<(), CliError> {
         &[format!("pde: {}D, D = {d:e} m²/s", pde.dimension)],
         a.force,
     )?;
-    let res = solve(&r, &pde, d)?;
+    let res = match solve(&r, &pde, d) {
+        Ok(res) => res,
+        Err(e) => {
+            // Keep a failure record: what failed, where, and what to change.
+            let record = json!({ "failure": { "quantity": e.to_string(), "cause": "the PDE became non-finite: check pde.diffusivity and pde.steps (a finer x-step)" } });
+            out.finish(&record, "failed")?;
+            return Err(e);
+        }
+    };
     let caption = format!(
         "{} — PDE {}D, D = {d:.3e} m²/s — ductmix {}",
         r.scene.name,
