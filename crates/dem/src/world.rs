@@ -453,11 +453,14 @@ impl<const D: usize> World<D> {
     /// velocity `inflow_velocity` along x, species by the half of y.
     pub fn fill_random(&mut self) -> Result<(), String> {
         let r = self.cfg.radius;
-        let lo = [0.0; D];
+        let mut lo = [0.0; D];
         let hi = self.cfg.lengths;
         let mut periodic = self.periodic();
         if self.cfg.faces[0][0] == FaceKind::Inflow {
             periodic[0] = false;
+            // The reservoir's centres reach up to x = 0: keep the fill's
+            // centres at x ≥ 2r so the two packings do not overlap.
+            lo[0] = self.cfg.radius;
         }
         let region = Region { lo, hi, periodic };
         let vol: f64 = self.cfg.lengths.iter().product();
