@@ -353,7 +353,72 @@ fn merge(dir: &Path) -> Result<(), CliError> {
         }
         f.write(&dir.join("mixing_slope.svg"))
             .map_err(CliError::Io)?;
+        // D(x_ref) against the first axis with Taylor's D_E (paper Fig. 5b), log scale.
+        let caption = f.caption.clone();
+        let mut fd = Figure::new(
+            &format!("D(x_ref = 0.8 Lx) against {first}"),
+            &caption,
+            first,
+            "D [m²/s]",
+        );
+        fd.log_y = true;
+        let mut groups: BTreeMap<String, (Vec<(f64, f64)>, Vec<(f64, f64)>)> = BTreeMap::new();
+        for (axes, vals) in &rows {
+            let x = axes[0].1.parse::<f64>().unwrap_or(f64::NAN);
+            let key: Vec<String> = axes[1..]
+                .iter()
+                .map(|(k, v)| format!("{k} = {v}"))
+                .collect();
+            let g = groups
+                .entry(if key.is_empty() {
+                    "cases".into()
+                } else {
+                    key.join(", ")
+                })
+                .or_default();
+            g.0.push((x, vals["dispersion_coefficient"]));
+            g.1.push((x, vals["taylor_diffusivity"]));
+        }
+        let mut de = Vec::new();
+        for (name, (d, t)) in groups {
+            fd.series
+                .push(Series::markers(&format!("D fitted, {name}"), d));
+            de = t;
+        }
+        fd.series.push(Series::line("D_E (Taylor, eq. 33)", de));
+        fd.write(&dir.join("dispersion.svg"))
+            .map_err(CliError::Io)?;
     }
+    // Λ(x) of every case (paper Fig. 3).
+    let mut fl = Figure::new(
+        "Λ(x) of the cases",
+        &format!(
+            "sweep {} — ductmix {}",
+            p.base.display(),
+            ductmix_core::VERSION
+        ),
+        "x [m]",
+        "Λ",
+    );
+    for c in &p.cases {
+        if let Ok(t) = CsvTable::read(&case_dir(dir, c).join("lambda.csv")) {
+            let (x, l) = (
+                t.column("x").unwrap_or_default(),
+                t.column("lambda").unwrap_or_default(),
+            );
+            let name: Vec<String> = c
+                .axes
+                .iter()
+                .map(|(k, v)| format!("{} = {v}", k.rsplit('.').next().unwrap_or(k)))
+                .collect();
+            fl.series.push(Series::markers(
+                &name.join(", "),
+                x.into_iter().zip(l).collect(),
+            ));
+        }
+    }
+    fl.write(&dir.join("lambda_cases.svg"))
+        .map_err(CliError::Io)?;
     println!(
         "merged {} of {} cases into {}; missing {}, failed {}",
         rows.len(),
