@@ -7,6 +7,7 @@ pub use ductmix_analysis as analysis;
 pub use ductmix_core as core;
 pub use ductmix_dem as dem;
 pub use ductmix_figures as figures;
+pub use ductmix_flow as flow;
 pub use ductmix_pde as pde;
 pub use ductmix_scene as scene;
 pub use ductmix_turbulence as turbulence;

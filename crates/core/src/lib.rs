@@ -8,6 +8,7 @@
 //! * [`space`]: the small amount of geometry that depends on the dimension.
 
 pub mod error;
+pub mod grid;
 pub mod output;
 pub mod params;
 pub mod rng;

@@ -7,55 +7,11 @@
 //! A is factorised once per step size and θ and reused for every step.
 
 use crate::Marching;
+pub use ductmix_core::grid::CrossSection;
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::Llt;
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Col, Side};
-
-/// A rectangular cross-section grid: face coordinates in y and z [m].
-#[derive(Debug, Clone, PartialEq)]
-pub struct CrossSection {
-    pub y_faces: Vec<f64>,
-    pub z_faces: Vec<f64>,
-}
-
-impl CrossSection {
-    /// Uniform cells.
-    pub fn uniform(ly: f64, ny: usize, lz: f64, nz: usize) -> Self {
-        Self {
-            y_faces: (0..=ny).map(|i| ly * i as f64 / ny as f64).collect(),
-            z_faces: (0..=nz).map(|i| lz * i as f64 / nz as f64).collect(),
-        }
-    }
-    pub fn ny(&self) -> usize {
-        self.y_faces.len() - 1
-    }
-    pub fn nz(&self) -> usize {
-        self.z_faces.len() - 1
-    }
-    pub fn cells(&self) -> usize {
-        self.ny() * self.nz()
-    }
-    /// Index of cell (j, k): y fastest.
-    pub fn index(&self, j: usize, k: usize) -> usize {
-        k * self.ny() + j
-    }
-    pub fn yc(&self, j: usize) -> f64 {
-        0.5 * (self.y_faces[j] + self.y_faces[j + 1])
-    }
-    pub fn zc(&self, k: usize) -> f64 {
-        0.5 * (self.z_faces[k] + self.z_faces[k + 1])
-    }
-    pub fn dy(&self, j: usize) -> f64 {
-        self.y_faces[j + 1] - self.y_faces[j]
-    }
-    pub fn dz(&self, k: usize) -> f64 {
-        self.z_faces[k + 1] - self.z_faces[k]
-    }
-    pub fn area(&self, j: usize, k: usize) -> f64 {
-        self.dy(j) * self.dz(k)
-    }
-}
 
 /// One factorised step: size h and θ.
 struct Factor {

@@ -39,6 +39,15 @@ pub trait TurbulenceField: Sync {
     fn sample(&self, x: &[f64]) -> LocalTurbulence;
     /// Kinematic viscosity ν [m²/s].
     fn viscosity(&self) -> f64;
+    /// The axis along which the mean velocity advects, if any.
+    fn streamwise_axis(&self) -> Option<usize> {
+        None
+    }
+    /// Mean velocity along the streamwise axis at `x` [m/s] (cheaper than a
+    /// full `sample` where a field can do better).
+    fn mean_velocity(&self, x: &[f64]) -> f64 {
+        self.sample(x).mean_velocity
+    }
 }
 
 /// Which model to run.
@@ -160,8 +169,9 @@ impl InhomogeneousTracers {
 
 fn move_half<F: TurbulenceField>(field: &F, h: f64, x: &mut [f64], w: &mut [f64], b: &mut [f64]) {
     let lt = field.sample(x);
+    let axis = field.streamwise_axis();
     for k in 0..x.len() {
-        let adv = if k == 0 && x.len() > 1 {
+        let adv = if Some(k) == axis {
             lt.mean_velocity
         } else {
             0.0
@@ -205,10 +215,29 @@ fn step_one<F: TurbulenceField>(
     zeta: &mut f64,
     rng: &mut CounterRng,
 ) {
-    let d = x.len();
-    let drift = matches!(scheme, Scheme::SecondOrder | Scheme::FirstOrder);
     move_half(field, h, x, w, b);
     let lt = field.sample(x);
+    advance_state(m, scheme, h, &lt, w, b, zeta, rng);
+    move_half(field, h, x, w, b);
+}
+
+/// Advance one tracer's normalised state (w, β, ζ) by `h` at fixed local
+/// statistics `lt` (the drift–exact–drift core of the splitting, without the
+/// position moves): used directly for tracers bound to particles, whose
+/// position the particle dynamics moves.
+#[allow(clippy::too_many_arguments)]
+pub fn advance_state(
+    m: &InhomogeneousModel,
+    scheme: Scheme,
+    h: f64,
+    lt: &LocalTurbulence,
+    w: &mut [f64],
+    b: &mut [f64],
+    zeta: &mut f64,
+    rng: &mut CounterRng,
+) {
+    let d = w.len();
+    let drift = matches!(scheme, Scheme::SecondOrder | Scheme::FirstOrder);
     if drift {
         for k in 0..d {
             w[k] += 0.5 * h * lt.grad_sigma[k];
@@ -256,7 +285,6 @@ fn step_one<F: TurbulenceField>(
             w[k] += 0.5 * h * lt.grad_sigma[k];
         }
     }
-    move_half(field, h, x, w, b);
 }
 
 /// The 1-D slab of turbulence.md §3.3: 0 < z < 1, reflecting walls,
