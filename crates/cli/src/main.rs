@@ -45,6 +45,8 @@ enum Verb {
     Run(verbs::run::RunArgs),
     /// Solve the advection-diffusion equation (eq. 29) on a scene's box.
     Pde(verbs::pde::PdeArgs),
+    /// Solve the duct mean flow of a scene (laminar, mixing-length, k-ε).
+    Flow(verbs::flow::FlowArgs),
     /// Parameter sweeps: plan, run (one shard), merge.
     Sweep(verbs::sweep::SweepArgs),
     /// Re-render a run's figures from its CSVs.
@@ -70,6 +72,7 @@ fn main() -> ExitCode {
         Verb::Tracers(a) => verbs::tracers::tracers(a),
         Verb::Run(a) => verbs::run::run(a),
         Verb::Pde(a) => verbs::pde::pde(a),
+        Verb::Flow(a) => verbs::flow::flow(a),
         Verb::Sweep(a) => verbs::sweep::sweep(a),
         Verb::Figures { dir } => verbs::figures::figures(&dir),
         Verb::Bench(a) => verbs::bench::bench(a),

@@ -24,6 +24,10 @@ pub enum StreamKind {
     InitialFill = 3,
     TracerBinding = 4,
     Analysis = 5,
+    /// The tracer state bound to one particle (duct mean flow), by particle id.
+    ParticleTracer = 6,
+    /// Random insertion at the inflow of a duct scene, by step.
+    DuctInsertion = 7,
     Test = 99,
 }
 

@@ -2,10 +2,12 @@
 
 use crate::drag::DragLaw;
 use crate::lammps;
-use crate::world::{ContactLaw, FaceKind, TurbulenceConfig, World, WorldConfig};
+use crate::world::{ContactLaw, DuctCoupling, FaceKind, TurbulenceConfig, World, WorldConfig};
 use ductmix_core::space::Vect;
 use ductmix_scene::{Drag, Face, InitialState, Resolved};
+use ductmix_turbulence::inhomogeneous::TurbulenceField;
 use ductmix_turbulence::{Integrator, ModelParams};
+use std::sync::Arc;
 
 fn face(f: Face) -> FaceKind {
     match f {
@@ -17,8 +19,35 @@ fn face(f: Face) -> FaceKind {
     }
 }
 
+/// What a duct scene needs besides the scene: the solved field seen from
+/// the box, and numbers integrated from it by the caller.
+#[derive(Clone)]
+pub struct DuctInput {
+    pub field: Arc<dyn TurbulenceField + Send + Sync>,
+    /// Particles entering per second: ρv ∫ u dA / V_p [1/s].
+    pub inflow_rate: f64,
+    /// Largest u on the inflow face [m/s].
+    pub inflow_u_max: f64,
+    /// Step of the particle-bound tracers [s].
+    pub tracer_step: f64,
+}
+
+impl std::fmt::Debug for DuctInput {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DuctInput")
+            .field("inflow_rate", &self.inflow_rate)
+            .field("tracer_step", &self.tracer_step)
+            .finish()
+    }
+}
+
 /// The world configuration of a resolved scene.
 pub fn config_from_scene<const D: usize>(r: &Resolved) -> WorldConfig<D> {
+    config_with_duct(r, None)
+}
+
+/// The world configuration of a resolved scene with its duct field.
+pub fn config_with_duct<const D: usize>(r: &Resolved, duct: Option<&DuctInput>) -> WorldConfig<D> {
     let s = &r.scene;
     let mut lengths = [0.0; D];
     lengths.copy_from_slice(&s.domain.length);
@@ -28,9 +57,24 @@ pub fn config_from_scene<const D: usize>(r: &Resolved) -> WorldConfig<D> {
         .per_axis(D)
         .into_iter()
         .map(|[a, b]| [face(a), face(b)])
-        .collect();
+        .collect::<Vec<_>>();
     let p = &s.particles;
     let e = &s.effects;
+    // Box faces on the duct wall are walls (contact walls with collisions on).
+    let mut faces = faces;
+    if let Some(df) = &r.duct_flow {
+        for a in 1..D {
+            for side in 0..2 {
+                if df.wall_faces[a][side] {
+                    faces[a][side] = if e.collisions.is_some() {
+                        FaceKind::Wall
+                    } else {
+                        FaceKind::Reflecting
+                    };
+                }
+            }
+        }
+    }
     let contact = e.collisions.as_ref().map(|c| ContactLaw {
         stiffness: c.stiffness,
         damping: c.damping,
@@ -49,16 +93,30 @@ pub fn config_from_scene<const D: usize>(r: &Resolved) -> WorldConfig<D> {
             DragLaw::schiller_naumann(p.radius, p.density, s.fluid.viscosity, s.fluid.density)
         }
     });
-    let turbulence = e.turbulence.as_ref().map(|t| TurbulenceConfig {
-        model: ModelParams::from_flow(&r.params),
-        integrator: match t.integrator {
-            ductmix_scene::Integrator::Exact => Integrator::Exact,
-            ductmix_scene::Integrator::EulerIto => Integrator::EulerIto,
-            ductmix_scene::Integrator::EulerStratonovich => Integrator::EulerStratonovich,
-        },
-        pool_size: r.pool_size,
-        step: r.tracer_step,
+    let coupling = duct.map(|d| DuctCoupling {
+        turbulence: e.turbulence.is_some(),
+        tracer_step: d.tracer_step,
+        c0: s.flow.c0,
+        a0: s.flow.a0,
+        r_lambda_floor: 20.0,
+        inflow_rate: d.inflow_rate,
+        inflow_u_max: d.inflow_u_max,
     });
+    // In a duct the turbulence is carried by the particle-bound tracers.
+    let turbulence = e
+        .turbulence
+        .as_ref()
+        .filter(|_| duct.is_none())
+        .map(|t| TurbulenceConfig {
+            model: ModelParams::from_flow(&r.params),
+            integrator: match t.integrator {
+                ductmix_scene::Integrator::Exact => Integrator::Exact,
+                ductmix_scene::Integrator::EulerIto => Integrator::EulerIto,
+                ductmix_scene::Integrator::EulerStratonovich => Integrator::EulerStratonovich,
+            },
+            pool_size: r.pool_size,
+            step: r.tracer_step,
+        });
     WorldConfig {
         lengths,
         faces,
@@ -69,6 +127,7 @@ pub fn config_from_scene<const D: usize>(r: &Resolved) -> WorldConfig<D> {
         drag,
         turbulence,
         mean_velocity: r.mean_velocity,
+        duct: coupling,
         gravity: e.gravity.as_ref().map(|g| g.acceleration.clone()),
         inflow_velocity: r.inflow_velocity,
         volume_fraction: p.volume_fraction,
@@ -78,8 +137,22 @@ pub fn config_from_scene<const D: usize>(r: &Resolved) -> WorldConfig<D> {
 
 /// Build the world of a resolved scene, with its initial state.
 pub fn world_from_scene<const D: usize>(r: &Resolved) -> Result<World<D>, String> {
-    let cfg = config_from_scene::<D>(r);
+    world_with_duct(r, None)
+}
+
+/// Build the world of a resolved scene with its duct field (duct scenes).
+pub fn world_with_duct<const D: usize>(
+    r: &Resolved,
+    duct: Option<&DuctInput>,
+) -> Result<World<D>, String> {
+    if r.duct_flow.is_some() && duct.is_none() {
+        return Err("a duct mean flow needs its solved field (world_with_duct)".into());
+    }
+    let cfg = config_with_duct::<D>(r, duct);
     let mut w = World::new(cfg)?;
+    if let Some(d) = duct {
+        w.attach_field(d.field.clone());
+    }
     match r.scene.particles.initial {
         InitialState::Empty => {}
         InitialState::Random => w.fill_random()?,

@@ -7,6 +7,6 @@ pub mod lammps;
 pub mod pack;
 pub mod world;
 
-pub use build::world_from_scene;
+pub use build::{DuctInput, world_from_scene, world_with_duct};
 pub use drag::DragLaw;
 pub use world::{ContactLaw, FaceKind, World, WorldConfig};

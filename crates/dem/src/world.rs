@@ -23,9 +23,13 @@ use crate::pack::{Region, pack};
 use ductmix_core::NumericalFailure;
 use ductmix_core::rng::{CounterRng, StreamKind};
 use ductmix_core::space::Vect;
+use ductmix_turbulence::inhomogeneous::{
+    InhomogeneousModel, Scheme, TurbulenceField, advance_state,
+};
 use ductmix_turbulence::{Integrator, ModelParams, TracerPool};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// What a face does (mirrors the scene's `Face`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -69,6 +73,39 @@ pub struct TurbulenceConfig {
     pub step: f64,
 }
 
+/// A solved duct mean flow feeding the particles: the fluid velocity at a
+/// particle is u(y,z) of the field and, with turbulence, σ_u w of the
+/// particle's own tracer state, advanced every `tracer_step` with the local
+/// σ_u, ∇σ_u, ε and Rλ at the particle (the second-order well-mixed form).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DuctCoupling {
+    pub turbulence: bool,
+    /// Step of the particle-bound tracers [s].
+    pub tracer_step: f64,
+    pub c0: f64,
+    pub a0: f64,
+    /// Floor on the local Rλ in σ_χ² and t_η (the model's range).
+    pub r_lambda_floor: f64,
+    /// Particles entering through x = 0 per second: ρv ∫ u dA / V_p [1/s].
+    pub inflow_rate: f64,
+    /// Largest u on the inflow face [m/s] (rejection sampling of entries).
+    pub inflow_u_max: f64,
+}
+
+/// The field a duct scene samples (not serialised: re-attached on resume).
+#[derive(Clone, Default)]
+pub struct FieldHandle(pub Option<Arc<dyn TurbulenceField + Send + Sync>>);
+
+impl std::fmt::Debug for FieldHandle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() {
+            "FieldHandle(attached)"
+        } else {
+            "FieldHandle(none)"
+        })
+    }
+}
+
 /// Everything the world needs, resolved from a scene.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WorldConfig<const D: usize> {
@@ -85,6 +122,9 @@ pub struct WorldConfig<const D: usize> {
     pub turbulence: Option<TurbulenceConfig>,
     /// Uniform mean fluid velocity along x [m/s] (used with drag).
     pub mean_velocity: f64,
+    /// A solved duct mean flow instead of the uniform one.
+    #[serde(default)]
+    pub duct: Option<DuctCoupling>,
     /// Gravity [m/s²].
     pub gravity: Option<Vec<f64>>,
     /// Velocity of inserted particles along x [m/s].
@@ -115,6 +155,7 @@ impl<const D: usize> WorldConfig<D> {
             drag: None,
             turbulence: None,
             mean_velocity: 0.0,
+            duct: None,
             gravity: None,
             inflow_velocity: 0.0,
             volume_fraction: 0.0,
@@ -157,6 +198,16 @@ pub struct Particles<const D: usize> {
     /// Lateral coordinate y at entry [m].
     pub entry_y: Vec<f64>,
     pub alive: Vec<bool>,
+    /// Particle-bound tracer states (duct scenes with turbulence; empty
+    /// otherwise): normalised velocity w, acceleration β, ζ, the stream, and
+    /// the seen fluctuation σ_u w at the previous and latest tracer time.
+    pub local: bool,
+    pub lw: Vec<Vect<D>>,
+    pub lb: Vec<Vect<D>>,
+    pub lz: Vec<f64>,
+    pub lrng: Vec<CounterRng>,
+    pub lu_prev: Vec<Vect<D>>,
+    pub lu_now: Vec<Vect<D>>,
 }
 
 impl<const D: usize> Particles<D> {
@@ -177,6 +228,15 @@ impl<const D: usize> Particles<D> {
         self.entry_time.push(t);
         self.entry_y.push(x[1]);
         self.alive.push(true);
+        if self.local {
+            self.lw.push(Vect::zeros());
+            self.lb.push(Vect::zeros());
+            self.lz.push(0.0);
+            self.lrng
+                .push(CounterRng::new(0, StreamKind::ParticleTracer, id));
+            self.lu_prev.push(Vect::zeros());
+            self.lu_now.push(Vect::zeros());
+        }
     }
     fn permute(&mut self, order: &[usize]) {
         fn p<T: Clone>(v: &mut Vec<T>, o: &[usize]) {
@@ -192,6 +252,14 @@ impl<const D: usize> Particles<D> {
         p(&mut self.entry_time, order);
         p(&mut self.entry_y, order);
         p(&mut self.alive, order);
+        if self.local {
+            p(&mut self.lw, order);
+            p(&mut self.lb, order);
+            p(&mut self.lz, order);
+            p(&mut self.lrng, order);
+            p(&mut self.lu_prev, order);
+            p(&mut self.lu_now, order);
+        }
     }
 }
 
@@ -241,6 +309,21 @@ pub struct World<const D: usize> {
     pub pool_prev: Vec<f64>,
     /// Pool time of `pool.u` [s].
     pub pool_time: f64,
+    /// The duct field (duct scenes).
+    #[serde(skip)]
+    pub field: FieldHandle,
+    /// Time of the particle-bound tracer states `p.lu_now` [s].
+    #[serde(default)]
+    pub local_time: f64,
+    /// Entries at the duct inflow that found no free place (dense inflow).
+    #[serde(default)]
+    pub insertions_skipped: u64,
+    /// Particles leaving through the outflow face, counted in equal bins of
+    /// y after `since` [s] (set by the caller; empty = not counted).
+    #[serde(default)]
+    pub outflow_counts: Vec<u64>,
+    #[serde(default)]
+    pub outflow_since: f64,
     pub reservoir: Option<Reservoir<D>>,
     pub next_id: u64,
     pub contacts: ContactStats,
@@ -280,7 +363,8 @@ struct DriftChunk<const D: usize> {
 }
 
 /// The fluid seen by the particles at one time: what the closing half of a
-/// step needs for the drag.
+/// step needs for the drag. Which mean flow and which turbulence apply is
+/// decided here, once per pass, not per particle.
 #[derive(Clone, Copy)]
 struct FluidAt<'a, const D: usize> {
     drag: Option<DragLaw>,
@@ -288,15 +372,23 @@ struct FluidAt<'a, const D: usize> {
     pool: Option<&'a TracerPool<D>>,
     prev: &'a [f64],
     frac: f64,
+    field: Option<&'a (dyn TurbulenceField + Send + Sync)>,
+    /// Particle-bound fluctuations at the previous and latest tracer time.
+    local: Option<(&'a [Vect<D>], &'a [Vect<D>])>,
+    local_frac: f64,
 }
 
 impl<'a, const D: usize> FluidAt<'a, D> {
+    #[allow(clippy::too_many_arguments)]
     fn new(
         cfg: &WorldConfig<D>,
         pool: Option<&'a TracerPool<D>>,
         prev: &'a [f64],
         pool_time: f64,
         time: f64,
+        field: Option<&'a (dyn TurbulenceField + Send + Sync)>,
+        local: Option<(&'a [Vect<D>], &'a [Vect<D>])>,
+        local_time: f64,
     ) -> Self {
         Self {
             drag: cfg.drag,
@@ -307,15 +399,24 @@ impl<'a, const D: usize> FluidAt<'a, D> {
                 Some(p) => 1.0 - (pool_time - time) / p.step,
                 None => 0.0,
             },
+            field,
+            local,
+            local_frac: match cfg.duct {
+                Some(d) if d.tracer_step > 0.0 => 1.0 - (local_time - time) / d.tracer_step,
+                _ => 0.0,
+            },
         }
     }
 
     /// Second half kick, then the exact drag update (box particles only).
     #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn close_step(
         &self,
         v: &mut Vect<D>,
         f: &Vect<D>,
+        x: &Vect<D>,
+        i: usize,
         species: u8,
         tracer: u32,
         alive: bool,
@@ -328,9 +429,15 @@ impl<'a, const D: usize> FluidAt<'a, D> {
         *v += half_dt_over_m * f;
         if let (Some(law), true) = (self.drag, alive) {
             let mut us = Vect::<D>::zeros();
-            us[0] = self.u_mean;
+            us[0] = match self.field {
+                Some(fl) => fl.mean_velocity(x.as_slice()),
+                None => self.u_mean,
+            };
             if let Some(pool) = self.pool {
                 us += World::<D>::tracer_velocity(pool, self.prev, self.frac, tracer);
+            }
+            if let Some((a, b)) = self.local {
+                us += a[i] + self.local_frac * (b[i] - a[i]);
             }
             let slip = us - *v;
             let k = law.slip_factor(slip.norm(), dt);
@@ -368,6 +475,11 @@ impl<const D: usize> World<D> {
             pool,
             pool_prev,
             pool_time: 0.0,
+            field: FieldHandle::default(),
+            local_time: 0.0,
+            insertions_skipped: 0,
+            outflow_counts: Vec::new(),
+            outflow_since: 0.0,
             reservoir: None,
             next_id: 0,
             contacts: ContactStats {
@@ -382,10 +494,25 @@ impl<const D: usize> World<D> {
             drift_bound: 0.0,
             fastest_approach: None,
         };
-        if w.cfg.faces[0][0] == FaceKind::Inflow {
+        w.p.local = w.cfg.duct.is_some_and(|d| d.turbulence);
+        if w.cfg.faces[0][0] == FaceKind::Inflow && w.cfg.duct.is_none() {
             w.setup_reservoir()?;
         }
         Ok(w)
+    }
+
+    /// Attach the duct field (after `new` or after loading a checkpoint).
+    pub fn attach_field(&mut self, field: Arc<dyn TurbulenceField + Send + Sync>) {
+        self.field = FieldHandle(Some(field));
+    }
+
+    /// Mean fluid velocity along x at `x` [m/s].
+    #[inline]
+    pub fn mean_fluid_velocity(&self, x: &Vect<D>) -> f64 {
+        match &self.field.0 {
+            Some(f) => f.mean_velocity(x.as_slice()),
+            None => self.cfg.mean_velocity,
+        }
     }
 
     fn periodic(&self) -> [bool; D] {
@@ -470,7 +597,11 @@ impl<const D: usize> World<D> {
         let pts = pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?;
         for x in pts {
             let mut v = Vect::<D>::zeros();
-            v[0] = self.cfg.inflow_velocity;
+            v[0] = if self.field.0.is_some() {
+                self.mean_fluid_velocity(&x)
+            } else {
+                self.cfg.inflow_velocity
+            };
             self.add_particle(x, v, None);
         }
         Ok(())
@@ -493,6 +624,30 @@ impl<const D: usize> World<D> {
     }
 
     fn bind_tracer(&mut self, i: usize) {
+        if self.p.local {
+            // Draw the state from its stationary law: w, β, ζ ~ N(0, 1).
+            if self.p.binds[i] == 0 {
+                self.p.lrng[i] =
+                    CounterRng::new(self.cfg.seed, StreamKind::ParticleTracer, self.p.id[i]);
+            }
+            self.p.binds[i] += 1;
+            let r = &mut self.p.lrng[i];
+            for k in 0..D {
+                let z = r.normal_pair();
+                self.p.lw[i][k] = z[0];
+                self.p.lb[i][k] = z[1];
+            }
+            self.p.lz[i] = r.normal();
+            let sigma = self
+                .field
+                .0
+                .as_ref()
+                .map(|f| f.sample(self.p.x[i].as_slice()).sigma)
+                .unwrap_or(0.0);
+            self.p.lu_now[i] = sigma * self.p.lw[i];
+            self.p.lu_prev[i] = self.p.lu_now[i];
+            return;
+        }
         if let Some(pool) = &self.pool {
             let mut rng = CounterRng::new(self.cfg.seed, StreamKind::TracerBinding, self.p.id[i]);
             rng.set_position(self.p.binds[i] as u64);
@@ -535,6 +690,178 @@ impl<const D: usize> World<D> {
             }
         }
         Ok(())
+    }
+
+    /// Advance the particle-bound tracer states so that their latest time is
+    /// ≥ the world time, each with the local statistics at its particle.
+    fn advance_local(&mut self) -> Result<(), NumericalFailure> {
+        let (Some(duct), Some(field)) = (self.cfg.duct, self.field.0.clone()) else {
+            return Ok(());
+        };
+        if !self.p.local {
+            return Ok(());
+        }
+        let h = duct.tracer_step;
+        let model = InhomogeneousModel {
+            c0: duct.c0,
+            a0: duct.a0,
+            r_lambda_floor: duct.r_lambda_floor,
+        };
+        while self.local_time < self.time {
+            const CH: usize = 1024;
+            let bad = self
+                .p
+                .lw
+                .par_chunks_mut(CH)
+                .zip(self.p.lb.par_chunks_mut(CH))
+                .zip(self.p.lz.par_chunks_mut(CH))
+                .zip(self.p.lrng.par_chunks_mut(CH))
+                .zip(self.p.lu_prev.par_chunks_mut(CH))
+                .zip(self.p.lu_now.par_chunks_mut(CH))
+                .zip(self.p.x.par_chunks(CH))
+                .zip(self.p.species.par_chunks(CH))
+                .zip(self.p.alive.par_chunks(CH))
+                .enumerate()
+                .map(|(ci, ((((((((w, b), z), r), up), un), xs), sp), al))| {
+                    let mut bad = None;
+                    for li in 0..w.len() {
+                        if sp[li] == RESERVOIR || !al[li] {
+                            continue;
+                        }
+                        let lt = field.sample(xs[li].as_slice());
+                        advance_state(
+                            &model,
+                            Scheme::SecondOrder,
+                            h,
+                            &lt,
+                            w[li].as_mut_slice(),
+                            b[li].as_mut_slice(),
+                            &mut z[li],
+                            &mut r[li],
+                        );
+                        up[li] = un[li];
+                        un[li] = lt.sigma * w[li];
+                        if bad.is_none() && !un[li].iter().all(|c| c.is_finite()) {
+                            bad = Some(ci * CH + li);
+                        }
+                    }
+                    bad
+                })
+                .find_first(|b| b.is_some())
+                .flatten();
+            if let Some(i) = bad {
+                let lt = field.sample(self.p.x[i].as_slice());
+                return Err(NumericalFailure {
+                    step: self.step,
+                    time: self.time,
+                    entity: format!("particle {}", self.p.id[i]),
+                    quantity: format!(
+                        "non-finite tracer velocity at x = {:?} (σ_u = {:e}, ε = {:e}, Rλ = {:e})",
+                        self.p.x[i].as_slice(),
+                        lt.sigma,
+                        lt.dissipation,
+                        lt.r_lambda
+                    ),
+                    cause: "the duct turbulence field is degenerate there (σ_u or ε zero): check the mean-flow solution and effects.mean_flow.wall_clamp_y_plus".into(),
+                });
+            }
+            self.local_time += h;
+        }
+        Ok(())
+    }
+
+    /// Duct scenes: particles enter through x = 0 at the local rate
+    /// ρv u(y,z)/V_p per unit area, at random places (rejection on u), moved
+    /// in by the distance u covers in a random part of the step, without
+    /// overlapping the particles near the inflow face.
+    fn insert_duct(&mut self) {
+        let Some(duct) = self.cfg.duct else {
+            return;
+        };
+        if self.cfg.faces[0][0] != FaceKind::Inflow || duct.inflow_rate <= 0.0 {
+            return;
+        }
+        let Some(field) = self.field.0.clone() else {
+            return;
+        };
+        let dt = self.cfg.dt;
+        let r = self.cfg.radius;
+        let mut rng = CounterRng::new(self.cfg.seed, StreamKind::DuctInsertion, self.step);
+        // Poisson count with mean rate·dt (inversion; the mean is small).
+        let lambda = duct.inflow_rate * dt;
+        let n = if lambda > 50.0 {
+            (lambda + lambda.sqrt() * rng.normal()).round().max(0.0) as usize
+        } else {
+            let mut k = 0;
+            let mut p = (-lambda).exp();
+            let mut cdf = p;
+            let u = rng.uniform();
+            while u > cdf && k < 1000 {
+                k += 1;
+                p *= lambda / k as f64;
+                cdf += p;
+            }
+            k
+        };
+        if n == 0 {
+            return;
+        }
+        // With collisions, a new particle keeps a clearance of one skin from
+        // every other: it cannot touch one before the next regular rebuild
+        // (relative displacement since its insertion ≤ 2 × skin/2), so it
+        // joins the list then, with an empty neighbour range until then.
+        let skin = self.cfg.contact.map(|c| c.skin).unwrap_or(0.0);
+        let clear2 = (2.0 * r + skin).powi(2);
+        let listed = !self.need_rebuild && self.cfg.contact.is_some();
+        let need_rebuild = self.need_rebuild;
+        let reach = 2.0 * r + skin + duct.inflow_u_max * dt;
+        let mut near: Vec<Vect<D>> = (0..self.p.len())
+            .filter(|&i| self.p.alive[i] && self.p.x[i][0] < reach + 2.0 * r)
+            .map(|i| self.p.x[i])
+            .collect();
+        let lengths = self.cfg.lengths;
+        let periodic = self.periodic();
+        for _ in 0..n {
+            let mut placed = false;
+            'tries: for _ in 0..50 {
+                let mut x = Vect::<D>::zeros();
+                for k in 1..D {
+                    x[k] = if periodic[k] {
+                        lengths[k] * rng.uniform()
+                    } else {
+                        r + (lengths[k] - 2.0 * r) * rng.uniform()
+                    };
+                }
+                let u = field.mean_velocity(x.as_slice());
+                if u <= 0.0 || rng.uniform() * duct.inflow_u_max > u {
+                    continue;
+                }
+                x[0] = u * dt * rng.uniform();
+                for q in &near {
+                    let mut d = x - q;
+                    min_image(&mut d, &lengths, &periodic);
+                    if d.norm_squared() < clear2 {
+                        continue 'tries;
+                    }
+                }
+                let mut v = Vect::<D>::zeros();
+                v[0] = u;
+                let i = self.add_particle(x, v, None);
+                self.need_rebuild = need_rebuild;
+                if listed {
+                    let last = *self.nbr.start.last().unwrap_or(&0);
+                    self.nbr.start.push(last);
+                }
+                self.p.entry_time[i] = self.time - x[0] / u;
+                self.inserted += 1;
+                near.push(x);
+                placed = true;
+                break;
+            }
+            if !placed {
+                self.insertions_skipped += 1;
+            }
+        }
     }
 
     /// Rebuild the neighbour list (cell list, then per-particle neighbours in
@@ -747,7 +1074,9 @@ impl<const D: usize> World<D> {
             self.drift(s > 0)?;
             let t1 = now();
             self.advance_pool()?;
+            self.advance_local()?;
             self.refill_reservoir();
+            self.insert_duct();
             if self.need_rebuild || self.dead * 8 > self.p.len() || self.drift_bound > half_skin {
                 self.rebuild();
                 self.check_approach()?;
@@ -835,6 +1164,11 @@ impl<const D: usize> World<D> {
             &self.pool_prev,
             self.pool_time,
             self.time,
+            self.field.0.as_deref(),
+            self.p
+                .local
+                .then_some((&self.p.lu_prev[..], &self.p.lu_now[..])),
+            self.local_time,
         );
         const CH: usize = 4096;
         let chunks: Vec<DriftChunk<D>> = self
@@ -864,7 +1198,7 @@ impl<const D: usize> World<D> {
                     .zip(ts);
                 for (li, (((((x, v), f), &sp), &alive), &tr)) in rows.enumerate() {
                     if close_previous {
-                        fluid.close_step(v, f, sp, tr, alive, 0.5 * dt / m, dt);
+                        fluid.close_step(v, f, x, ci * CH + li, sp, tr, alive, 0.5 * dt / m, dt);
                         if out.nonfinite.is_none()
                             && !(v.iter().all(|c| c.is_finite()) && x.iter().all(|c| c.is_finite()))
                         {
@@ -981,6 +1315,11 @@ impl<const D: usize> World<D> {
                     return Err(self.escape(i, axis as usize, side));
                 }
                 if ev & EV_REMOVED != 0 {
+                    let nb = self.outflow_counts.len();
+                    if nb > 0 && t > self.outflow_since {
+                        let b = ((self.p.x[i][1] / lengths[1] * nb as f64) as usize).min(nb - 1);
+                        self.outflow_counts[b] += 1;
+                    }
                     self.p.alive[i] = false;
                     self.removed += 1;
                     self.dead += 1;
@@ -1012,6 +1351,11 @@ impl<const D: usize> World<D> {
             &self.pool_prev,
             self.pool_time,
             self.time,
+            self.field.0.as_deref(),
+            self.p
+                .local
+                .then_some((&self.p.lu_prev[..], &self.p.lu_now[..])),
+            self.local_time,
         );
         const CH: usize = 4096;
         let bad = self
@@ -1028,7 +1372,17 @@ impl<const D: usize> World<D> {
                 let mut bad = None;
                 for li in 0..vs.len() {
                     let v = &mut vs[li];
-                    fluid.close_step(v, &fs[li], ss[li], ts[li], al[li], 0.5 * dt / m, dt);
+                    fluid.close_step(
+                        v,
+                        &fs[li],
+                        &xs[li],
+                        ci * CH + li,
+                        ss[li],
+                        ts[li],
+                        al[li],
+                        0.5 * dt / m,
+                        dt,
+                    );
                     if bad.is_none()
                         && !(v.iter().all(|c| c.is_finite())
                             && xs[li].iter().all(|c| c.is_finite()))

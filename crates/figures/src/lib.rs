@@ -251,6 +251,133 @@ pub fn snapshot(
     write_atomic(path, svg.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// A colour map of cell values over a cross-section (y horizontal, z
+/// vertical), in `bands` discrete levels between `vmin` and `vmax` so that
+/// band edges read as contour lines (isovels for u/u_b). `cells` are
+/// (y0, y1, z0, z1, value) [m].
+#[allow(clippy::too_many_arguments)]
+pub fn field_map(
+    path: &Path,
+    title: &str,
+    caption: &str,
+    label: &str,
+    cells: &[(f64, f64, f64, f64, f64)],
+    vmin: f64,
+    vmax: f64,
+    bands: usize,
+) -> Result<(), String> {
+    let mut svg = String::new();
+    {
+        let (y0, y1, z0, z1) = cells
+            .iter()
+            .fold((f64::MAX, f64::MIN, f64::MAX, f64::MIN), |a, c| {
+                (a.0.min(c.0), a.1.max(c.1), a.2.min(c.2), a.3.max(c.3))
+            });
+        let (y0, y1, z0, z1) = if cells.is_empty() {
+            (0.0, 1.0, 0.0, 1.0)
+        } else {
+            (y0, y1, z0, z1)
+        };
+        let plot_h = 640u32;
+        let plot_w = ((plot_h as f64) * (y1 - y0) / (z1 - z0)).clamp(200.0, 1000.0) as u32;
+        let (w, h) = (plot_w + 260, plot_h + 110);
+        let root = SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let (main, foot) = root.split_vertically(h - 28);
+        let (left, right) = main.split_horizontally(plot_w + 90);
+        let mut chart = ChartBuilder::on(&left)
+            .caption(title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(y0 * 1e3..y1 * 1e3, z0 * 1e3..z1 * 1e3)
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc("y [mm]")
+            .y_desc("z [mm]")
+            .disable_mesh()
+            .draw()
+            .map_err(|e| e.to_string())?;
+        let bands = bands.max(1);
+        let colour = |v: f64| {
+            let t = ((v - vmin) / (vmax - vmin)).clamp(0.0, 1.0);
+            let b = ((t * bands as f64).floor() as usize).min(bands - 1);
+            let t = (b as f64 + 0.5) / bands as f64;
+            // A perceptual blue–yellow ramp (viridis endpoints and middle).
+            let (r, g, bl) = if t < 0.5 {
+                let u = t / 0.5;
+                (
+                    68.0 + u * (33.0 - 68.0),
+                    1.0 + u * (145.0 - 1.0),
+                    84.0 + u * (140.0 - 84.0),
+                )
+            } else {
+                let u = (t - 0.5) / 0.5;
+                (
+                    33.0 + u * (253.0 - 33.0),
+                    145.0 + u * (231.0 - 145.0),
+                    140.0 + u * (37.0 - 140.0),
+                )
+            };
+            RGBColor(r as u8, g as u8, bl as u8)
+        };
+        chart
+            .draw_series(cells.iter().map(|c| {
+                Rectangle::new(
+                    [(c.0 * 1e3, c.2 * 1e3), (c.1 * 1e3, c.3 * 1e3)],
+                    colour(c.4).filled(),
+                )
+            }))
+            .map_err(|e| e.to_string())?;
+        // Colour bar.
+        let step = (vmax - vmin) / bands as f64;
+        for b in 0..bands {
+            let v = vmin + (b as f64 + 0.5) * step;
+            let top = 60 + ((bands - 1 - b) * 480 / bands) as i32;
+            right
+                .draw(&Rectangle::new(
+                    [(20, top), (50, top + (480 / bands) as i32)],
+                    colour(v).filled(),
+                ))
+                .map_err(|e| e.to_string())?;
+            right
+                .draw(&Text::new(
+                    format!("{:.2}", vmin + b as f64 * step),
+                    (56, top + (480 / bands) as i32 - 6),
+                    ("sans-serif", 12),
+                ))
+                .map_err(|e| e.to_string())?;
+        }
+        right
+            .draw(&Text::new(
+                format!("{:.2}", vmax),
+                (56, 54),
+                ("sans-serif", 12),
+            ))
+            .map_err(|e| e.to_string())?;
+        right
+            .draw(&Text::new(label.to_string(), (10, 30), ("sans-serif", 14)))
+            .map_err(|e| e.to_string())?;
+        foot.draw(&Text::new(caption.to_string(), (10, 6), ("sans-serif", 13)))
+            .map_err(|e| e.to_string())?;
+        root.present().map_err(|e| e.to_string())?;
+    }
+    write_atomic(path, svg.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// (y0, y1, z0, z1, value) of a field CSV.
+fn field_cells(csv: &CsvTable, value: &str) -> Result<Vec<(f64, f64, f64, f64, f64)>, String> {
+    let col = |n: &str| {
+        csv.column(n)
+            .ok_or_else(|| format!("field CSV without column {n}"))
+    };
+    let (a, b, c, d, v) = (col("y0")?, col("y1")?, col("z0")?, col("z1")?, col(value)?);
+    Ok((0..a.len())
+        .map(|i| (a[i], b[i], c[i], d[i], v[i]))
+        .collect())
+}
+
 /// Re-render the figures of a run directory from its CSVs. Each known CSV has
 /// a `.fig.json` sidecar with the figure's labels; returns the number drawn.
 pub fn rerender(dir: &Path) -> Result<usize, String> {
@@ -279,7 +406,9 @@ pub fn rerender(dir: &Path) -> Result<usize, String> {
                     .map_err(|e| format!("{}: {e}", p.display()))?;
             let csv = CsvTable::read(&dir.join(&spec.csv)).map_err(|e| e.to_string())?;
             let fig = spec.figure(&csv)?;
-            if spec.kind == "snapshot" {
+            if spec.kind == "field" {
+                spec.write_field(&dir.join(format!("{stem}.svg")), &csv)?;
+            } else if spec.kind == "snapshot" {
                 let pts = snapshot_points(&csv)?;
                 snapshot(
                     &dir.join(format!("{stem}.svg")),
@@ -379,12 +508,45 @@ impl FigureSpec {
         }
     }
 
+    /// A banded colour map of column `value` of a field CSV (columns y0,
+    /// y1, z0, z1 and the value) between `vmin` (stored in lx) and `vmax` (ly).
+    pub fn field(
+        csv: &str,
+        title: &str,
+        caption: &str,
+        value: &str,
+        label: &str,
+        vmin: f64,
+        vmax: f64,
+    ) -> Self {
+        Self {
+            kind: "field".into(),
+            lx: vmin,
+            ly: vmax,
+            ..Self::xy(csv, title, caption, value, label, "", &[])
+        }
+    }
+
+    fn write_field(&self, path: &Path, csv: &CsvTable) -> Result<(), String> {
+        let cells = field_cells(csv, &self.x)?;
+        field_map(
+            path,
+            &self.title,
+            &self.caption,
+            &self.x_label,
+            &cells,
+            self.lx,
+            self.ly,
+            10,
+        )
+    }
+
     pub fn figure(&self, csv: &CsvTable) -> Result<Figure, String> {
         let mut f = Figure::new(&self.title, &self.caption, &self.x_label, &self.y_label);
         f.log_x = self.log_x;
         f.log_y = self.log_y;
         f.vlines = self.vlines.clone();
-        if self.kind == "snapshot" {
+        if self.kind == "snapshot" || self.kind == "field" {
             return Ok(f);
         }
         let x = csv
@@ -410,6 +572,9 @@ impl FigureSpec {
         let json = serde_json::to_string_pretty(self).map_err(|e| e.to_string())?;
         write_atomic(&dir.join(format!("{stem}.fig.json")), json.as_bytes())
             .map_err(|e| e.to_string())?;
+        if self.kind == "field" {
+            return self.write_field(&dir.join(format!("{stem}.svg")), csv);
+        }
         if self.kind == "snapshot" {
             let pts = snapshot_points(csv)?;
             return snapshot(

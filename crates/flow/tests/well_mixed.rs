@@ -19,7 +19,13 @@ fn duct_field() -> DuctField {
         cells_z: 50,
         first_cell: 6e-5,
     };
-    let s = solve(&duct, &g, &FlowModel::KEpsilon(LaunderSharma::default()), &Controls::default()).unwrap();
+    let s = solve(
+        &duct,
+        &g,
+        &FlowModel::KEpsilon(LaunderSharma::default()),
+        &Controls::default(),
+    )
+    .unwrap();
     DuctField::new(&s, 30.0)
 }
 
@@ -42,7 +48,11 @@ fn densities(f: &DuctField, scheme: Scheme, n: usize, seed: u64) -> (Vec<f64>, V
         cy[((y / f.width * bins as f64) as usize).min(bins - 1)] += 1.0;
         cz[((z / f.height * bins as f64) as usize).min(bins - 1)] += 1.0;
     }
-    let norm = |c: Vec<f64>| c.into_iter().map(|v| v * bins as f64 / n as f64).collect::<Vec<_>>();
+    let norm = |c: Vec<f64>| {
+        c.into_iter()
+            .map(|v| v * bins as f64 / n as f64)
+            .collect::<Vec<_>>()
+    };
     (norm(cy), norm(cz))
 }
 
@@ -53,11 +63,18 @@ fn tracers_stay_uniform_in_the_duct_and_the_naive_model_does_not() {
     let (dy, dz) = densities(&f, Scheme::SecondOrder, 100_000, 7);
     for (axis, d) in [("y", &dy), ("z", &dz)] {
         for (b, v) in d.iter().enumerate() {
-            assert!((v - 1.0).abs() < 0.05, "second order, {axis} bin {b}: {v:.3} ({d:?})");
+            assert!(
+                (v - 1.0).abs() < 0.05,
+                "second order, {axis} bin {b}: {v:.3} ({d:?})"
+            );
         }
     }
     let (ny, nz) = densities(&f, Scheme::NaiveSecondOrder, 40_000, 7);
-    let worst = ny.iter().chain(&nz).map(|v| (v - 1.0).abs()).fold(0.0, f64::max);
+    let worst = ny
+        .iter()
+        .chain(&nz)
+        .map(|v| (v - 1.0).abs())
+        .fold(0.0, f64::max);
     assert!(worst > 0.1, "the naive model should fail: {ny:?} {nz:?}");
     println!("second order y {dy:.3?}\nnaive y {ny:.3?}\nnaive z {nz:.3?}");
 }

@@ -105,6 +105,18 @@ pub fn valid_paths() -> Vec<String> {
         }
     }
     walk("", &value, &mut out);
+    // The duct variants of the mean flow.
+    let duct = crate::schema::MeanFlow::KEpsilon(crate::schema::DuctFlow {
+        bulk_velocity: Some(1.0),
+        box_origin: Some([0.0, 0.0]),
+        ..Default::default()
+    });
+    walk(
+        "effects.mean_flow",
+        &toml::Value::try_from(duct).expect("duct flow serialises"),
+        &mut out,
+    );
+    out.dedup();
     // Fields of enum variants that the fully populated scene does not show.
     for extra in ["effects.drag.law", "effects.mean_flow.model"] {
         if !out.iter().any(|p| p == extra) {
@@ -112,6 +124,7 @@ pub fn valid_paths() -> Vec<String> {
         }
     }
     out.sort();
+    out.dedup();
     out
 }
 

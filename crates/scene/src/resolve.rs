@@ -47,10 +47,35 @@ pub struct Resolved {
     pub stokes_time: f64,
     /// Path of the initial LAMMPS data file, resolved against the scene's folder.
     pub initial_data: Option<PathBuf>,
+    /// The solved duct mean flow and where the box sits in it.
+    pub duct_flow: Option<DuctFlowResolved>,
     /// Human-readable list of the effects that are on.
     pub effects_on: Vec<String>,
     /// Non-fatal remarks (numbers the user should know).
     pub warnings: Vec<String>,
+}
+
+/// A duct mean flow resolved from a scene: what the flow solver needs and
+/// where the particle box sits in the cross-section.
+#[derive(Debug, Clone, Serialize)]
+pub struct DuctFlowResolved {
+    /// "laminar", "mixing-length" or "k-epsilon".
+    pub model: &'static str,
+    pub width: f64,
+    pub height: f64,
+    pub viscosity: f64,
+    pub bulk_velocity: f64,
+    pub reynolds: f64,
+    pub cells_y: usize,
+    pub cells_z: usize,
+    pub first_cell: f64,
+    pub max_iterations: usize,
+    pub wall_clamp_y_plus: f64,
+    /// (y0, z0) of the box corner in the duct [m] (2D: z0 is the plane).
+    pub box_origin: [f64; 2],
+    /// Box faces [axis][min, max] that lie on the duct wall (they become
+    /// contact walls, or reflecting faces with collisions off).
+    pub wall_faces: [[bool; 2]; 3],
 }
 
 fn positive(key: &str, v: f64) -> Result<(), InputError> {
@@ -289,6 +314,122 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
             *v
         }
         _ => params.mean_velocity,
+    };
+    let mut duct_flow = None;
+    let mean_velocity = if let Some(df) = e.mean_flow.as_ref().and_then(|m| m.duct()) {
+        let model = e.mean_flow.as_ref().map(|m| m.model_name()).unwrap_or("");
+        let ub = df.bulk_velocity.unwrap_or(params.mean_velocity);
+        positive("effects.mean_flow.bulk_velocity", ub)?;
+        positive("effects.mean_flow.first_cell", df.first_cell)?;
+        for (key, n) in [
+            ("effects.mean_flow.cells_y", df.cells_y),
+            ("effects.mean_flow.cells_z", df.cells_z),
+        ] {
+            if !(2..=2000).contains(&n) {
+                return Err(InputError::new(
+                    key,
+                    n,
+                    "must be in 2..=2000 cells across the half-duct",
+                ));
+            }
+        }
+        if !(df.wall_clamp_y_plus.is_finite() && df.wall_clamp_y_plus >= 0.0) {
+            return Err(InputError::new(
+                "effects.mean_flow.wall_clamp_y_plus",
+                df.wall_clamp_y_plus,
+                "must be a finite number >= 0",
+            ));
+        }
+        if df.max_iterations == 0 {
+            return Err(InputError::new(
+                "effects.mean_flow.max_iterations",
+                0,
+                "must be >= 1",
+            ));
+        }
+        let (w, h) = (s.flow.duct_width, s.flow.duct_height);
+        let ly = s.domain.length[1];
+        let lz = if d == 3 { s.domain.length[2] } else { 0.0 };
+        let origin = df
+            .box_origin
+            .unwrap_or([0.0, if d == 3 { 0.5 * (h - lz) } else { 0.5 * h }]);
+        let tol = 1e-12 * w.max(h);
+        if !(origin[0] >= -tol && origin[0] + ly <= w + tol) {
+            return Err(InputError::new(
+                "effects.mean_flow.box_origin",
+                format!("{origin:?}"),
+                format!(
+                    "the box spans y = {} .. {} m, outside the duct width 0 .. {w} m",
+                    origin[0],
+                    origin[0] + ly
+                ),
+            ));
+        }
+        if !(origin[1] >= -tol && origin[1] + lz <= h + tol) {
+            return Err(InputError::new(
+                "effects.mean_flow.box_origin",
+                format!("{origin:?}"),
+                format!(
+                    "the box spans z = {} .. {} m, outside the duct height 0 .. {h} m",
+                    origin[1],
+                    origin[1] + lz
+                ),
+            ));
+        }
+        if e.turbulence.is_some() && model != "k-epsilon" {
+            return Err(InputError::new(
+                "effects.mean_flow.model",
+                model,
+                "the stochastic turbulence in a duct needs k and ε everywhere: use model = \"k-epsilon\" (the laminar model has none, and the mixing length's local equilibrium gives k = 0 on the centre planes, where the model would have no time scale)",
+            ));
+        }
+        if f.x_min == Face::Inflow && p.volume_fraction > 0.2 {
+            return Err(InputError::new(
+                "particles.volume_fraction",
+                p.volume_fraction,
+                "above 0.2 with a duct mean flow: particles enter at the local rate ρv u(y,z) by random placement, which cannot pack densely (use the uniform mean flow for dense inflow)",
+            ));
+        }
+        let mut wall_faces = [[false; 2]; 3];
+        wall_faces[1] = [origin[0].abs() <= tol, (origin[0] + ly - w).abs() <= tol];
+        if d == 3 {
+            wall_faces[2] = [origin[1].abs() <= tol, (origin[1] + lz - h).abs() <= tol];
+        }
+        for (a, pair) in wall_faces.iter().enumerate().skip(1) {
+            for (side, on) in pair.iter().enumerate() {
+                if *on {
+                    warnings.push(format!(
+                        "domain.faces.{}_{} lies on the duct wall: it is a {} wall",
+                        ["x", "y", "z"][a],
+                        if side == 0 { "min" } else { "max" },
+                        if e.collisions.is_some() {
+                            "contact"
+                        } else {
+                            "reflecting (collisions are off)"
+                        }
+                    ));
+                }
+            }
+        }
+        let dh = 2.0 * w * h / (w + h);
+        duct_flow = Some(DuctFlowResolved {
+            model,
+            width: w,
+            height: h,
+            viscosity: s.fluid.viscosity,
+            bulk_velocity: ub,
+            reynolds: ub * dh / s.fluid.viscosity,
+            cells_y: df.cells_y,
+            cells_z: df.cells_z,
+            first_cell: df.first_cell,
+            max_iterations: df.max_iterations,
+            wall_clamp_y_plus: df.wall_clamp_y_plus,
+            box_origin: origin,
+            wall_faces,
+        });
+        ub
+    } else {
+        mean_velocity
     };
     let inflow_velocity = p.inflow_velocity.unwrap_or(mean_velocity);
     if !inflow_velocity.is_finite() {
@@ -641,7 +782,20 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
             other => format!("drag: {}", other.name()),
         });
     }
-    if let Some(t) = &e.turbulence {
+    if let (Some(t), Some(_)) = (&e.turbulence, &duct_flow) {
+        if t.integrator != Integrator::Exact {
+            return Err(InputError::new(
+                "effects.turbulence.integrator",
+                t.integrator.name(),
+                "a duct mean flow advances its particle-bound tracers with the exact integrator of the well-mixed form only",
+            ));
+        }
+        pool_size = 0;
+        effects_on.push(format!(
+            "turbulence: one tracer per particle (second-order well-mixed form) with the local σ_u, ∇σ_u, ε and Rλ of the k-ε field, exact integrator, h = {} × the smallest local t_η in the box (set after the flow solve)",
+            t.step_ratio
+        ));
+    } else if let Some(t) = &e.turbulence {
         effects_on.push(format!(
             "turbulence: reynolds, {} tracers, integrator {}, h = {} t_η = {:.3e} s",
             pool_size,
@@ -650,8 +804,15 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
             tracer_step
         ));
     }
-    if e.mean_flow.is_some() {
-        effects_on.push(format!("mean flow: uniform, {mean_velocity:.5} m/s"));
+    match &duct_flow {
+        Some(df) => effects_on.push(format!(
+            "mean flow: {} duct flow solved on {} × {} cells of the quarter duct, bulk {:.5} m/s (Re_DH = {:.0}), box at (y0, z0) = ({}, {}) m",
+            df.model, df.cells_y, df.cells_z, df.bulk_velocity, df.reynolds, df.box_origin[0], df.box_origin[1]
+        )),
+        None if e.mean_flow.is_some() => {
+            effects_on.push(format!("mean flow: uniform, {mean_velocity:.5} m/s"))
+        }
+        None => {}
     }
     if let Some(g) = &e.gravity {
         effects_on.push(format!("gravity: {:?} m/s²", g.acceleration));
@@ -677,6 +838,7 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
         tracer_step,
         stokes_time: tau_i,
         initial_data,
+        duct_flow,
         effects_on,
         warnings,
     })

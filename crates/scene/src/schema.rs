@@ -536,6 +536,97 @@ pub enum MeanFlow {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         velocity: Option<f64>,
     },
+    /// Fully developed laminar duct flow (exact series as its check).
+    Laminar(DuctFlow),
+    /// Mixing-length duct flow (van Driest, Escudier cap, laminar switch
+    /// below Re_DH = 2300); k and ε from local equilibrium.
+    MixingLength(DuctFlow),
+    /// Launder–Sharma low-Reynolds k-ε duct flow integrated to the wall.
+    KEpsilon(DuctFlow),
+}
+
+impl MeanFlow {
+    /// The duct settings, for the solved models.
+    pub fn duct(&self) -> Option<&DuctFlow> {
+        match self {
+            MeanFlow::Uniform { .. } => None,
+            MeanFlow::Laminar(d) | MeanFlow::MixingLength(d) | MeanFlow::KEpsilon(d) => Some(d),
+        }
+    }
+    pub fn model_name(&self) -> &'static str {
+        match self {
+            MeanFlow::Uniform { .. } => "uniform",
+            MeanFlow::Laminar(_) => "laminar",
+            MeanFlow::MixingLength(_) => "mixing-length",
+            MeanFlow::KEpsilon(_) => "k-epsilon",
+        }
+    }
+}
+
+/// A mean flow solved on the duct cross-section (`flow.duct_width` ×
+/// `flow.duct_height`), with the particle box placed inside it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DuctFlow {
+    /// Bulk velocity U_b [m/s]; default ⟨u_s⟩ from Rλ (eq. 13), so that a
+    /// scene's Rλ keeps its meaning.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bulk_velocity: Option<f64>,
+    /// Cells across half the width (one quarter of the duct is solved, by
+    /// symmetry); default 50, the grid compared with OpenFOAM.
+    #[serde(default = "DuctFlow::d_cy")]
+    pub cells_y: usize,
+    /// Cells across half the height; default 80.
+    #[serde(default = "DuctFlow::d_cz")]
+    pub cells_z: usize,
+    /// Width of the wall-adjacent cells [m]; default 6e-5 (y⁺ < 1 up to
+    /// 4.3 m/s, as the low-Reynolds model needs).
+    #[serde(default = "DuctFlow::d_first")]
+    pub first_cell: f64,
+    /// (y0, z0) of the particle box's corner in the duct [m]. Default: y0 = 0
+    /// (the box starts at a wall); z0 = H/2 for a 2D box (the mid-plane),
+    /// centred in z for a 3D box.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub box_origin: Option<[f64; 2]>,
+    /// The turbulence is sampled at least this many wall units from a wall
+    /// (the stochastic model's range ends in the buffer layer); default 30.
+    #[serde(default = "DuctFlow::d_clamp")]
+    pub wall_clamp_y_plus: f64,
+    /// Outer-iteration limit; default 20000.
+    #[serde(default = "DuctFlow::d_iter")]
+    pub max_iterations: usize,
+}
+
+impl DuctFlow {
+    fn d_cy() -> usize {
+        50
+    }
+    fn d_cz() -> usize {
+        80
+    }
+    fn d_first() -> f64 {
+        6e-5
+    }
+    fn d_clamp() -> f64 {
+        30.0
+    }
+    fn d_iter() -> usize {
+        20_000
+    }
+}
+
+impl Default for DuctFlow {
+    fn default() -> Self {
+        Self {
+            bulk_velocity: None,
+            cells_y: Self::d_cy(),
+            cells_z: Self::d_cz(),
+            first_cell: Self::d_first(),
+            box_origin: None,
+            wall_clamp_y_plus: Self::d_clamp(),
+            max_iterations: Self::d_iter(),
+        }
+    }
 }
 
 /// Constant body acceleration.

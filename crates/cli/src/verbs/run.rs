@@ -207,13 +207,41 @@ fn run_d<const D: usize>(
         lz,
         boxes_z: an.boxes_z,
     };
-    let st = match state {
-        Some(st) => st,
+    // A duct scene: solve its mean flow first (deterministic, so a resumed
+    // run re-attaches the same field).
+    let duct = match &r.duct_flow {
+        Some(_) => {
+            let (input, sol) = super::flow::duct_input::<D>(r)?;
+            let fdir = out.dir.join("flow");
+            std::fs::create_dir_all(&fdir)?;
+            let cap = format!("{} — mean flow — ductmix {}", s.name, ductmix_core::VERSION);
+            super::flow::write_flow_outputs(&fdir, &sol, &cap, false)?;
+            out.annotate("mean_flow", super::flow::flow_summary(&sol));
+            out.annotate(
+                "duct_coupling",
+                json!({
+                    "inflow_rate_per_s": input.inflow_rate,
+                    "inflow_u_max": input.inflow_u_max,
+                    "tracer_step": input.tracer_step,
+                }),
+            );
+            Some((input, sol))
+        }
+        None => None,
+    };
+    let mut st = match state {
+        Some(mut st) => {
+            if let Some((input, _)) = &duct {
+                st.world.attach_field(input.field.clone());
+            }
+            st
+        }
         None => RunState {
             scene: serde_json::to_string(s).map_err(|e| CliError::Io(e.to_string()))?,
             base_dir,
             step: 0,
-            world: ductmix_dem::world_from_scene(r).map_err(CliError::Input)?,
+            world: ductmix_dem::world_with_duct(r, duct.as_ref().map(|d| &d.0))
+                .map_err(CliError::Input)?,
             mixing: MixingAccumulator::new(geometry, an.batches),
             msd: MsdAccumulator::new(r.transit_time.min(r.duration), 40),
             series: CsvTable::new(&[
@@ -229,6 +257,13 @@ fn run_d<const D: usize>(
             snap_no: 0,
         },
     };
+    if duct.is_some()
+        && st.world.outflow_counts.is_empty()
+        && s.domain.faces.x_max == ductmix_scene::Face::Outflow
+    {
+        st.world.outflow_counts = vec![0; an.boxes];
+        st.world.outflow_since = an.warmup_transits * r.transit_time;
+    }
     let RunState {
         scene: st_scene,
         base_dir: st_base,
@@ -515,6 +550,63 @@ fn run_d<const D: usize>(
         "analysis_samples": res.samples,
         "statistical_errors": "batch means over analysis.batches consecutive time batches",
     });
+    if let Some((input, sol)) = &duct {
+        // Particle flux through the outflow face per y-bin against ρv ū/V_p
+        // (ū the mean of u(y,z) over the bin's part of the face).
+        let nb = w.outflow_counts.len();
+        let span = w.time - w.outflow_since;
+        if nb > 0 && span > 0.0 {
+            let mut tab = CsvTable::new(&["y", "flux_measured", "flux_expected", "ratio"]);
+            let mut worst: f64 = 0.0;
+            let (mut tot_m, mut tot_e) = (0.0, 0.0);
+            let lzf = if D == 3 { s.domain.length[2] } else { 1.0 };
+            for b in 0..nb {
+                let (y0, y1) = (b as f64 * ly / nb as f64, (b as f64 + 1.0) * ly / nb as f64);
+                let mut ubar = 0.0;
+                let m = 64;
+                for q in 0..m {
+                    for t in 0..(if D == 3 { 16 } else { 1 }) {
+                        let mut x = [lx, y0 + (q as f64 + 0.5) * (y1 - y0) / m as f64, 0.0];
+                        if D == 3 {
+                            x[2] = (t as f64 + 0.5) * lzf / 16.0;
+                        }
+                        ubar += input.field.mean_velocity(&x[..D]);
+                    }
+                }
+                ubar /= (m * if D == 3 { 16 } else { 1 }) as f64;
+                let expected =
+                    s.particles.volume_fraction * ubar * (y1 - y0) * lzf / r.particle_volume;
+                let measured = w.outflow_counts[b] as f64 / span;
+                tot_m += measured;
+                tot_e += expected;
+                let ratio = measured / expected;
+                if expected > 0.0 && w.outflow_counts[b] >= 100 {
+                    worst = worst.max((ratio - 1.0).abs());
+                }
+                tab.push(vec![0.5 * (y0 + y1), measured, expected, ratio]);
+            }
+            FigureSpec::xy(
+                "flux_profile.csv",
+                "Particle flux through the outflow face against ρv u(y)/V_p",
+                &caption,
+                "y",
+                "y [m]",
+                "particles per second",
+                &[
+                    ("flux_measured", "measured", true),
+                    ("flux_expected", "ρv ū/V_p", false),
+                ],
+            )
+            .write_all(&out.dir, "flux_profile", &tab)
+            .map_err(CliError::Io)?;
+            summary["outflow_flux_ratio"] = json!(tot_m / tot_e);
+            summary["outflow_flux_max_bin_deviation"] = json!(worst);
+        }
+        summary["mean_flow"] = super::flow::flow_summary(sol);
+        summary["insertions_skipped"] = json!(w.insertions_skipped);
+        summary["inflow_rate_expected"] = json!(input.inflow_rate);
+        summary["inflow_rate_measured"] = json!(w.inserted as f64 / w.time.max(1e-300));
+    }
     if let (Some(pde), None) = (&s.pde, &failure) {
         alongside_pde(r, pde, &res, &out, &caption, &mut summary)?;
     }

@@ -1,0 +1,411 @@
+//! `ductmix flow SCENE --out DIR`: the fully developed duct mean flow of a
+//! scene's `[effects.mean_flow]` (laminar, mixing-length or k-epsilon).
+
+use crate::common::{CliError, OutDir, load_resolved};
+use clap::Args;
+use ductmix_core::output::{CsvTable, write_atomic};
+use ductmix_figures::FigureSpec;
+use ductmix_flow::correlations::{blasius, colebrook, jones, laminar_f_re, petukhov};
+use ductmix_flow::{
+    Controls, Duct, FlowError, FlowModel, FlowSolution, GridSpec, LaunderSharma, MixingLength,
+};
+use ductmix_scene::DuctFlowResolved;
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+
+#[derive(Args, Debug)]
+pub struct FlowArgs {
+    pub scene: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    #[arg(long)]
+    pub force: bool,
+    /// Also write the fields as legacy VTK (fields.vtk) for ParaView.
+    #[arg(long)]
+    pub vtk: bool,
+}
+
+/// Solve the duct flow a scene asks for.
+pub fn solve_duct(df: &DuctFlowResolved) -> Result<FlowSolution, FlowError> {
+    let duct = Duct {
+        width: df.width,
+        height: df.height,
+        viscosity: df.viscosity,
+        bulk_velocity: df.bulk_velocity,
+    };
+    let grid = GridSpec {
+        cells_y: df.cells_y,
+        cells_z: df.cells_z,
+        first_cell: df.first_cell,
+    };
+    let model = match df.model {
+        "laminar" => FlowModel::Laminar,
+        "mixing-length" => FlowModel::MixingLength(MixingLength::default()),
+        _ => FlowModel::KEpsilon(LaunderSharma::default()),
+    };
+    let ctl = Controls {
+        max_iterations: df.max_iterations,
+        ..Controls::default()
+    };
+    ductmix_flow::solve(&duct, &grid, &model, &ctl)
+}
+
+/// The summary numbers of a solution (also embedded in particle runs).
+pub fn flow_summary(s: &FlowSolution) -> Value {
+    let re = s.duct.reynolds();
+    let f = s.friction_factor();
+    let alpha = s.duct.width.min(s.duct.height) / s.duct.width.max(s.duct.height);
+    json!({
+        "model": s.model.name(),
+        "bulk_velocity": s.bulk_velocity(),
+        "reynolds_dh": re,
+        "hydraulic_diameter": s.duct.hydraulic_diameter(),
+        "pressure_gradient": s.pressure_gradient,
+        "friction_factor": f,
+        "friction_factor_times_re": f * re,
+        "friction_velocity": s.friction_velocity(),
+        "centreline_to_bulk": s.centreline_to_bulk(),
+        "first_cell_y_plus": s.first_cell_y_plus(),
+        "iterations": s.iterations,
+        "residual": s.residual,
+        "pressure_gradient_change": s.pressure_gradient_change,
+        "force_balance_error": s.force_balance_error(),
+        "laminar_switch": s.laminar_switch,
+        "relaxation_attempts": s.relaxation_attempts,
+        "grid_quarter": [s.grid.ny(), s.grid.nz()],
+        "max_cell_aspect_ratio": s.grid.max_aspect_ratio(),
+        "factorisations": s.factorisations,
+        "factorisation_share": if s.total_seconds > 0.0 { s.factorisation_seconds / s.total_seconds } else { 0.0 },
+        "reference": {
+            "laminar_f_re_exact": laminar_f_re(alpha),
+            "blasius": blasius(re),
+            "petukhov": petukhov(re),
+            "colebrook": colebrook(re),
+            "jones": jones(re, alpha),
+            "gap_to_colebrook": f / colebrook(re) - 1.0,
+        },
+    })
+}
+
+/// Cells of the whole duct (the quarter mirrored): (y0, y1, z0, z1, cell).
+fn full_cells(s: &FlowSolution) -> Vec<(f64, f64, f64, f64, usize)> {
+    let g = &s.grid;
+    let (w, h) = (s.duct.width, s.duct.height);
+    let mut out = Vec::with_capacity(4 * g.cells());
+    let ys: Vec<(f64, f64, usize)> = (0..g.ny())
+        .map(|j| (g.y_faces[j], g.y_faces[j + 1], j))
+        .chain(
+            (0..g.ny())
+                .rev()
+                .map(|j| (w - g.y_faces[j + 1], w - g.y_faces[j], j)),
+        )
+        .collect();
+    let zs: Vec<(f64, f64, usize)> = (0..g.nz())
+        .map(|k| (g.z_faces[k], g.z_faces[k + 1], k))
+        .chain(
+            (0..g.nz())
+                .rev()
+                .map(|k| (h - g.z_faces[k + 1], h - g.z_faces[k], k)),
+        )
+        .collect();
+    for &(z0, z1, k) in &zs {
+        for &(y0, y1, j) in &ys {
+            out.push((y0, y1, z0, z1, g.index(j, k)));
+        }
+    }
+    out
+}
+
+/// Write fields, profiles, convergence history and figures of a solution.
+pub fn write_flow_outputs(
+    dir: &Path,
+    s: &FlowSolution,
+    caption: &str,
+    vtk: bool,
+) -> Result<(), CliError> {
+    let ub = s.bulk_velocity();
+    let sigma = s.sigma();
+    let cells = full_cells(s);
+    let mut fields = CsvTable::new(&[
+        "y0",
+        "y1",
+        "z0",
+        "z1",
+        "y",
+        "z",
+        "u",
+        "u_over_ub",
+        "k",
+        "epsilon",
+        "nu_t",
+        "sigma_u",
+    ]);
+    let mut umax: f64 = 0.0;
+    for &(y0, y1, z0, z1, p) in &cells {
+        umax = umax.max(s.u[p] / ub);
+        fields.push(vec![
+            y0,
+            y1,
+            z0,
+            z1,
+            0.5 * (y0 + y1),
+            0.5 * (z0 + z1),
+            s.u[p],
+            s.u[p] / ub,
+            s.k[p],
+            s.epsilon[p],
+            s.nu_t[p],
+            sigma[p],
+        ]);
+    }
+    FigureSpec::field(
+        "fields.csv",
+        &format!(
+            "u(y,z)/u_b, {} model, Re_DH = {:.0}",
+            s.model.name(),
+            s.duct.reynolds()
+        ),
+        caption,
+        "u_over_ub",
+        "u/u_b",
+        0.0,
+        (umax * 10.0).ceil() / 10.0,
+    )
+    .write_all(dir, "velocity_map", &fields)
+    .map_err(CliError::Io)?;
+    let mut prof = CsvTable::new(&["y_plus", "u_plus", "log_law", "viscous_sublayer"]);
+    for (yp, up) in s.mid_wall_profile() {
+        prof.push(vec![
+            yp,
+            up,
+            if yp > 5.0 {
+                yp.ln() / 0.41 + 5.2
+            } else {
+                f64::NAN
+            },
+            if yp < 15.0 { yp } else { f64::NAN },
+        ]);
+    }
+    let mut spec = FigureSpec::xy(
+        "wall_profile.csv",
+        "Mid-wall profile in wall units (y = 0 wall, z = H/2)",
+        caption,
+        "y_plus",
+        "y⁺",
+        "u⁺",
+        &[
+            ("u_plus", "solution", true),
+            ("log_law", "log law κ = 0.41, B = 5.2", false),
+            ("viscous_sublayer", "u⁺ = y⁺", false),
+        ],
+    );
+    spec.log_x = true;
+    spec.write_all(dir, "wall_profile", &prof)
+        .map_err(CliError::Io)?;
+    let mut conv = CsvTable::new(&["iteration", "pressure_gradient", "residual"]);
+    for &(i, g, r) in &s.history {
+        conv.push(vec![i as f64, g, r]);
+    }
+    let mut spec = FigureSpec::xy(
+        "convergence.csv",
+        "Convergence of the outer iterations",
+        caption,
+        "iteration",
+        "iteration",
+        "scaled residual",
+        &[("residual", "residual", false)],
+    );
+    spec.log_y = true;
+    spec.write_all(dir, "convergence", &conv)
+        .map_err(CliError::Io)?;
+    if vtk {
+        write_atomic(&dir.join("fields.vtk"), vtk_text(s, &cells).as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Legacy VTK rectilinear grid (x one cell thick) with cell data.
+fn vtk_text(s: &FlowSolution, cells: &[(f64, f64, f64, f64, usize)]) -> String {
+    let g = &s.grid;
+    let (w, h) = (s.duct.width, s.duct.height);
+    let mut yf: Vec<f64> = g.y_faces.clone();
+    yf.extend(g.y_faces.iter().rev().skip(1).map(|y| w - y));
+    let mut zf: Vec<f64> = g.z_faces.clone();
+    zf.extend(g.z_faces.iter().rev().skip(1).map(|z| h - z));
+    let mut t = String::new();
+    t.push_str(
+        "# vtk DataFile Version 3.0\nductmix duct mean flow\nASCII\nDATASET RECTILINEAR_GRID\n",
+    );
+    t.push_str(&format!("DIMENSIONS 2 {} {}\n", yf.len(), zf.len()));
+    t.push_str("X_COORDINATES 2 double\n0 0.01\n");
+    let join = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:e}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    t.push_str(&format!(
+        "Y_COORDINATES {} double\n{}\n",
+        yf.len(),
+        join(&yf)
+    ));
+    t.push_str(&format!(
+        "Z_COORDINATES {} double\n{}\n",
+        zf.len(),
+        join(&zf)
+    ));
+    t.push_str(&format!("CELL_DATA {}\n", cells.len()));
+    let sigma = s.sigma();
+    for (name, f) in [
+        ("u", &s.u),
+        ("k", &s.k),
+        ("epsilon", &s.epsilon),
+        ("nu_t", &s.nu_t),
+        ("sigma_u", &sigma),
+    ] {
+        t.push_str(&format!("SCALARS {name} double 1\nLOOKUP_TABLE default\n"));
+        t.push_str(&join(&cells.iter().map(|c| f[c.4]).collect::<Vec<_>>()));
+        t.push('\n');
+    }
+    t
+}
+
+pub fn flow(a: FlowArgs) -> Result<(), CliError> {
+    let r = load_resolved(&a.scene, &a.set)?;
+    let Some(df) = r.duct_flow.clone() else {
+        return Err(CliError::Input(format!(
+            "invalid value for `effects.mean_flow.model` = {}: `ductmix flow` solves a duct model (laminar, mixing-length or k-epsilon); set [effects.mean_flow] model = \"k-epsilon\"",
+            r.scene
+                .effects
+                .mean_flow
+                .as_ref()
+                .map(|m| m.model_name())
+                .unwrap_or("(none)")
+        )));
+    };
+    let config = json!({ "scene": r.scene, "flow": df });
+    let out = OutDir::prepare(
+        &a.out,
+        "flow",
+        &r.scene.name,
+        &config,
+        &[format!(
+            "mean flow: {} on {} × {} cells of the quarter duct",
+            df.model, df.cells_y, df.cells_z
+        )],
+        a.force,
+    )?;
+    let caption = format!(
+        "{} — {} duct flow, U_b = {:.4} m/s — ductmix {}",
+        r.scene.name,
+        df.model,
+        df.bulk_velocity,
+        ductmix_core::VERSION
+    );
+    match solve_duct(&df) {
+        Ok(s) => {
+            write_flow_outputs(&out.dir, &s, &caption, a.vtk)?;
+            let summary = flow_summary(&s);
+            println!(
+                "flow: {} at U_b = {} m/s (Re_DH = {:.0}): f = {:.5} (Colebrook {:.5}), G = {:.4e} m/s², u_c/u_b = {:.3}, first-cell y⁺ = {:.2}, {} iterations, residual {:.1e}; results in {}",
+                df.model,
+                df.bulk_velocity,
+                df.reynolds,
+                s.friction_factor(),
+                colebrook(df.reynolds),
+                s.pressure_gradient,
+                s.centreline_to_bulk(),
+                s.first_cell_y_plus(),
+                s.iterations,
+                s.residual,
+                a.out.display()
+            );
+            out.finish(&summary, "ok")
+        }
+        Err(FlowError::Input(m)) => Err(CliError::Input(format!("effects.mean_flow: {m}"))),
+        Err(e @ FlowError::Numerical { .. }) => {
+            // Keep what was computed: the last iterate's fields and history.
+            let msg = e.to_string();
+            if let FlowError::Numerical { last, .. } = &e {
+                write_flow_outputs(&out.dir, last, &caption, a.vtk)?;
+            }
+            let record = json!({ "failure": { "quantity": msg, "cause": "the outer iterations of the mean-flow solver did not converge; the last iterate is in fields.csv" } });
+            out.finish(&record, "failed")?;
+            Err(CliError::Numerical(msg))
+        }
+    }
+}
+
+/// The solved duct flow of a particle scene, seen from its box: the field,
+/// the inflow rate ρv ∫u dA / V_p over the inflow face (midpoint rule on
+/// 4000 points in 2D, 300 × 300 in 3D), the largest u there, and the tracer
+/// step: step_ratio × the smallest local t_η = √(ν/ε) over the box section.
+pub fn duct_input<const D: usize>(
+    r: &ductmix_scene::Resolved,
+) -> Result<(ductmix_dem::DuctInput, FlowSolution), CliError> {
+    let df = r
+        .duct_flow
+        .as_ref()
+        .ok_or_else(|| CliError::Input("not a duct scene".into()))?;
+    let sol = match solve_duct(df) {
+        Ok(s) => s,
+        Err(FlowError::Input(m)) => return Err(CliError::Input(format!("effects.mean_flow: {m}"))),
+        Err(e) => return Err(CliError::Numerical(format!("the duct mean flow: {e}"))),
+    };
+    let field = std::sync::Arc::new(ductmix_flow::DuctField::new(&sol, df.wall_clamp_y_plus));
+    let view = ductmix_flow::BoxView {
+        field: field.clone(),
+        dimension: D,
+        origin: df.box_origin,
+    };
+    let s = &r.scene;
+    let rad = s.particles.radius;
+    let ly = s.domain.length[1];
+    let lz = if D == 3 { s.domain.length[2] } else { 0.0 };
+    let (ny, nz) = if D == 3 { (300, 300) } else { (4000, 1) };
+    let mut flux = 0.0;
+    let mut umax: f64 = 0.0;
+    let mut t_eta_min = f64::INFINITY;
+    use ductmix_turbulence::inhomogeneous::TurbulenceField;
+    for b in 0..nz {
+        for a in 0..ny {
+            let mut x = [0.0; 3];
+            let hy = (ly - 2.0 * rad) / ny as f64;
+            x[1] = rad + (a as f64 + 0.5) * hy;
+            let mut w = hy;
+            if D == 3 {
+                let hz = (lz - 2.0 * rad) / nz as f64;
+                x[2] = rad + (b as f64 + 0.5) * hz;
+                w *= hz;
+            }
+            let u = view.mean_velocity(&x[..D]);
+            flux += u * w;
+            umax = umax.max(u);
+            if s.effects.turbulence.is_some() {
+                let lt = view.sample(&x[..D]);
+                t_eta_min = t_eta_min.min((df.viscosity / lt.dissipation).sqrt());
+            }
+        }
+    }
+    let ratio = s
+        .effects
+        .turbulence
+        .as_ref()
+        .map(|t| t.step_ratio)
+        .unwrap_or(0.0);
+    let input = ductmix_dem::DuctInput {
+        field: std::sync::Arc::new(view),
+        inflow_rate: s.particles.volume_fraction * flux / r.particle_volume,
+        inflow_u_max: umax * 1.000_001,
+        // Never below the DEM step: the seen velocity is interpolated between
+        // the last two tracer times.
+        tracer_step: if t_eta_min.is_finite() {
+            (ratio * t_eta_min).max(r.dt)
+        } else {
+            0.0
+        },
+    };
+    Ok((input, sol))
+}

@@ -1,0 +1,170 @@
+//! Duct scenes end to end: `ductmix flow`, and particles fed by the solved
+//! flow. The particle flux through the box must follow u(y): particles enter
+//! at the local rate ρv u(y)/V_p and, without turbulence, keep their y.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn ductmix() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ductmix"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ductmix-duct-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A 2D box from the wall to the centre plane, coarse flow grid.
+fn scene(dir: &Path, model: &str, turbulence: bool) -> PathBuf {
+    let turb = if turbulence {
+        "[effects.turbulence]\nintegrator = \"exact\"\n"
+    } else {
+        ""
+    };
+    let text = format!(
+        "version = 1\nname = \"duct-test\"\ndimension = 2\nseed = 3\n[domain]\nlength = [0.02, 0.1]\n\
+[domain.faces]\nx_min = \"inflow\"\nx_max = \"outflow\"\ny_min = \"wall\"\ny_max = \"reflecting\"\n\
+[particles]\nradius = 5e-5\ndensity = 3000.0\nvolume_fraction = 0.02\ninitial = \"random\"\n\
+[flow]\nr_lambda = 1000.0\n[time]\ntransits = 4.0\n[effects.drag]\nlaw = \"quadratic\"\n{turb}\
+[effects.mean_flow]\nmodel = \"{model}\"\ncells_y = 24\ncells_z = 40\nfirst_cell = 1e-4\n\
+[analysis]\nslices = 4\nboxes = 5\nwarmup_transits = 1.0\n"
+    );
+    let p = dir.join("scene.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn summary(dir: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn flow_verb_writes_the_summary_fields_and_figures() {
+    let dir = tmp("flow");
+    let sc = scene(&dir, "k-epsilon", false);
+    let out = dir.join("out");
+    let o = ductmix()
+        .args(["flow"])
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out)
+        .arg("--vtk")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    for k in [
+        "bulk_velocity",
+        "reynolds_dh",
+        "pressure_gradient",
+        "friction_factor",
+        "centreline_to_bulk",
+        "first_cell_y_plus",
+        "iterations",
+        "residual",
+    ] {
+        assert!(s[k].is_number(), "summary lacks {k}: {s}");
+    }
+    assert!((s["bulk_velocity"].as_f64().unwrap() / 4.260335 - 1.0).abs() < 1e-6);
+    assert!(s["residual"].as_f64().unwrap() < 1e-10);
+    // The Darcy friction factor from G: f = 2 D_H G / U_b².
+    let f =
+        2.0 * s["hydraulic_diameter"].as_f64().unwrap() * s["pressure_gradient"].as_f64().unwrap()
+            / s["bulk_velocity"].as_f64().unwrap().powi(2);
+    assert!((f / s["friction_factor"].as_f64().unwrap() - 1.0).abs() < 1e-9);
+    for f in [
+        "velocity_map.svg",
+        "wall_profile.svg",
+        "convergence.svg",
+        "fields.csv",
+        "fields.vtk",
+    ] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    let vtk = std::fs::read_to_string(out.join("fields.vtk")).unwrap();
+    assert!(vtk.contains("RECTILINEAR_GRID") && vtk.contains("CELL_DATA 3840"));
+    // A uniform-flow scene has no duct flow to solve: exit 2 naming the key.
+    let uni = dir.join("uniform.toml");
+    std::fs::write(
+        &uni,
+        std::fs::read_to_string(&sc)
+            .unwrap()
+            .replace("\"k-epsilon\"", "\"uniform\"")
+            .replace("cells_y = 24\ncells_z = 40\nfirst_cell = 1e-4\n", ""),
+    )
+    .unwrap();
+    let o = ductmix()
+        .args(["flow"])
+        .arg(&uni)
+        .arg("--out")
+        .arg(dir.join("u"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("effects.mean_flow.model"));
+}
+
+#[test]
+fn particle_flux_through_the_box_follows_the_solved_velocity_profile() {
+    let dir = tmp("flux");
+    let sc = scene(&dir, "k-epsilon", false);
+    let out = dir.join("out");
+    let o = ductmix()
+        .args(["run"])
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    let ratio = s["outflow_flux_ratio"].as_f64().unwrap();
+    let worst = s["outflow_flux_max_bin_deviation"].as_f64().unwrap();
+    // About 2000 particles per bin: a sampling error near 2 %.
+    assert!((ratio - 1.0).abs() < 0.03, "total flux ratio {ratio}");
+    assert!(worst < 0.1, "worst bin deviates by {worst}");
+    let vf = s["volume_fraction_measured"].as_f64().unwrap();
+    assert!((vf / 0.02 - 1.0).abs() < 0.03, "ρv {vf}");
+    assert!(out.join("flux_profile.svg").is_file() && out.join("flow/velocity_map.svg").is_file());
+    assert_eq!(s["mean_flow"]["model"], "k-epsilon");
+}
+
+#[test]
+fn turbulent_duct_particles_conserve_the_flux_and_bad_duct_scenes_are_refused() {
+    let dir = tmp("turb");
+    let sc = scene(&dir, "k-epsilon", true);
+    let out = dir.join("out");
+    let o = ductmix()
+        .args(["run"])
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    assert_eq!(s["nonfinite_count"], 0);
+    let ratio = s["outflow_flux_ratio"].as_f64().unwrap();
+    assert!((ratio - 1.0).abs() < 0.04, "total flux ratio {ratio}");
+    // Turbulence needs k and ε: the mixing length has k = 0 on the centre planes.
+    let ml = scene(&dir, "mixing-length", true);
+    let o = ductmix().args(["check"]).arg(&ml).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("effects.mean_flow.model") && err.contains("k-epsilon"),
+        "{err}"
+    );
+    // A box that does not fit in the duct.
+    let o = ductmix()
+        .args(["check"])
+        .arg(&sc)
+        .args(["--set", "effects.mean_flow.box_origin=[0.15, 0.1]"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("outside the duct width"));
+}
