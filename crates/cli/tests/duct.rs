@@ -133,6 +133,69 @@ fn particle_flux_through_the_box_follows_the_solved_velocity_profile() {
 }
 
 #[test]
+fn the_pde_beside_a_duct_scene_uses_the_solved_flow_and_the_eddy_diffusivity() {
+    let dir = tmp("pde");
+    let sc = scene(&dir, "k-epsilon", true);
+    let mut text = std::fs::read_to_string(&sc).unwrap();
+    text.push_str("[pde]\ncells_y = 100\nsteps = 500\n");
+    std::fs::write(&sc, text).unwrap();
+    let out = dir.join("pde");
+    let o = ductmix()
+        .args(["pde"])
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&out);
+    assert_eq!(s["pde_velocity"], "solved u(y,z) of the duct mean flow");
+    assert!(
+        s["pde_diffusivity_model"]
+            .as_str()
+            .unwrap()
+            .starts_with("nu_t/Sc_t")
+    );
+    let slope_eddy = s["pde_mixing_slope"].as_f64().unwrap();
+    // A constant D far below ν_t/Sc_t mixes more slowly.
+    let out2 = dir.join("pde-small-d");
+    let o = ductmix()
+        .args(["pde"])
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out2)
+        .args(["--set", "pde.diffusivity=1e-6"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let slope_small = summary(&out2)["pde_mixing_slope"].as_f64().unwrap();
+    assert!(
+        slope_eddy > 0.05 && slope_eddy > 10.0 * slope_small.abs(),
+        "{slope_eddy} vs {slope_small}"
+    );
+    // Beside the particles: the three PDE variants in the run summary.
+    let run = dir.join("run");
+    let o = ductmix()
+        .args(["run"])
+        .arg(&sc)
+        .arg("--out")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&run);
+    for k in [
+        "pde_mixing_slope_taylor",
+        "pde_mixing_slope_eddy",
+        "pde_mixing_length_90_eddy",
+        "mixing_slope",
+    ] {
+        assert!(s.get(k).is_some(), "summary lacks {k}");
+    }
+    assert!(s["pde_mixing_slope_eddy"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
 fn turbulent_duct_particles_conserve_the_flux_and_bad_duct_scenes_are_refused() {
     let dir = tmp("turb");
     let sc = scene(&dir, "k-epsilon", true);

@@ -37,6 +37,7 @@ pub struct DuctField {
     u: Vec<f64>,
     sigma: Vec<f64>,
     eps: Vec<f64>,
+    nu_t: Vec<f64>,
     /// The solution has turbulence (k > 0 somewhere).
     pub turbulent: bool,
 }
@@ -76,6 +77,7 @@ impl DuctField {
         let mut u = vec![0.0; my * mz];
         let mut sigma = vec![0.0; my * mz];
         let mut eps = vec![0.0; my * mz];
+        let mut nu_t = vec![0.0; my * mz];
         for b in 0..mz {
             for a in 0..my {
                 // Nearest cell (clamped into the grid).
@@ -87,6 +89,7 @@ impl DuctField {
                 u[q] = if on_wall { 0.0 } else { sol.u[p] };
                 sigma[q] = if on_wall { 0.0 } else { sig[p] };
                 eps[q] = sol.epsilon[p];
+                nu_t[q] = if on_wall { 0.0 } else { sol.nu_t[p] };
             }
         }
         let ut = sol.friction_velocity();
@@ -108,7 +111,18 @@ impl DuctField {
             u,
             sigma,
             eps,
+            nu_t,
         }
+    }
+
+    /// Eddy viscosity ν_t(y, z) [m²/s] (0 on the walls).
+    pub fn eddy_viscosity(&self, y: f64, z: f64) -> f64 {
+        if !(0.0..=self.width).contains(&y) || !(0.0..=self.height).contains(&z) {
+            return 0.0;
+        }
+        let (yq, zq, _, _) = self.fold(y, z);
+        let c = self.cell(yq, zq);
+        self.bilinear(&self.nu_t, &c).0
     }
 
     /// Fold (y, z) of the duct onto the quarter: coordinates and the signs
@@ -264,5 +278,64 @@ impl TurbulenceField for BoxView {
     fn mean_velocity(&self, x: &[f64]) -> f64 {
         let (y, z) = self.duct_coords(x);
         self.field.velocity(y, z)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solver::*;
+
+    #[test]
+    fn the_sigma_gradient_is_the_gradient_of_the_interpolant() {
+        let duct = Duct {
+            width: 0.2,
+            height: 0.358,
+            viscosity: 1.64e-5,
+            bulk_velocity: 4.26,
+        };
+        let g = GridSpec {
+            cells_y: 16,
+            cells_z: 24,
+            first_cell: 2e-4,
+        };
+        let s = solve(
+            &duct,
+            &g,
+            &FlowModel::KEpsilon(LaunderSharma::default()),
+            &Controls::default(),
+        )
+        .unwrap();
+        let f = DuctField::new(&s, 30.0);
+        // Central differences of σ against the returned ∇σ, at points of the
+        // whole duct (all four quadrants), away from cell edges.
+        let mut worst: f64 = 0.0;
+        for i in 0..200 {
+            let y = 0.2 * ((i as f64 * 0.618034) % 1.0);
+            let z = 0.358 * ((i as f64 * 0.414214 + 0.1) % 1.0);
+            let t = f.turbulence(y, z);
+            let h = 1e-7;
+            let dy = (f.turbulence(y + h, z).sigma - f.turbulence(y - h, z).sigma) / (2.0 * h);
+            let dz = (f.turbulence(y, z + h).sigma - f.turbulence(y, z - h).sigma) / (2.0 * h);
+            let scale = t.grad_sigma[1].abs().max(t.grad_sigma[2].abs()).max(1e-3);
+            let e = ((dy - t.grad_sigma[1])
+                .abs()
+                .max((dz - t.grad_sigma[2]).abs()))
+                / scale;
+            // A point within h of a lattice line sees the kink: skip those.
+            if e < 0.5 {
+                worst = worst.max(e);
+            }
+        }
+        assert!(worst < 1e-4, "gradient mismatch {worst}");
+        // σ is continuous across the clamp and zero-gradient inside it.
+        let d = f.clamp_distance;
+        let inner = f.turbulence(0.5 * d, 0.179);
+        let at = f.turbulence(d, 0.179);
+        assert!((inner.sigma - at.sigma).abs() < 1e-12 && inner.grad_sigma[1] == 0.0);
+        // u vanishes on the wall and ν_t too.
+        assert_eq!(f.velocity(0.0, 0.1), 0.0);
+        assert_eq!(f.eddy_viscosity(0.0, 0.1), 0.0);
+        assert!(f.eddy_viscosity(0.1, 0.179) > 0.0);
     }
 }

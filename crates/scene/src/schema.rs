@@ -71,6 +71,11 @@ pub struct Pde {
     /// Implicit-Euler half steps at the start (Rannacher); default 4.
     #[serde(default = "Pde::d_start")]
     pub start_steps: usize,
+    /// Turbulent Schmidt number Sc_t of D = ν_t/Sc_t in duct scenes;
+    /// default 0.71, the stochastic model's own ratio ν_t/(σ_u² T_L) =
+    /// 9 C_μ C0/8 at C0 = 7 (so that D matches Taylor's σ_u² T_L locally).
+    #[serde(default = "Pde::d_sct")]
+    pub turbulent_schmidt: f64,
 }
 
 impl Pde {
@@ -89,6 +94,9 @@ impl Pde {
     fn d_start() -> usize {
         4
     }
+    fn d_sct() -> f64 {
+        0.71
+    }
 }
 
 impl Default for Pde {
@@ -100,6 +108,7 @@ impl Default for Pde {
             cells_z: 10,
             steps: 4000,
             start_steps: 4,
+            turbulent_schmidt: 0.71,
         }
     }
 }

@@ -141,7 +141,11 @@ pub fn write_flow_outputs(
         "epsilon",
         "nu_t",
         "sigma_u",
+        "dsigma_dy",
+        "dsigma_dz",
     ]);
+    // ∇σ_u of the interpolation the particles use (without the wall clamp).
+    let interp = ductmix_flow::DuctField::new(s, 0.0);
     let mut umax: f64 = 0.0;
     for &(y0, y1, z0, z1, p) in &cells {
         umax = umax.max(s.u[p] / ub);
@@ -158,6 +162,13 @@ pub fn write_flow_outputs(
             s.epsilon[p],
             s.nu_t[p],
             sigma[p],
+            {
+                let t = interp.turbulence(0.5 * (y0 + y1), 0.5 * (z0 + z1));
+                t.grad_sigma[1]
+            },
+            interp
+                .turbulence(0.5 * (y0 + y1), 0.5 * (z0 + z1))
+                .grad_sigma[2],
         ]);
     }
     FigureSpec::field(
@@ -342,9 +353,17 @@ pub fn flow(a: FlowArgs) -> Result<(), CliError> {
 /// the inflow rate ρv ∫u dA / V_p over the inflow face (midpoint rule on
 /// 4000 points in 2D, 300 × 300 in 3D), the largest u there, and the tracer
 /// step: step_ratio × the smallest local t_η = √(ν/ε) over the box section.
+#[allow(clippy::type_complexity)]
 pub fn duct_input<const D: usize>(
     r: &ductmix_scene::Resolved,
-) -> Result<(ductmix_dem::DuctInput, FlowSolution), CliError> {
+) -> Result<
+    (
+        ductmix_dem::DuctInput,
+        FlowSolution,
+        std::sync::Arc<ductmix_flow::DuctField>,
+    ),
+    CliError,
+> {
     let df = r
         .duct_flow
         .as_ref()
@@ -407,5 +426,5 @@ pub fn duct_input<const D: usize>(
             0.0
         },
     };
-    Ok((input, sol))
+    Ok((input, sol, field))
 }

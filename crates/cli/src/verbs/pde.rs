@@ -46,9 +46,27 @@ pub fn slice_geometry(r: &Resolved) -> SliceGeometry {
     }
 }
 
-/// Solve eq. 29 (or its cross-section form) on the scene's box with D and
-/// measure it on the analysis slices.
-pub fn solve(r: &Resolved, pde: &Pde, d: f64) -> Result<MixingResult, CliError> {
+/// The diffusivity of a PDE solve.
+#[derive(Debug, Clone, Copy)]
+pub enum Diffusivity {
+    /// A constant D [m²/s] (D_E, a fitted D, or the scene's).
+    Constant(f64),
+    /// D = ν_t(y,z)/Sc_t from the duct mean flow, with this Sc_t.
+    Eddy(f64),
+}
+
+/// Solve eq. 29 (or its cross-section form) on the scene's box and measure
+/// it on the analysis slices. Without a duct field: uniform u = the inflow
+/// velocity, constant D (the 1D solver in y, or the 2D one). With a duct
+/// field: u(y,z) and (for `Eddy`) ν_t/Sc_t sampled at the cell centres of
+/// the box's part of the cross-section, on the cross-section solver (one
+/// z cell for a 2D scene, whose box is a plane of the duct).
+pub fn solve(
+    r: &Resolved,
+    pde: &Pde,
+    d: Diffusivity,
+    duct: Option<&ductmix_flow::DuctField>,
+) -> Result<MixingResult, CliError> {
     let g = slice_geometry(r);
     let lx = r.scene.domain.length[0];
     let m = Marching {
@@ -56,30 +74,99 @@ pub fn solve(r: &Resolved, pde: &Pde, d: f64) -> Result<MixingResult, CliError> 
         start_steps: pde.start_steps,
     };
     let u = r.inflow_velocity;
-    if pde.dimension == 1 {
-        Ok(mixing_1d(&g, pde.cells_y, u, d, m))
-    } else {
-        let grid = CrossSection::uniform(g.ly, pde.cells_y, g.lz, pde.cells_z);
-        let n = grid.cells();
-        mixing_2d(&g, grid, vec![u; n], vec![d; n], u, m)
-            .map_err(|e| CliError::Numerical(format!("PDE: {e}")))
+    match (duct, r.duct_flow.as_ref()) {
+        (Some(field), Some(df)) => {
+            let nz = if r.scene.dimension == 3 {
+                pde.cells_z
+            } else {
+                1
+            };
+            let grid = CrossSection::uniform(g.ly, pde.cells_y, g.lz, nz);
+            let n = grid.cells();
+            let mut vel = vec![0.0; n];
+            let mut dif = vec![0.0; n];
+            let mut flux = 0.0;
+            let mut area = 0.0;
+            for k in 0..nz {
+                for j in 0..grid.ny() {
+                    let y = df.box_origin[0] + grid.yc(j);
+                    let z = if r.scene.dimension == 3 {
+                        df.box_origin[1] + grid.zc(k)
+                    } else {
+                        df.box_origin[1]
+                    };
+                    let p = grid.index(j, k);
+                    vel[p] = field.velocity(y, z);
+                    dif[p] = match d {
+                        Diffusivity::Constant(c) => c,
+                        Diffusivity::Eddy(sc) => field.eddy_viscosity(y, z) / sc,
+                    };
+                    flux += vel[p] * grid.area(j, k);
+                    area += grid.area(j, k);
+                }
+            }
+            mixing_2d(&g, grid, vel, dif, flux / area, m)
+                .map_err(|e| CliError::Numerical(format!("PDE: {e}")))
+        }
+        _ => {
+            let d = match d {
+                Diffusivity::Constant(c) => c,
+                Diffusivity::Eddy(_) => {
+                    return Err(CliError::Input("D = ν_t/Sc_t needs a duct mean flow (effects.mean_flow.model = \"k-epsilon\" or \"mixing-length\")".into()));
+                }
+            };
+            if pde.dimension == 1 {
+                Ok(mixing_1d(&g, pde.cells_y, u, d, m))
+            } else {
+                let grid = CrossSection::uniform(g.ly, pde.cells_y, g.lz, pde.cells_z);
+                let n = grid.cells();
+                mixing_2d(&g, grid, vec![u; n], vec![d; n], u, m)
+                    .map_err(|e| CliError::Numerical(format!("PDE: {e}")))
+            }
+        }
     }
 }
 
 pub fn pde(a: PdeArgs) -> Result<(), CliError> {
     let r = load_resolved(&a.scene, &a.set)?;
     let pde = r.scene.pde.clone().unwrap_or_default();
-    let d = pde.diffusivity.unwrap_or(r.params.taylor_diffusivity);
+    // A duct scene: the solved u(y,z), and D = ν_t/Sc_t unless a constant D is given.
+    let field = match &r.duct_flow {
+        Some(df) => {
+            let sol = super::flow::solve_duct(df).map_err(|e| match e {
+                ductmix_flow::FlowError::Input(m) => {
+                    CliError::Input(format!("effects.mean_flow: {m}"))
+                }
+                e => CliError::Numerical(format!("the duct mean flow: {e}")),
+            })?;
+            Some(ductmix_flow::DuctField::new(&sol, df.wall_clamp_y_plus))
+        }
+        None => None,
+    };
+    let diffusivity = match (pde.diffusivity, &field) {
+        (Some(c), _) => Diffusivity::Constant(c),
+        (None, Some(_)) => Diffusivity::Eddy(pde.turbulent_schmidt),
+        (None, None) => Diffusivity::Constant(r.params.taylor_diffusivity),
+    };
+    let d = match diffusivity {
+        Diffusivity::Constant(c) => c,
+        Diffusivity::Eddy(_) => f64::NAN,
+    };
     let config = json!({ "scene": r.scene, "pde": pde });
     let out = OutDir::prepare(
         &a.out,
         "pde",
         &r.scene.name,
         &config,
-        &[format!("pde: {}D, D = {d:e} m²/s", pde.dimension)],
+        &[match diffusivity {
+            Diffusivity::Constant(c) => format!("pde: {}D, D = {c:e} m²/s", pde.dimension),
+            Diffusivity::Eddy(sc) => format!(
+                "pde: cross-section of the duct box, u(y,z) solved, D = ν_t/Sc_t with Sc_t = {sc}"
+            ),
+        }],
         a.force,
     )?;
-    let res = match solve(&r, &pde, d) {
+    let res = match solve(&r, &pde, diffusivity, field.as_ref()) {
         Ok(res) => res,
         Err(e) => {
             // Keep a failure record: what failed, where, and what to change.
@@ -89,9 +176,13 @@ pub fn pde(a: PdeArgs) -> Result<(), CliError> {
         }
     };
     let caption = format!(
-        "{} — PDE {}D, D = {d:.3e} m²/s — ductmix {}",
+        "{} — PDE {}D, D = {} — ductmix {}",
         r.scene.name,
         pde.dimension,
+        match diffusivity {
+            Diffusivity::Constant(c) => format!("{c:.3e} m²/s"),
+            Diffusivity::Eddy(sc) => format!("ν_t/{sc}"),
+        },
         ductmix_core::VERSION
     );
     let mut lam = CsvTable::new(&["x", "lambda", "lambda_fit", "dispersion"]);
@@ -121,6 +212,8 @@ pub fn pde(a: PdeArgs) -> Result<(), CliError> {
     let summary = json!({
         "pde_dimension": pde.dimension,
         "pde_diffusivity": d,
+        "pde_diffusivity_model": match diffusivity { Diffusivity::Constant(_) => "constant".to_string(), Diffusivity::Eddy(sc) => format!("nu_t/Sc_t, Sc_t = {sc}") },
+        "pde_velocity": if field.is_some() { "solved u(y,z) of the duct mean flow" } else { "uniform" },
         "taylor_diffusivity": r.params.taylor_diffusivity,
         "pde_mixing_slope": res.mixing_slope,
         "pde_mixing_slope_stderr": res.mixing_slope_stderr,
@@ -130,7 +223,11 @@ pub fn pde(a: PdeArgs) -> Result<(), CliError> {
         "pde_lambda_outflow": res.slices.last().map(|s| s.lambda),
     });
     println!(
-        "pde: D = {d:.4e} m²/s, dΛ/dx = {:.4e} 1/m, x_90 = {:.4e} m; results in {}",
+        "pde: D = {}, dΛ/dx = {:.4e} 1/m, x_90 = {:.4e} m; results in {}",
+        match diffusivity {
+            Diffusivity::Constant(c) => format!("{c:.4e} m²/s"),
+            Diffusivity::Eddy(sc) => format!("ν_t/Sc_t (Sc_t = {sc}) with the solved u(y,z)"),
+        },
         res.mixing_slope,
         res.mixing_length_90,
         a.out.display()

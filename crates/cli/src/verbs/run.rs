@@ -211,7 +211,7 @@ fn run_d<const D: usize>(
     // run re-attaches the same field).
     let duct = match &r.duct_flow {
         Some(_) => {
-            let (input, sol) = super::flow::duct_input::<D>(r)?;
+            let (input, sol, field) = super::flow::duct_input::<D>(r)?;
             let fdir = out.dir.join("flow");
             std::fs::create_dir_all(&fdir)?;
             let cap = format!("{} — mean flow — ductmix {}", s.name, ductmix_core::VERSION);
@@ -225,13 +225,13 @@ fn run_d<const D: usize>(
                     "tracer_step": input.tracer_step,
                 }),
             );
-            Some((input, sol))
+            Some((input, sol, field))
         }
         None => None,
     };
     let mut st = match state {
         Some(mut st) => {
-            if let Some((input, _)) = &duct {
+            if let Some((input, _, _)) = &duct {
                 st.world.attach_field(input.field.clone());
             }
             st
@@ -550,7 +550,7 @@ fn run_d<const D: usize>(
         "analysis_samples": res.samples,
         "statistical_errors": "batch means over analysis.batches consecutive time batches",
     });
-    if let Some((input, sol)) = &duct {
+    if let Some((input, sol, _)) = &duct {
         // Particle flux through the outflow face per y-bin against ρv ū/V_p
         // (ū the mean of u(y,z) over the bin's part of the face).
         let nb = w.outflow_counts.len();
@@ -608,7 +608,15 @@ fn run_d<const D: usize>(
         summary["inflow_rate_measured"] = json!(w.inserted as f64 / w.time.max(1e-300));
     }
     if let (Some(pde), None) = (&s.pde, &failure) {
-        alongside_pde(r, pde, &res, &out, &caption, &mut summary)?;
+        alongside_pde(
+            r,
+            pde,
+            &res,
+            &out,
+            &caption,
+            &mut summary,
+            duct.as_ref().map(|d| &*d.2),
+        )?;
     }
     let status = if failure.is_some() { "failed" } else { "ok" };
     if failure.is_none() {
@@ -709,7 +717,9 @@ fn alongside_pde(
     out: &OutDir,
     caption: &str,
     summary: &mut Value,
+    duct: Option<&ductmix_flow::DuctField>,
 ) -> Result<(), CliError> {
+    use super::pde::Diffusivity;
     let lx = r.scene.domain.length[0];
     let mut d_fit = res.dispersion_at(0.8 * lx);
     if !(d_fit.is_finite() && d_fit > 0.0) {
@@ -723,12 +733,32 @@ fn alongside_pde(
         d_fit = ds.get(ds.len() / 2).copied().unwrap_or(f64::NAN);
     }
     let d_e = r.params.taylor_diffusivity;
-    let taylor = super::pde::solve(r, pde, d_e)?;
+    let taylor = super::pde::solve(r, pde, Diffusivity::Constant(d_e), duct)?;
     let fitted = if d_fit.is_finite() {
-        Some(super::pde::solve(r, pde, d_fit)?)
+        Some(super::pde::solve(
+            r,
+            pde,
+            Diffusivity::Constant(d_fit),
+            duct,
+        )?)
     } else {
         None
     };
+    // In a duct: also D = ν_t/Sc_t from the mean-flow solution.
+    let eddy = match duct {
+        Some(_) => Some(super::pde::solve(
+            r,
+            pde,
+            Diffusivity::Eddy(pde.turbulent_schmidt),
+            duct,
+        )?),
+        None => None,
+    };
+    if let Some(e) = &eddy {
+        summary["pde_turbulent_schmidt"] = json!(pde.turbulent_schmidt);
+        summary["pde_mixing_slope_eddy"] = json!(e.mixing_slope);
+        summary["pde_mixing_length_90_eddy"] = json!(e.mixing_length_90);
+    }
     summary["pde_diffusivity_fitted"] = json!(d_fit);
     summary["pde_mixing_slope"] = json!(fitted.as_ref().map(|f| f.mixing_slope));
     summary["pde_mixing_length_90"] = json!(fitted.as_ref().map(|f| f.mixing_length_90));
@@ -740,10 +770,12 @@ fn alongside_pde(
         "lambda_particles",
         "lambda_pde_fitted",
         "lambda_pde_taylor",
+        "lambda_pde_eddy",
     ]);
     for (i, s) in res.slices.iter().enumerate() {
         let f = fitted.as_ref().map(|f| f.slices[i].lambda).unwrap_or(nan);
-        lam.push(vec![s.x, s.lambda, f, taylor.slices[i].lambda]);
+        let e = eddy.as_ref().map(|f| f.slices[i].lambda).unwrap_or(nan);
+        lam.push(vec![s.x, s.lambda, f, taylor.slices[i].lambda, e]);
     }
     FigureSpec::xy(
         "lambda_compare.csv",
@@ -760,6 +792,7 @@ fn alongside_pde(
                 false,
             ),
             ("lambda_pde_taylor", "PDE, D = D_E (Taylor)", false),
+            ("lambda_pde_eddy", "PDE, D = ν_t/Sc_t (duct scenes)", false),
         ],
     )
     .write_all(&out.dir, "lambda_compare", &lam)
