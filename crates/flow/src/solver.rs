@@ -840,17 +840,20 @@ fn solve_ke(
         }
         let vals_e = st.assemble(&gamma_e, &gw, &sp_e);
         let res_e = scaled_residual(st, &vals_e, &et, &su_e, EPS_FLOOR);
+        let t0 = std::time::Instant::now();
         let new_e =
             relaxed_solve(st, vals_e, &et, &su_e, a_t).map_err(|m| fail(it, None, m, sol))?;
-        *fact_time += 0.0;
+        *fact_time += t0.elapsed().as_secs_f64();
         sol.factorisations += 1;
         // k equation: −∇·((ν + ν_t/σ_k)∇k) + (ε̃_old + D)/k_old k = P.
         let gamma_k: Vec<f64> = sol.nu_t.iter().map(|t| nu + t / ls.sigma_k).collect();
         let sp_k: Vec<f64> = (0..n).map(|p| (et[p] + dk[p]) / k[p]).collect();
         let vals_k = st.assemble(&gamma_k, &gw, &sp_k);
         let res_k = scaled_residual(st, &vals_k, &k, &prod, K_FLOOR);
+        let t0 = std::time::Instant::now();
         let new_k =
             relaxed_solve(st, vals_k, &k, &prod, a_t).map_err(|m| fail(it, None, m, sol))?;
+        *fact_time += t0.elapsed().as_secs_f64();
         sol.factorisations += 1;
         for p in 0..n {
             et[p] = new_e[p].max(EPS_FLOOR);
