@@ -1548,6 +1548,9 @@ impl<const D: usize> World<D> {
     /// Record the overlap distribution of the current contacts (for the summary).
     pub fn sample_overlaps(&mut self) {
         let Some(_) = self.cfg.contact else { return };
+        if self.need_rebuild || self.nbr.start.len() < self.p.len() + 1 {
+            self.rebuild();
+        }
         let r = self.cfg.radius;
         let periodic = self.periodic();
         let lengths = self.cfg.lengths;
