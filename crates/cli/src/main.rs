@@ -51,7 +51,9 @@ enum Verb {
     Sweep(verbs::sweep::SweepArgs),
     /// Re-render a run's figures from its CSVs.
     Figures { dir: PathBuf },
-    /// Benchmarks (tracers, dem, or all).
+    /// Work-precision studies: error of headline numbers against wall time.
+    Accuracy(verbs::accuracy::AccuracyArgs),
+    /// Benchmarks (tracers, dem, effects, pde, flow, memory, or all).
     Bench(verbs::bench::BenchArgs),
 }
 
@@ -76,6 +78,7 @@ fn main() -> ExitCode {
         Verb::Sweep(a) => verbs::sweep::sweep(a),
         Verb::Figures { dir } => verbs::figures::figures(&dir),
         Verb::Bench(a) => verbs::bench::bench(a),
+        Verb::Accuracy(a) => verbs::accuracy::accuracy(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -31,6 +31,16 @@ pub struct BenchArgs {
     pub lammps: Option<std::path::PathBuf>,
 }
 
+/// One row per component for the closing table of `bench all`:
+/// (component, throughput, ratio, what the ratio compares).
+static SUMMARY: std::sync::Mutex<Vec<[String; 4]>> = std::sync::Mutex::new(Vec::new());
+
+fn summary_row(component: &str, throughput: String, ratio: String, meaning: &str) {
+    if let Ok(mut v) = SUMMARY.lock() {
+        v.push([component.into(), throughput, ratio, meaning.into()]);
+    }
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
@@ -52,15 +62,34 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
         "memory" => bench_memory(a.smoke),
         "effects" => bench_effects(a.smoke, rep),
         "pde" => bench_pde(a.smoke, rep),
+        "flow" => bench_flow(a.smoke, rep),
         "all" => {
             bench_tracers(a.smoke, rep)?;
             bench_dem(&a)?;
             bench_effects(a.smoke, rep)?;
             bench_pde(a.smoke, rep)?;
-            bench_memory(a.smoke)
+            bench_flow(a.smoke, rep)?;
+            bench_memory(a.smoke)?;
+            println!();
+            println!(
+                "summary (one row per component{})",
+                if a.smoke {
+                    "; smoke sizes: checks that it works, not how fast"
+                } else {
+                    ""
+                }
+            );
+            println!(
+                "{:<22} {:>26} {:>12}  {}",
+                "component", "throughput", "ratio", "ratio of"
+            );
+            for r in SUMMARY.lock().map(|v| v.clone()).unwrap_or_default() {
+                println!("{:<22} {:>26} {:>12}  {}", r[0], r[1], r[2], r[3]);
+            }
+            Ok(())
         }
         other => Err(CliError::Input(format!(
-            "invalid value for `bench` = {other}: expected tracers, dem, effects, pde, memory or all"
+            "invalid value for `bench` = {other}: expected tracers, dem, effects, pde, flow, memory or all"
         ))),
     }
 }
@@ -143,6 +172,12 @@ fn bench_tracers(smoke: bool, rep: usize) -> Result<(), CliError> {
             r2,
             r2 / r1,
             (1.0 / r1) / tn
+        );
+        summary_row(
+            &format!("tracers {d}D"),
+            format!("{r2:.3e} steps/s (2t)"),
+            format!("{:.2}", (1.0 / r1) / tn),
+            "exact step / drawing its own normals (target ≤ 2.5)",
         );
     }
     Ok(())
@@ -406,6 +441,12 @@ fn bench_dem(a: &BenchArgs) -> Result<(), CliError> {
             r2 / lmp(2, w.lammps.1),
             b
         );
+        summary_row(
+            &format!("dem {}", w.tag),
+            format!("{r2:.3e} p-steps/s (2t)"),
+            format!("{:.2}", r2 / lmp(2, w.lammps.1)),
+            "ductmix / LAMMPS, 2 threads vs 2 ranks",
+        );
     }
     for l in ke_lines {
         println!("{l}");
@@ -560,6 +601,12 @@ fn bench_effects(smoke: bool, rep: usize) -> Result<(), CliError> {
         "  collisions + quadratic drag + turbulence: {full:.4e} particle-steps/s; collisions only: {bare:.4e}; cost ratio all/collisions-only = {:.2}; neighbour-list builds {b_full} vs {b_bare}",
         bare / full
     );
+    summary_row(
+        "effects",
+        format!("{full:.3e} p-steps/s"),
+        format!("{:.2}", bare / full),
+        "cost of all effects / collisions only",
+    );
     Ok(())
 }
 
@@ -618,6 +665,7 @@ fn bench_pde(smoke: bool, rep: usize) -> Result<(), CliError> {
         [(50, 90), (100, 179), (200, 358)]
     };
     let mut base = None;
+    let mut last = (1usize, 1.0f64, 1.0f64);
     for (ny, nz) in sizes_2d {
         let mut fact = 0.0;
         let t = median(
@@ -655,6 +703,96 @@ fn bench_pde(smoke: bool, rep: usize) -> Result<(), CliError> {
             per,
             per / b
         );
+        last = (ny * nz, t, per / b);
     }
+    summary_row(
+        "pde 2D",
+        format!("{:.3e} cell-steps/s", last.0 as f64 / last.1),
+        format!("{:.2}", last.2),
+        "cost per step and cell, largest / smallest size (1 = linear)",
+    );
+    Ok(())
+}
+
+/// The mean-flow solver: Launder–Sharma k-ε at 4.26 m/s from the default
+/// guess to convergence on three quarter grids; wall time, iterations, the
+/// share of the time in the numeric factorisations and solves, and the time
+/// per iteration and cell against the smallest grid. OpenFOAM's
+/// LaunderSharmaKE took 155 s for the 100 × 160 full grid (meanflow.md §4),
+/// which the 50 × 80 quarter grid represents.
+fn bench_flow(smoke: bool, rep: usize) -> Result<(), CliError> {
+    use ductmix_flow::*;
+    let grids: [(usize, usize); 3] = if smoke {
+        [(6, 10), (8, 13), (10, 16)]
+    } else {
+        [(12, 20), (25, 40), (50, 80)]
+    };
+    println!(
+        "flow (Launder–Sharma k-ε, U_b = 4.26 m/s, first cell 0.06 mm, quarter grids, converged to residual 1e-10; median of {rep})"
+    );
+    println!(
+        "{:>10} {:>10} {:>10} {:>16} {:>22} {:>10}",
+        "grid", "wall [s]", "iterations", "factorisation", "s/(iteration·cell)", "vs first"
+    );
+    let duct = Duct {
+        width: 0.2,
+        height: 0.358,
+        viscosity: 1.64e-5,
+        bulk_velocity: 4.26,
+    };
+    let mut base = None;
+    let mut last = (0.0, 0.0, 0.0);
+    for (ny, nz) in grids {
+        let mut its = 0;
+        let mut share = 0.0;
+        let t = median(
+            (0..rep)
+                .map(|_| {
+                    let s = solve(
+                        &duct,
+                        &GridSpec {
+                            cells_y: ny,
+                            cells_z: nz,
+                            first_cell: 6e-5,
+                        },
+                        &FlowModel::KEpsilon(LaunderSharma::default()),
+                        &Controls::default(),
+                    );
+                    match s {
+                        Ok(s) => {
+                            its = s.iterations;
+                            share = s.factorisation_seconds / s.total_seconds;
+                            s.total_seconds
+                        }
+                        Err(_) => f64::NAN,
+                    }
+                })
+                .collect(),
+        );
+        let per = t / (its.max(1) as f64 * (ny * nz) as f64);
+        let b = *base.get_or_insert(per);
+        println!(
+            "{:>10} {:>10.3} {:>10} {:>15.0}% {:>22.4e} {:>10.2}",
+            format!("{ny}×{nz}"),
+            t,
+            its,
+            100.0 * share,
+            per,
+            per / b
+        );
+        last = (t, share, per / b);
+    }
+    if !smoke {
+        println!(
+            "  OpenFOAM v1912 LaunderSharmaKE, 100 × 160 full grid, 1 core: 155 s (meanflow.md §4): ratio {:.1}",
+            155.0 / last.0
+        );
+    }
+    summary_row(
+        "flow k-ε",
+        format!("{:.2} s to converge", last.0),
+        format!("{:.0} %", 100.0 * last.1),
+        "share of the time in factorisations and solves",
+    );
     Ok(())
 }

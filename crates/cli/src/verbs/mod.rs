@@ -1,3 +1,4 @@
+pub mod accuracy;
 pub mod bench;
 pub mod check;
 pub mod figures;

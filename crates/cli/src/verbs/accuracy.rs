@@ -1,0 +1,606 @@
+//! `ductmix accuracy --out DIR [--component C] [--smoke]`: what accuracy
+//! costs in time. For each component a ladder of settings is run and the
+//! error of a headline number is recorded against an analytic value where
+//! one exists, otherwise against the finest setting (with its own
+//! uncertainty), beside the wall time: `accuracy.csv`, one work-precision
+//! figure per component (error against time, log-log, one curve per setting
+//! family), and in `summary.json` the cheapest setting of each family within
+//! 1 %, 5 % and 10 %.
+
+use crate::common::{CliError, OutDir};
+use clap::Args;
+use ductmix_core::output::write_atomic;
+use ductmix_figures::{Figure, Series};
+use serde_json::{Value, json};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Args, Debug)]
+pub struct AccuracyArgs {
+    #[arg(long)]
+    pub out: PathBuf,
+    /// tracers, statistics, flow, pde, particles or all.
+    #[arg(long, default_value = "all")]
+    pub component: String,
+    /// Tiny ladders: checks that the study works, not what it finds.
+    #[arg(long)]
+    pub smoke: bool,
+    /// The particle scene of the particle ladders.
+    #[arg(long, default_value = "configs/paper-2d.toml")]
+    pub scene: PathBuf,
+    /// Rλ values of the particle ladders.
+    #[arg(long, value_delimiter = ',', default_value = "1000,300")]
+    pub r_lambda: Vec<f64>,
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// One rung of a ladder.
+#[derive(Debug, Clone)]
+struct Point {
+    component: &'static str,
+    family: String,
+    headline: &'static str,
+    setting: String,
+    /// The ladder parameter (for ordering: larger = costlier).
+    cost_rank: f64,
+    value: f64,
+    reference: f64,
+    /// Uncertainty of the reference (statistical), or 0 for an analytic one.
+    reference_uncertainty: f64,
+    /// Uncertainty of the value itself (statistical).
+    value_uncertainty: f64,
+    wall: f64,
+    /// "analytic" or "finest".
+    against: &'static str,
+}
+
+impl Point {
+    fn error(&self) -> f64 {
+        ((self.value - self.reference) / self.reference).abs()
+    }
+}
+
+fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
+    let t = Instant::now();
+    let v = f();
+    (v, t.elapsed().as_secs_f64())
+}
+
+/// Tracers: the step h/t_η and the integrator; ⟨a²⟩ and T_L against the
+/// model's own values (both ratios are 1 exactly in the stationary state).
+fn tracers(smoke: bool) -> Vec<Point> {
+    use ductmix_turbulence::Integrator;
+    use ductmix_turbulence::stats::{TracerRunConfig, run_tracers};
+    let flow = ductmix_core::FlowParameters::from_r_lambda(
+        1000.0,
+        1.64e-5,
+        Default::default(),
+        Default::default(),
+    );
+    let m = ductmix_turbulence::ModelParams::from_flow(&flow);
+    let n = if smoke { 2000 } else { 40_000 };
+    let duration = if smoke { 0.5 } else { 3.0 } * m.t_l_mean();
+    let ratios: &[f64] = if smoke {
+        &[1.0, 0.2]
+    } else {
+        &[4.0, 2.0, 1.0, 0.5, 0.2, 0.1, 0.05, 0.02]
+    };
+    let mut out = Vec::new();
+    for (integ, name) in [
+        (Integrator::Exact, "exact"),
+        (Integrator::EulerStratonovich, "euler-stratonovich"),
+        (Integrator::EulerIto, "euler-ito"),
+    ] {
+        for &r in ratios {
+            let cfg = TracerRunConfig {
+                dimension: 3,
+                tracers: n,
+                duration,
+                step: r * m.t_eta_mean(),
+                integrator: integ,
+                seed: 1,
+                model: m,
+            };
+            let (s, wall) = timed(|| run_tracers(&cfg));
+            if s.failure.is_some() || s.nonfinite_count > 0 {
+                continue;
+            }
+            // Sampling error of a variance over n·(duration/T_L) effective samples.
+            let eff = (n as f64 * 3.0 * (duration / m.t_l_mean()).max(1.0)).sqrt();
+            for (headline, v, unc) in [
+                (
+                    "acceleration variance / model",
+                    s.acceleration_variance_ratio,
+                    2.0 / eff,
+                ),
+                (
+                    "velocity integral time / T_L",
+                    s.velocity_integral_time,
+                    2.0 / eff * (m.t_l_mean() / duration).sqrt().max(1.0),
+                ),
+            ] {
+                out.push(Point {
+                    component: "tracers",
+                    family: format!("{name}, {headline}"),
+                    headline,
+                    setting: format!("h = {r} t_η"),
+                    cost_rank: 1.0 / r,
+                    value: v,
+                    reference: 1.0,
+                    reference_uncertainty: 0.0,
+                    value_uncertainty: unc,
+                    wall,
+                    against: "analytic",
+                });
+            }
+        }
+    }
+    out
+}
+
+/// Statistics: the number of tracers and the averaging time, for σ_u² and
+/// T_L against the model (the exact integrator at h = 0.2 t_η).
+fn statistics(smoke: bool) -> Vec<Point> {
+    use ductmix_turbulence::Integrator;
+    use ductmix_turbulence::stats::{TracerRunConfig, run_tracers};
+    let flow = ductmix_core::FlowParameters::from_r_lambda(
+        1000.0,
+        1.64e-5,
+        Default::default(),
+        Default::default(),
+    );
+    let m = ductmix_turbulence::ModelParams::from_flow(&flow);
+    let mut out = Vec::new();
+    let counts: &[usize] = if smoke {
+        &[500, 2000]
+    } else {
+        &[1000, 4000, 16_000, 64_000, 256_000]
+    };
+    for &n in counts {
+        let cfg = TracerRunConfig {
+            dimension: 3,
+            tracers: n,
+            duration: 2.0 * m.t_l_mean(),
+            step: 0.2 * m.t_eta_mean(),
+            integrator: Integrator::Exact,
+            seed: 2,
+            model: m,
+        };
+        let (s, wall) = timed(|| run_tracers(&cfg));
+        out.push(Point {
+            component: "statistics",
+            family: "tracer count (2 T_L), velocity variance".into(),
+            headline: "velocity variance / σ_u²",
+            setting: format!("{n} tracers"),
+            cost_rank: n as f64,
+            value: s.velocity_variance_ratio,
+            reference: 1.0,
+            reference_uncertainty: 0.0,
+            value_uncertainty: (2.0 / (3.0 * n as f64)).sqrt(),
+            wall,
+            against: "analytic",
+        });
+    }
+    let times: &[f64] = if smoke {
+        &[0.5, 1.0]
+    } else {
+        &[0.5, 1.0, 2.0, 4.0, 8.0]
+    };
+    for &t in times {
+        let cfg = TracerRunConfig {
+            dimension: 3,
+            tracers: if smoke { 1000 } else { 8000 },
+            duration: t * m.t_l_mean(),
+            step: 0.2 * m.t_eta_mean(),
+            integrator: Integrator::Exact,
+            seed: 3,
+            model: m,
+        };
+        let (s, wall) = timed(|| run_tracers(&cfg));
+        out.push(Point {
+            component: "statistics",
+            family: "averaging time (8000 tracers), velocity integral time".into(),
+            headline: "velocity integral time / T_L",
+            setting: format!("{t} T_L"),
+            cost_rank: t,
+            value: s.velocity_integral_time,
+            reference: 1.0,
+            reference_uncertainty: 0.0,
+            value_uncertainty: (2.0 / (8000.0 * 3.0 * t)).sqrt(),
+            wall,
+            against: "analytic",
+        });
+    }
+    out
+}
+
+/// Mean flow: the grid, per model; laminar against the exact series, the
+/// turbulent models against their finest grid.
+fn flow(smoke: bool) -> Vec<Point> {
+    use ductmix_flow::correlations::laminar_f_re;
+    use ductmix_flow::*;
+    let grids: &[(usize, usize)] = if smoke {
+        &[(6, 10), (12, 20)]
+    } else {
+        &[(6, 10), (12, 20), (25, 40), (50, 80), (100, 160)]
+    };
+    let mut out = Vec::new();
+    for (model, u, name) in [
+        (FlowModel::Laminar, 0.01, "laminar, 0.01 m/s"),
+        (
+            FlowModel::MixingLength(MixingLength::default()),
+            4.26,
+            "mixing length, 4.26 m/s",
+        ),
+        (
+            FlowModel::KEpsilon(LaunderSharma::default()),
+            4.26,
+            "Launder–Sharma k-ε, 4.26 m/s",
+        ),
+    ] {
+        let duct = Duct {
+            width: 0.2,
+            height: 0.358,
+            viscosity: 1.64e-5,
+            bulk_velocity: u,
+        };
+        let mut rows = Vec::new();
+        for &(ny, nz) in grids {
+            let spec = GridSpec {
+                cells_y: ny,
+                cells_z: nz,
+                first_cell: if u > 1.0 { 6e-5 } else { 1.0 },
+            };
+            let (s, wall) = timed(|| solve(&duct, &spec, &model, &Controls::default()));
+            if let Ok(s) = s {
+                rows.push((ny, nz, s.friction_factor(), wall));
+            }
+        }
+        let (reference, against) = match model {
+            FlowModel::Laminar => (laminar_f_re(0.2 / 0.358) / duct.reynolds(), "analytic"),
+            _ => (rows.last().map(|r| r.2).unwrap_or(f64::NAN), "finest"),
+        };
+        for (ny, nz, f, wall) in rows {
+            out.push(Point {
+                component: "flow",
+                family: name.into(),
+                headline: "Darcy friction factor",
+                setting: format!("{ny}×{nz} quarter"),
+                cost_rank: (ny * nz) as f64,
+                value: f,
+                reference,
+                reference_uncertainty: 0.0,
+                value_uncertainty: 0.0,
+                wall,
+                against,
+            });
+        }
+    }
+    out
+}
+
+/// PDE: Δx and Δy on the quickstart box (L_y = 2 mm, L_x = 10 mm, u = 4.26
+/// m/s, D = 1e-5 m²/s, 20 boxes); Λ at the outflow slice against the finest
+/// grid of both ladders.
+fn pde(smoke: bool) -> Vec<Point> {
+    use ductmix_analysis::SliceGeometry;
+    use ductmix_pde::Marching;
+    use ductmix_pde::yardstick::mixing_1d;
+    let (lx, ly, u, d) = (0.01, 0.002, 4.26, 1e-5);
+    let g = SliceGeometry {
+        positions: (0..10).map(|i| (i as f64 + 0.5) * lx / 10.0).collect(),
+        width: lx / 20.0,
+        ly,
+        boxes: 20,
+        lz: 1.0,
+        boxes_z: 1,
+    };
+    let lam = |cells: usize, steps: usize| {
+        let m = Marching {
+            dx: lx / steps as f64,
+            start_steps: 4,
+        };
+        timed(|| {
+            mixing_1d(&g, cells, u, d, m)
+                .slices
+                .last()
+                .map(|s| s.lambda)
+                .unwrap_or(f64::NAN)
+        })
+    };
+    let (fine_c, fine_s) = if smoke { (200, 400) } else { (3200, 12_800) };
+    let (reference, _) = lam(fine_c, fine_s);
+    let mut out = Vec::new();
+    let cells: &[usize] = if smoke {
+        &[20, 40]
+    } else {
+        &[20, 40, 80, 160, 400, 800, 1600]
+    };
+    for &c in cells {
+        let (v, wall) = lam(c, fine_s);
+        out.push(Point {
+            component: "pde",
+            family: format!("Δy ({fine_s} x-steps)"),
+            headline: "Λ at the outflow slice",
+            setting: format!("{c} cells"),
+            cost_rank: c as f64,
+            value: v,
+            reference,
+            reference_uncertainty: 0.0,
+            value_uncertainty: 0.0,
+            wall,
+            against: "finest",
+        });
+    }
+    let steps: &[usize] = if smoke {
+        &[20, 40]
+    } else {
+        &[25, 50, 100, 200, 400, 1000, 4000]
+    };
+    for &s in steps {
+        let (v, wall) = lam(fine_c, s);
+        out.push(Point {
+            component: "pde",
+            family: format!("Δx ({fine_c} cells)"),
+            headline: "Λ at the outflow slice",
+            setting: format!("{s} x-steps"),
+            cost_rank: s as f64,
+            value: v,
+            reference,
+            reference_uncertainty: 0.0,
+            value_uncertainty: 0.0,
+            wall,
+            against: "finest",
+        });
+    }
+    out
+}
+
+/// Particles: the DEM step (t_c/5 … t_c/40) and the stiffness k (0.25 … 4
+/// N/m, step t_c(k)/20) on the scene at each Rλ; the mixing slope and x_90
+/// against the finest (smallest step, stiffest contact) with its batch-means
+/// uncertainty.
+fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliError> {
+    let mut out = Vec::new();
+    let base = ductmix_scene::load_scene_file(&a.scene, &[]).map_err(CliError::from)?;
+    let mass = ductmix_scene::resolve(&base, a.scene.parent())
+        .map_err(CliError::from)?
+        .mass;
+    let t_c = |k: f64| std::f64::consts::PI * (0.5 * mass / k).sqrt();
+    let mut sets: Vec<(String, f64, Vec<String>, f64)> = Vec::new();
+    let divisors: &[f64] = if a.smoke {
+        &[10.0, 20.0]
+    } else {
+        &[5.0, 10.0, 20.0, 40.0]
+    };
+    for &dv in divisors {
+        sets.push((
+            "time step (k = 1 N/m)".into(),
+            dv,
+            vec![format!("time.step={:e}", t_c(1.0) / dv)],
+            dv,
+        ));
+    }
+    let ks: &[f64] = if a.smoke {
+        &[1.0, 2.0]
+    } else {
+        &[0.25, 1.0, 4.0]
+    };
+    for &k in ks {
+        sets.push((
+            "contact stiffness (step t_c/20)".into(),
+            k,
+            vec![
+                format!("effects.collisions.stiffness={k:e}"),
+                format!("time.step={:e}", t_c(k) / 20.0),
+            ],
+            k,
+        ));
+    }
+    for &rl in &a.r_lambda {
+        let mut results: Vec<(String, f64, String, f64, f64, f64, f64)> = Vec::new();
+        for (family, param, set, _) in &sets {
+            let mut set = set.clone();
+            set.push(format!("flow.r_lambda={rl}"));
+            set.push("time.transits=2".into());
+            if a.smoke {
+                set.push("domain.length=[0.003, 0.001]".into());
+                set.push("analysis.slices=6".into());
+                set.push("analysis.boxes=10".into());
+            }
+            let sub = dir.join(format!(
+                "particles-rl{rl}-{}-{param}",
+                if family.starts_with("time") {
+                    "dt"
+                } else {
+                    "k"
+                }
+            ));
+            let args = super::run::RunArgs {
+                scene: Some(a.scene.clone()),
+                out: Some(sub.clone()),
+                set,
+                force: true,
+                resume: None,
+                checkpoint_every: None,
+            };
+            let (r, wall) = timed(|| super::run::run(args));
+            if let Err(e) = r {
+                eprintln!("accuracy: particles Rλ = {rl}, {family} {param}: {e}");
+                continue;
+            }
+            let s: Value =
+                serde_json::from_str(&std::fs::read_to_string(sub.join("summary.json"))?)
+                    .unwrap_or_default();
+            let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
+            results.push((
+                family.clone(),
+                *param,
+                format!("{family}: {param}"),
+                f("mixing_slope"),
+                f("mixing_slope_stderr"),
+                f("mixing_length_90"),
+                wall,
+            ));
+        }
+        for family in ["time step (k = 1 N/m)", "contact stiffness (step t_c/20)"] {
+            let rows: Vec<_> = results.iter().filter(|r| r.0 == family).collect();
+            // The finest: the smallest step, the stiffest contact (last rung).
+            let Some(fine) = rows.last() else { continue };
+            for r in &rows {
+                let setting = if family.starts_with("time") {
+                    format!("dt = t_c/{}", r.1)
+                } else {
+                    format!("k = {} N/m", r.1)
+                };
+                out.push(Point {
+                    component: "particles",
+                    family: format!("Rλ = {rl}, {family}, dΛ/dx"),
+                    headline: "mixing slope dΛ/dx",
+                    setting: setting.clone(),
+                    cost_rank: r.1,
+                    value: r.3,
+                    reference: fine.3,
+                    reference_uncertainty: fine.4,
+                    value_uncertainty: r.4,
+                    wall: r.6,
+                    against: "finest",
+                });
+                out.push(Point {
+                    component: "particles",
+                    family: format!("Rλ = {rl}, {family}, x_90"),
+                    headline: "mixing length x_90",
+                    setting,
+                    cost_rank: r.1,
+                    value: r.5,
+                    reference: fine.5,
+                    reference_uncertainty: 0.0,
+                    value_uncertainty: 0.0,
+                    wall: r.6,
+                    against: "finest",
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+pub fn accuracy(a: AccuracyArgs) -> Result<(), CliError> {
+    let comps: Vec<&str> = match a.component.as_str() {
+        "all" => vec!["tracers", "statistics", "flow", "pde", "particles"],
+        c @ ("tracers" | "statistics" | "flow" | "pde" | "particles") => vec![c],
+        other => {
+            return Err(CliError::Input(format!(
+                "invalid value for `--component` = {other}: expected tracers, statistics, flow, pde, particles or all"
+            )));
+        }
+    };
+    let config = json!({ "component": a.component, "smoke": a.smoke, "scene": a.scene, "r_lambda": a.r_lambda });
+    let out = OutDir::prepare(&a.out, "accuracy", "accuracy", &config, &[], a.force)?;
+    let mut points = Vec::new();
+    for c in &comps {
+        eprintln!("accuracy: {c} …");
+        let p = match *c {
+            "tracers" => tracers(a.smoke),
+            "statistics" => statistics(a.smoke),
+            "flow" => flow(a.smoke),
+            "pde" => pde(a.smoke),
+            _ => particles(&a, &out.dir)?,
+        };
+        points.extend(p);
+    }
+    // CSV.
+    let mut csv = String::from(
+        "component,family,headline,setting,value,reference,against,reference_uncertainty,value_uncertainty,relative_error,wall_time_s\n",
+    );
+    for p in &points {
+        csv.push_str(&format!(
+            "{},\"{}\",\"{}\",\"{}\",{:e},{:e},{},{:e},{:e},{:e},{:e}\n",
+            p.component,
+            p.family,
+            p.headline,
+            p.setting,
+            p.value,
+            p.reference,
+            p.against,
+            p.reference_uncertainty,
+            p.value_uncertainty,
+            p.error(),
+            p.wall
+        ));
+    }
+    write_atomic(&out.dir.join("accuracy.csv"), csv.as_bytes())?;
+    // One work-precision figure per component; the cheapest rung within
+    // 1/5/10 % per family.
+    let mut summary = serde_json::Map::new();
+    for c in &comps {
+        let mine: Vec<&Point> = points.iter().filter(|p| p.component == *c).collect();
+        if mine.is_empty() {
+            continue;
+        }
+        let mut fams: Vec<String> = mine.iter().map(|p| p.family.clone()).collect();
+        fams.dedup();
+        let mut fig = Figure::new(
+            &format!("Work-precision: {c} ({})", mine[0].headline),
+            &format!(
+                "ductmix accuracy — error against {} — ductmix {}",
+                mine[0].against,
+                ductmix_core::VERSION
+            ),
+            "wall time [s]",
+            "relative error",
+        );
+        fig.log_x = true;
+        fig.log_y = true;
+        let mut fam_summary = serde_json::Map::new();
+        for f in &fams {
+            let mut rows: Vec<&&Point> = mine.iter().filter(|p| &p.family == f).collect();
+            rows.sort_by(|x, y| x.cost_rank.total_cmp(&y.cost_rank));
+            fig.series.push(Series::line(
+                f,
+                rows.iter().map(|p| (p.wall, p.error())).collect(),
+            ));
+            let cheapest = |tol: f64| {
+                rows.iter()
+                    .filter(|p| p.error() <= tol)
+                    .min_by(|x, y| x.wall.total_cmp(&y.wall))
+                    .map(|p| json!({ "setting": p.setting, "error": p.error(), "wall_time_s": p.wall }))
+                    .unwrap_or(Value::Null)
+            };
+            let noise = rows
+                .last()
+                .map(|p| p.reference_uncertainty / p.reference.abs())
+                .unwrap_or(0.0);
+            fam_summary.insert(
+                f.clone(),
+                json!({
+                    "within_1_percent": cheapest(0.01),
+                    "within_5_percent": cheapest(0.05),
+                    "within_10_percent": cheapest(0.10),
+                    "reference": rows.last().map(|p| p.reference),
+                    "reference_relative_uncertainty": noise,
+                    "against": rows.last().map(|p| p.against),
+                }),
+            );
+        }
+        fig.write(&out.dir.join(format!("work_precision_{c}.svg")))
+            .map_err(CliError::Io)?;
+        summary.insert(c.to_string(), Value::Object(fam_summary));
+    }
+    for (c, v) in &summary {
+        println!("{c}:");
+        if let Value::Object(m) = v {
+            for (f, s) in m {
+                let show = |k: &str| s[k]["setting"].as_str().unwrap_or("—").to_string();
+                println!(
+                    "  {f}: 1 % {}, 5 % {}, 10 % {}",
+                    show("within_1_percent"),
+                    show("within_5_percent"),
+                    show("within_10_percent")
+                );
+            }
+        }
+    }
+    out.finish(&Value::Object(summary), "ok")
+}
