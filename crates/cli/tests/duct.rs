@@ -231,3 +231,41 @@ fn turbulent_duct_particles_conserve_the_flux_and_bad_duct_scenes_are_refused() 
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("outside the duct width"));
 }
+
+/// `ductmix accuracy` on its cheap components: the CSV, the figures and the
+/// cheapest-setting summary; the laminar friction factor converges to the
+/// exact series (its error falls with the grid).
+#[test]
+fn accuracy_study_writes_its_ladders() {
+    let dir = tmp("accuracy");
+    for c in ["pde", "flow"] {
+        let out = dir.join(c);
+        let o = ductmix()
+            .args(["accuracy", "--smoke", "--component", c, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(out.join(format!("work_precision_{c}.svg")).is_file());
+        let csv = std::fs::read_to_string(out.join("accuracy.csv")).unwrap();
+        assert!(csv.lines().count() > 3, "{csv}");
+        let s = summary(&out);
+        assert!(s[c].as_object().is_some_and(|m| !m.is_empty()), "{s}");
+    }
+    let csv = std::fs::read_to_string(dir.join("flow/accuracy.csv")).unwrap();
+    let lam: Vec<f64> = csv
+        .lines()
+        .filter(|l| l.contains("laminar"))
+        .map(|l| l.rsplit(',').nth(1).unwrap().parse().unwrap())
+        .collect();
+    assert!(
+        lam.len() == 2 && lam[1] < 0.5 * lam[0],
+        "laminar errors {lam:?}"
+    );
+    let o = ductmix()
+        .args(["accuracy", "--component", "nothing", "--out"])
+        .arg(dir.join("x"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+}

@@ -13,12 +13,26 @@
 //! 0 ≤ ρ ≤ 1 holds exactly during the start; Crank–Nicolson keeps it when the
 //! diffusion number D Δx/(u Δy²) is small, as at high Péclet number.
 
+mod adi;
 mod solve1d;
 mod solve2d;
 pub mod yardstick;
 
+pub use adi::SolverAdi;
 pub use solve1d::{Solver1d, tridiagonal_solve};
 pub use solve2d::{CrossSection, Solver2d};
+
+/// Which solver marches the cross-section form.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CrossSectionSolver {
+    /// Sparse Cholesky (faer), factorised once per step size: exact linear
+    /// algebra, cost per step ∝ the factor's size (n log n and cache-bound).
+    #[default]
+    Cholesky,
+    /// Alternating directions (Douglas): tridiagonal lines, cost linear in n.
+    Adi,
+}
 
 /// Settings of the x-marching shared by both solvers.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]

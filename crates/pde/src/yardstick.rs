@@ -2,7 +2,7 @@
 //! the same slices and boxes as the particle analysis, giving ρ_{i,k}, µ_i,
 //! Λ(x) and a fitted D by the same code (`ductmix-analysis`).
 
-use crate::{CrossSection, Marching, Solver1d, Solver2d};
+use crate::{CrossSection, CrossSectionSolver, Marching, Solver1d, Solver2d, SolverAdi};
 use ductmix_analysis::{MixingAccumulator, MixingResult, SliceGeometry};
 
 /// Amounts of the two species in the boxes of one slice from a cell field:
@@ -61,8 +61,34 @@ pub fn mixing_2d(
     mean_velocity: f64,
     marching: Marching,
 ) -> Result<MixingResult, String> {
-    let mut solver = Solver2d::heaviside(grid.clone(), velocity, d, marching)?;
-    let fields = solver.sample(&geometry.positions)?;
+    mixing_2d_with(
+        geometry,
+        grid,
+        velocity,
+        d,
+        mean_velocity,
+        marching,
+        CrossSectionSolver::Cholesky,
+    )
+}
+
+/// Λ(x), its fit and D from the cross-section form with the chosen solver.
+pub fn mixing_2d_with(
+    geometry: &SliceGeometry,
+    grid: CrossSection,
+    velocity: Vec<f64>,
+    d: Vec<f64>,
+    mean_velocity: f64,
+    marching: Marching,
+    solver: CrossSectionSolver,
+) -> Result<MixingResult, String> {
+    let fields = match solver {
+        CrossSectionSolver::Cholesky => {
+            Solver2d::heaviside(grid.clone(), velocity, d, marching)?.sample(&geometry.positions)?
+        }
+        CrossSectionSolver::Adi => SolverAdi::heaviside(grid.clone(), velocity, d, marching)?
+            .sample(&geometry.positions)?,
+    };
     let mut acc = MixingAccumulator::new(geometry.clone(), 2);
     acc.min_box_count = 0.0;
     // The PDE has no sampling noise: both batches hold the same field, so

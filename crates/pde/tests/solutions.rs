@@ -245,3 +245,87 @@ fn two_d_reduces_to_one_d() {
         "one factorisation per step size and θ"
     );
 }
+
+/// The alternating-direction solver: the same finite volumes as the Cholesky
+/// one, so with variable u and D it agrees with it to the splitting error
+/// (second order in Δx: the difference falls 4× when Δx halves); it
+/// conserves ∫ u ρ dA to round-off, keeps 0 ≤ ρ ≤ 1 at Péclet 1e8, and with
+/// a field uniform in z it is the 1D Crank–Nicolson solution.
+#[test]
+fn adi_matches_the_cholesky_solver_and_keeps_its_invariants() {
+    use ductmix_pde::SolverAdi;
+    let g = CrossSection::uniform(2e-3, 40, 1e-3, 20);
+    let n = g.cells();
+    let u: Vec<f64> = (0..n)
+        .map(|p| 1.0 + 0.5 * ((p % 40) as f64 / 40.0) + 0.2 * ((p / 40) as f64 / 20.0))
+        .collect();
+    let d: Vec<f64> = (0..n)
+        .map(|p| 1e-4 * (1.0 + ((p * 7) % 5) as f64))
+        .collect();
+    let diff = |dx: f64| {
+        let m = Marching { dx, start_steps: 4 };
+        let mut a = SolverAdi::heaviside(g.clone(), u.clone(), d.clone(), m).unwrap();
+        let mut c = Solver2d::heaviside(g.clone(), u.clone(), d.clone(), m).unwrap();
+        a.march_to(0.004).unwrap();
+        c.march_to(0.004).unwrap();
+        a.rho
+            .iter()
+            .zip(&c.rho)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    };
+    let (e1, e2) = (diff(1e-4), diff(5e-5));
+    assert!(e1 < 5e-3, "ADI vs Cholesky {e1}");
+    assert!(
+        e1 / e2 > 3.0,
+        "splitting error not second order: {e1} then {e2}"
+    );
+    // Conservation of the flux-weighted amount.
+    let m = Marching {
+        dx: 1e-4,
+        start_steps: 4,
+    };
+    let mut a = SolverAdi::heaviside(g.clone(), u.clone(), d.clone(), m).unwrap();
+    let f0 = a.flux();
+    a.march_to(0.01).unwrap();
+    assert!((a.flux() - f0).abs() < 1e-12 * f0);
+    // Péclet 1e8 from the Heaviside start.
+    let mut p = SolverAdi::heaviside(
+        g.clone(),
+        vec![4.26; n],
+        vec![4.26 * 2e-3 / 1e8; n],
+        Marching {
+            dx: 2.5e-5,
+            start_steps: 4,
+        },
+    )
+    .unwrap();
+    for i in 1..=20 {
+        p.march_to(i as f64 * 2.5e-4).unwrap();
+        assert!(
+            p.rho.iter().all(|r| (-1e-12..=1.0 + 1e-12).contains(r)),
+            "overshoot at {i}"
+        );
+    }
+    // Uniform u and D: the 1D solution in every z column.
+    let mm = Marching {
+        dx: 0.01,
+        start_steps: 4,
+    };
+    let mut s1 = Solver1d::new(1.0, 80, 2.0, 3e-3, mm);
+    s1.march_to(0.5);
+    let g2 = CrossSection::uniform(1.0, 80, 0.3, 6);
+    let mut s2 = SolverAdi::heaviside(
+        g2.clone(),
+        vec![2.0; g2.cells()],
+        vec![3e-3; g2.cells()],
+        mm,
+    )
+    .unwrap();
+    s2.march_to(0.5).unwrap();
+    for k in 0..6 {
+        for j in 0..80 {
+            assert!((s2.rho[g2.index(j, k)] - s1.rho[j]).abs() < 1e-10);
+        }
+    }
+}

@@ -76,6 +76,20 @@ pub struct Pde {
     /// 9 C_μ C0/8 at C0 = 7 (so that D matches Taylor's σ_u² T_L locally).
     #[serde(default = "Pde::d_sct")]
     pub turbulent_schmidt: f64,
+    /// The cross-section solver: "cholesky" (faer, exact linear algebra;
+    /// default) or "adi" (alternating directions, cost linear in the cells,
+    /// for large grids).
+    #[serde(default)]
+    pub solver: PdeSolver,
+}
+
+/// The cross-section solver of the PDE.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PdeSolver {
+    #[default]
+    Cholesky,
+    Adi,
 }
 
 impl Pde {
@@ -109,6 +123,7 @@ impl Default for Pde {
             steps: 4000,
             start_steps: 4,
             turbulent_schmidt: 0.71,
+            solver: PdeSolver::Cholesky,
         }
     }
 }

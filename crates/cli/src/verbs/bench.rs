@@ -706,7 +706,50 @@ fn bench_pde(smoke: bool, rep: usize) -> Result<(), CliError> {
         last = (ny * nz, t, per / b);
     }
     summary_row(
-        "pde 2D",
+        "pde 2D cholesky",
+        format!("{:.3e} cell-steps/s", last.0 as f64 / last.1),
+        format!("{:.2}", last.2),
+        "cost per step and cell, largest / smallest size (1 = linear)",
+    );
+    let mut base = None;
+    for (ny, nz) in sizes_2d {
+        let t = median(
+            (0..rep)
+                .map(|_| {
+                    let g = CrossSection::uniform(0.2, ny, 0.358, nz);
+                    let n = g.cells();
+                    let mut s = ductmix_pde::SolverAdi::heaviside(
+                        g,
+                        vec![4.26; n],
+                        vec![1e-3; n],
+                        Marching {
+                            dx: 1e-3,
+                            start_steps: 4,
+                        },
+                    )
+                    .expect("solver");
+                    s.march_to(2e-3).expect("start");
+                    let t1 = Instant::now();
+                    s.march_to(1e-3 * (steps as f64 - 2.0)).expect("march");
+                    t1.elapsed().as_secs_f64() / (steps as f64 - 4.0)
+                })
+                .collect(),
+        );
+        let cells = ny * nz;
+        let per = t / cells as f64;
+        let b = *base.get_or_insert(per);
+        println!(
+            "{:>10} {:>10} {:>16.4e} {:>18.4e} {:>14.2}",
+            "2D ADI",
+            format!("{ny}×{nz}"),
+            t,
+            per,
+            per / b
+        );
+        last = (cells, t, per / b);
+    }
+    summary_row(
+        "pde 2D adi",
         format!("{:.3e} cell-steps/s", last.0 as f64 / last.1),
         format!("{:.2}", last.2),
         "cost per step and cell, largest / smallest size (1 = linear)",

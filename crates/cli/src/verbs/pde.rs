@@ -5,7 +5,7 @@ use clap::Args;
 use ductmix_analysis::{MixingResult, SliceGeometry};
 use ductmix_core::output::CsvTable;
 use ductmix_figures::FigureSpec;
-use ductmix_pde::yardstick::{mixing_1d, mixing_2d};
+use ductmix_pde::yardstick::{mixing_1d, mixing_2d_with};
 use ductmix_pde::{CrossSection, Marching};
 use ductmix_scene::{Pde, Resolved};
 use serde_json::json;
@@ -43,6 +43,13 @@ pub fn slice_geometry(r: &Resolved) -> SliceGeometry {
             1.0
         },
         boxes_z: an.boxes_z,
+    }
+}
+
+fn solver_of(pde: &Pde) -> ductmix_pde::CrossSectionSolver {
+    match pde.solver {
+        ductmix_scene::PdeSolver::Cholesky => ductmix_pde::CrossSectionSolver::Cholesky,
+        ductmix_scene::PdeSolver::Adi => ductmix_pde::CrossSectionSolver::Adi,
     }
 }
 
@@ -105,7 +112,7 @@ pub fn solve(
                     area += grid.area(j, k);
                 }
             }
-            mixing_2d(&g, grid, vel, dif, flux / area, m)
+            mixing_2d_with(&g, grid, vel, dif, flux / area, m, solver_of(pde))
                 .map_err(|e| CliError::Numerical(format!("PDE: {e}")))
         }
         _ => {
@@ -120,7 +127,7 @@ pub fn solve(
             } else {
                 let grid = CrossSection::uniform(g.ly, pde.cells_y, g.lz, pde.cells_z);
                 let n = grid.cells();
-                mixing_2d(&g, grid, vec![u; n], vec![d; n], u, m)
+                mixing_2d_with(&g, grid, vec![u; n], vec![d; n], u, m, solver_of(pde))
                     .map_err(|e| CliError::Numerical(format!("PDE: {e}")))
             }
         }
