@@ -129,8 +129,11 @@ pub fn valid_paths() -> Vec<String> {
 }
 
 /// Apply one `key.path=value` override to a parsed TOML table. The value is
-/// read as TOML (number, boolean, array, quoted string) or, failing that, as a
-/// bare string. Paths that do not exist are errors naming the closest one.
+/// read as TOML (number, boolean, array, quoted string, inline table) or,
+/// failing that, as a bare string. A table path takes an inline table and
+/// replaces the whole table (so that `--set 'effects.drag={law="stokes"}'`
+/// switches a variant without leaving its old fields behind). Paths that do
+/// not exist are errors naming the closest one.
 pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), SceneError> {
     let (path, raw) = assignment.split_once('=').ok_or_else(|| {
         InputError::new(
@@ -142,7 +145,9 @@ pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), S
     let path = path.trim();
     let raw = raw.trim();
     let paths = valid_paths();
-    if !paths.iter().any(|p| p == path) {
+    let table_path =
+        raw.starts_with('{') && paths.iter().any(|p| p.starts_with(&format!("{path}.")));
+    if !table_path && !paths.iter().any(|p| p == path) {
         let hint = closest(path, paths.iter().map(|s| s.as_str()))
             .map(|c| format!("; the closest valid path is `{c}`"))
             .unwrap_or_default();
@@ -226,6 +231,19 @@ mod tests {
     fn typo_hint() {
         assert_eq!(closest("sede", ["seed", "name", "version"]), Some("seed"));
         assert_eq!(closest("zzzzzzzz", ["seed"]), None);
+    }
+
+    #[test]
+    fn a_table_path_takes_an_inline_table_and_replaces_the_table() {
+        let mut t: toml::Table =
+            toml::from_str("[effects.drag]\nlaw = \"quadratic\"\ndrag_coefficient = 0.45\n")
+                .unwrap();
+        apply_override(&mut t, "effects.drag={law = \"stokes\"}").unwrap();
+        let drag = t["effects"]["drag"].as_table().unwrap();
+        assert_eq!(drag.len(), 1);
+        assert_eq!(drag["law"].as_str(), Some("stokes"));
+        // Not a table path: still refused with the closest valid one.
+        assert!(apply_override(&mut t, "effects.dragg={law = \"stokes\"}").is_err());
     }
 
     #[test]

@@ -318,15 +318,23 @@ fn merge(dir: &Path) -> Result<(), CliError> {
     table.write(&dir.join("sweep.csv"))?;
     let report = json!({ "cases": p.cases.len(), "merged": rows.len(), "missing": missing, "failed": failed });
     write_json_atomic(&dir.join("merge.json"), &report)?;
-    // dΛ/dx against the first axis, one curve per combination of the others.
-    if let Some(first) = p.axes.first() {
+    // dΛ/dx against the first numeric axis, one curve per combination of
+    // the others (a non-numeric axis, e.g. a drag-law table, groups).
+    let xi =
+        (0..p.axes.len()).find(|&i| p.cases.iter().all(|c| c.axes[i].1.parse::<f64>().is_ok()));
+    let others = |axes: &[(String, String)]| -> Vec<String> {
+        axes.iter()
+            .enumerate()
+            .filter(|(i, _)| Some(*i) != xi)
+            .map(|(_, (k, v))| format!("{k} = {v}"))
+            .collect()
+    };
+    if let Some(first) = xi.map(|i| &p.axes[i]) {
+        let xi = xi.unwrap_or(0);
         let mut groups: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
         for (axes, vals) in &rows {
-            let x = axes[0].1.parse::<f64>().unwrap_or(f64::NAN);
-            let key: Vec<String> = axes[1..]
-                .iter()
-                .map(|(k, v)| format!("{k} = {v}"))
-                .collect();
+            let x = axes[xi].1.parse::<f64>().unwrap_or(f64::NAN);
+            let key = others(axes);
             groups
                 .entry(if key.is_empty() {
                     "cases".into()
@@ -364,11 +372,8 @@ fn merge(dir: &Path) -> Result<(), CliError> {
         fd.log_y = true;
         let mut groups: BTreeMap<String, (Vec<(f64, f64)>, Vec<(f64, f64)>)> = BTreeMap::new();
         for (axes, vals) in &rows {
-            let x = axes[0].1.parse::<f64>().unwrap_or(f64::NAN);
-            let key: Vec<String> = axes[1..]
-                .iter()
-                .map(|(k, v)| format!("{k} = {v}"))
-                .collect();
+            let x = axes[xi].1.parse::<f64>().unwrap_or(f64::NAN);
+            let key = others(axes);
             let g = groups
                 .entry(if key.is_empty() {
                     "cases".into()
