@@ -269,3 +269,31 @@ fn accuracy_study_writes_its_ladders() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
 }
+
+/// The same duct scene and seed give the same numbers at 1 and 2 threads
+/// (particle-bound tracer streams are keyed by particle id, insertions by step).
+#[test]
+fn duct_results_do_not_depend_on_the_thread_count() {
+    let dir = tmp("threads");
+    let sc = scene(&dir, "k-epsilon", true);
+    let mut got = Vec::new();
+    for t in ["1", "2"] {
+        let out = dir.join(format!("t{t}"));
+        let o = ductmix()
+            .args(["--threads", t, "run"])
+            .arg(&sc)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let s = summary(&out);
+        got.push((
+            s["particles_mean"].as_f64().unwrap(),
+            s["mixing_slope"].as_f64().unwrap(),
+            s["inserted"].as_u64().unwrap(),
+            s["outflow_flux_ratio"].as_f64().unwrap(),
+        ));
+    }
+    assert_eq!(got[0], got[1]);
+}

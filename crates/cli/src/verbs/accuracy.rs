@@ -417,30 +417,70 @@ fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliE
                     "k"
                 }
             ));
-            let args = super::run::RunArgs {
-                scene: Some(a.scene.clone()),
-                out: Some(sub.clone()),
-                set,
-                force: true,
-                resume: None,
-                checkpoint_every: None,
+            // A finished run of the same configuration is reused (a study can
+            // be resumed or re-evaluated without re-running).
+            let want = ductmix_scene::load_scene_file(&a.scene, &set)
+                .ok()
+                .and_then(|sc| serde_json::to_value(sc).ok());
+            let old: Option<Value> = std::fs::read_to_string(sub.join("manifest.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str(&t).ok());
+            let wall = match old {
+                Some(m)
+                    if m["status"] == "ok"
+                        && want.is_some()
+                        && m.get("config") == want.as_ref() =>
+                {
+                    m["wall_time_s"].as_f64().unwrap_or(f64::NAN)
+                }
+                _ => {
+                    let args = super::run::RunArgs {
+                        scene: Some(a.scene.clone()),
+                        out: Some(sub.clone()),
+                        set,
+                        force: true,
+                        resume: None,
+                        checkpoint_every: None,
+                    };
+                    let (r, wall) = timed(|| super::run::run(args));
+                    if let Err(e) = r {
+                        eprintln!("accuracy: particles Rλ = {rl}, {family} {param}: {e}");
+                        continue;
+                    }
+                    wall
+                }
             };
-            let (r, wall) = timed(|| super::run::run(args));
-            if let Err(e) = r {
-                eprintln!("accuracy: particles Rλ = {rl}, {family} {param}: {e}");
-                continue;
-            }
             let s: Value =
                 serde_json::from_str(&std::fs::read_to_string(sub.join("summary.json"))?)
                     .unwrap_or_default();
             let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
+            // x_90 where Λ reaches 0.9 n_s; where Λ stays below it in the
+            // box, where the linear fit reaches it.
+            let mut x90 = f("mixing_length_90");
+            if !x90.is_finite() {
+                if let Ok(t) = ductmix_core::output::CsvTable::read(&sub.join("lambda.csv")) {
+                    let (x, fit) = (
+                        t.column("x").unwrap_or_default(),
+                        t.column("lambda_fit").unwrap_or_default(),
+                    );
+                    let boxes = if a.smoke {
+                        10.0
+                    } else {
+                        base.analysis.boxes as f64
+                    };
+                    if let (Some(x0), Some(f0)) = (x.first(), fit.first()) {
+                        let slope = f("mixing_slope");
+                        x90 = (0.9 * boxes - (f0 - slope * x0)) / slope;
+                    }
+                }
+            }
             results.push((
                 family.clone(),
                 *param,
                 format!("{family}: {param}"),
                 f("mixing_slope"),
                 f("mixing_slope_stderr"),
-                f("mixing_length_90"),
+                x90,
                 wall,
             ));
         }
@@ -470,7 +510,7 @@ fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliE
                 out.push(Point {
                     component: "particles",
                     family: format!("Rλ = {rl}, {family}, x_90"),
-                    headline: "mixing length x_90",
+                    headline: "mixing length x_90 (from the linear fit where Λ < 0.9 n_s in the box)",
                     setting,
                     cost_rank: r.1,
                     value: r.5,
@@ -496,7 +536,10 @@ pub fn accuracy(a: AccuracyArgs) -> Result<(), CliError> {
             )));
         }
     };
-    let config = json!({ "component": a.component, "smoke": a.smoke, "scene": a.scene, "r_lambda": a.r_lambda });
+    // Passes over different components share a directory: each writes its
+    // own accuracy-<component>.csv and figure, and the summary keeps the
+    // components of earlier passes.
+    let config = json!({ "smoke": a.smoke, "scene": a.scene, "r_lambda": a.r_lambda });
     let out = OutDir::prepare(&a.out, "accuracy", "accuracy", &config, &[], a.force)?;
     let mut points = Vec::new();
     for c in &comps {
@@ -510,12 +553,10 @@ pub fn accuracy(a: AccuracyArgs) -> Result<(), CliError> {
         };
         points.extend(p);
     }
-    // CSV.
-    let mut csv = String::from(
-        "component,family,headline,setting,value,reference,against,reference_uncertainty,value_uncertainty,relative_error,wall_time_s\n",
-    );
-    for p in &points {
-        csv.push_str(&format!(
+    // CSV per component, and all components of this directory together.
+    const HEADER: &str = "component,family,headline,setting,value,reference,against,reference_uncertainty,value_uncertainty,relative_error,wall_time_s\n";
+    fn row(p: &Point) -> String {
+        format!(
             "{},\"{}\",\"{}\",\"{}\",{:e},{:e},{},{:e},{:e},{:e},{:e}\n",
             p.component,
             p.family,
@@ -528,12 +569,29 @@ pub fn accuracy(a: AccuracyArgs) -> Result<(), CliError> {
             p.value_uncertainty,
             p.error(),
             p.wall
-        ));
+        )
+    }
+    for c in &comps {
+        let mut csv = String::from(HEADER);
+        for p in points.iter().filter(|p| p.component == *c) {
+            csv.push_str(&row(p));
+        }
+        write_atomic(&out.dir.join(format!("accuracy-{c}.csv")), csv.as_bytes())?;
+    }
+    let mut csv = String::from(HEADER);
+    for c in ["tracers", "statistics", "flow", "pde", "particles"] {
+        if let Ok(t) = std::fs::read_to_string(out.dir.join(format!("accuracy-{c}.csv"))) {
+            csv.extend(t.lines().skip(1).map(|l| format!("{l}\n")));
+        }
     }
     write_atomic(&out.dir.join("accuracy.csv"), csv.as_bytes())?;
     // One work-precision figure per component; the cheapest rung within
     // 1/5/10 % per family.
-    let mut summary = serde_json::Map::new();
+    let mut summary: serde_json::Map<String, Value> =
+        std::fs::read_to_string(out.dir.join("summary.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default();
     for c in &comps {
         let mine: Vec<&Point> = points.iter().filter(|p| p.component == *c).collect();
         if mine.is_empty() {

@@ -386,6 +386,29 @@ fn merge(dir: &Path) -> Result<(), CliError> {
         }
         let mut de = Vec::new();
         for (name, (d, t)) in groups {
+            // Quadratic fit through the origin, D = c x² (paper Fig. 5b).
+            let good: Vec<(f64, f64)> = d
+                .iter()
+                .copied()
+                .filter(|p| p.0.is_finite() && p.1.is_finite() && p.1 > 0.0)
+                .collect();
+            let (sxy, sxx) = good.iter().fold((0.0, 0.0), |a, p| {
+                (a.0 + p.0 * p.0 * p.1, a.1 + p.0.powi(4))
+            });
+            if good.len() >= 2 && sxx > 0.0 {
+                let c = sxy / sxx;
+                let (lo, hi) = good
+                    .iter()
+                    .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+                let line: Vec<(f64, f64)> = (0..=20)
+                    .map(|i| lo + (hi - lo) * i as f64 / 20.0)
+                    .map(|x| (x, c * x * x))
+                    .collect();
+                fd.series.push(Series::line(
+                    &format!("quadratic fit {c:.3e} x², {name}"),
+                    line,
+                ));
+            }
             fd.series
                 .push(Series::markers(&format!("D fitted, {name}"), d));
             de = t;
@@ -423,6 +446,55 @@ fn merge(dir: &Path) -> Result<(), CliError> {
         }
     }
     fl.write(&dir.join("lambda_cases.svg"))
+        .map_err(CliError::Io)?;
+    // D(x)/D(x_ref) of every case, x_ref the slice nearest 0.8 L_x (paper Fig. 5a).
+    let mut fr = Figure::new(
+        "D(x)/D(x_ref), x_ref = 0.8 Lx",
+        &format!(
+            "sweep {} — ductmix {}",
+            p.base.display(),
+            ductmix_core::VERSION
+        ),
+        "x / Lx",
+        "D(x)/D(x_ref)",
+    );
+    let mut dcsv = CsvTable::new(&["case", "x_over_lx", "d_over_d_ref"]);
+    for c in &p.cases {
+        if let Ok(t) = CsvTable::read(&case_dir(dir, c).join("lambda.csv")) {
+            let (x, d) = (
+                t.column("x").unwrap_or_default(),
+                t.column("dispersion").unwrap_or_default(),
+            );
+            let Some(&lx) = x.last() else { continue };
+            let lx = lx * x.len() as f64 / (x.len() as f64 - 0.5);
+            let Some(iref) = (0..x.len())
+                .min_by(|&a, &b| (x[a] - 0.8 * lx).abs().total_cmp(&(x[b] - 0.8 * lx).abs()))
+            else {
+                continue;
+            };
+            let dref = d[iref];
+            if !(dref.is_finite() && dref > 0.0) {
+                continue;
+            }
+            let pts: Vec<(f64, f64)> = x
+                .iter()
+                .zip(&d)
+                .filter(|(_, v)| v.is_finite())
+                .map(|(a, v)| (a / lx, v / dref))
+                .collect();
+            for &(a, b) in &pts {
+                dcsv.push(vec![c.index as f64, a, b]);
+            }
+            let name: Vec<String> = c
+                .axes
+                .iter()
+                .map(|(k, v)| format!("{} = {v}", k.rsplit('.').next().unwrap_or(k)))
+                .collect();
+            fr.series.push(Series::markers(&name.join(", "), pts));
+        }
+    }
+    dcsv.write(&dir.join("dispersion_profiles.csv"))?;
+    fr.write(&dir.join("dispersion_profiles.svg"))
         .map_err(CliError::Io)?;
     println!(
         "merged {} of {} cases into {}; missing {}, failed {}",
