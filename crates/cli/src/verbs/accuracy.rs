@@ -139,8 +139,95 @@ fn tracers(smoke: bool) -> Vec<Point> {
     out
 }
 
-/// Statistics: the number of tracers and the averaging time, for σ_u² and
-/// T_L against the model (the exact integrator at h = 0.2 t_η).
+/// Statistics of a particle run: the tracer-pool size (particles bound to
+/// a pool of 0.25 … 4 tracers per particle) on the quickstart scene, the
+/// mixing slope against the largest pool with its batch-means uncertainty.
+fn pool_sizes(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliError> {
+    let scene = std::path::PathBuf::from("configs/quickstart.toml");
+    let base = ductmix_scene::load_scene_file(&scene, &[]).map_err(CliError::from)?;
+    let r = ductmix_scene::resolve(&base, scene.parent()).map_err(CliError::from)?;
+    let n = r.mean_particles;
+    let factors: &[f64] = if a.smoke {
+        &[0.5, 1.0]
+    } else {
+        &[0.25, 0.5, 1.0, 2.0, 4.0]
+    };
+    let mut rows = Vec::new();
+    for &fct in factors {
+        let mut set = vec![
+            format!(
+                "effects.turbulence.pool_size={}",
+                ((fct * n).round() as usize).max(1)
+            ),
+            "pde.steps=100".to_string(),
+        ];
+        if a.smoke {
+            set.push("domain.length=[0.003, 0.001]".into());
+            set.push("time.transits=2".into());
+        }
+        let sub = dir.join(format!("pool-{fct}"));
+        let want = ductmix_scene::load_scene_file(&scene, &set)
+            .ok()
+            .and_then(|sc| serde_json::to_value(sc).ok());
+        let old: Option<Value> = std::fs::read_to_string(sub.join("manifest.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
+        let wall = match old {
+            Some(m)
+                if m["status"] == "ok" && want.is_some() && m.get("config") == want.as_ref() =>
+            {
+                m["wall_time_s"].as_f64().unwrap_or(f64::NAN)
+            }
+            _ => {
+                let args = super::run::RunArgs {
+                    scene: Some(scene.clone()),
+                    out: Some(sub.clone()),
+                    set,
+                    force: true,
+                    resume: None,
+                    checkpoint_every: None,
+                };
+                let (res, wall) = timed(|| super::run::run(args));
+                if let Err(e) = res {
+                    eprintln!("accuracy: pool size {fct}: {e}");
+                    continue;
+                }
+                wall
+            }
+        };
+        let s: Value = serde_json::from_str(&std::fs::read_to_string(sub.join("summary.json"))?)
+            .unwrap_or_default();
+        rows.push((
+            fct,
+            s["mixing_slope"].as_f64().unwrap_or(f64::NAN),
+            s["mixing_slope_stderr"].as_f64().unwrap_or(f64::NAN),
+            wall,
+        ));
+    }
+    let Some(&(_, reference, ref_err, _)) = rows.last() else {
+        return Ok(Vec::new());
+    };
+    Ok(rows
+        .into_iter()
+        .map(|(fct, v, e, wall)| Point {
+            component: "statistics",
+            family: "tracer pool size (quickstart scene), dΛ/dx".into(),
+            headline: "mixing slope dΛ/dx",
+            setting: format!("{fct} tracers per particle"),
+            cost_rank: fct,
+            value: v,
+            reference,
+            reference_uncertainty: ref_err,
+            value_uncertainty: e,
+            wall,
+            against: "finest",
+        })
+        .collect())
+}
+
+/// Statistics: the number of tracers, the averaging time and the number of
+/// independent seeds, for σ_u² and T_L against the model (the exact
+/// integrator at h = 0.2 t_η).
 fn statistics(smoke: bool) -> Vec<Point> {
     use ductmix_turbulence::Integrator;
     use ductmix_turbulence::stats::{TracerRunConfig, run_tracers};
@@ -208,6 +295,41 @@ fn statistics(smoke: bool) -> Vec<Point> {
             reference: 1.0,
             reference_uncertainty: 0.0,
             value_uncertainty: (2.0 / (8000.0 * 3.0 * t)).sqrt(),
+            wall,
+            against: "analytic",
+        });
+    }
+    // Independent seeds: the mean of T_L over k runs of 2000 tracers × 2 T_L.
+    let seeds: &[usize] = if smoke { &[1, 2] } else { &[1, 2, 4, 8, 16] };
+    let mut runs: Vec<(f64, f64)> = Vec::new();
+    for k in 0..*seeds.last().unwrap_or(&1) {
+        let cfg = TracerRunConfig {
+            dimension: 3,
+            tracers: if smoke { 500 } else { 2000 },
+            duration: 2.0 * m.t_l_mean(),
+            step: 0.2 * m.t_eta_mean(),
+            integrator: Integrator::Exact,
+            seed: 100 + k as u64,
+            model: m,
+        };
+        let (s, wall) = timed(|| run_tracers(&cfg));
+        runs.push((s.velocity_integral_time, wall));
+    }
+    for &k in seeds {
+        let v = runs[..k].iter().map(|r| r.0).sum::<f64>() / k as f64;
+        let wall = runs[..k].iter().map(|r| r.1).sum::<f64>();
+        let sd = (runs[..k].iter().map(|r| (r.0 - v).powi(2)).sum::<f64>() / (k.max(2) - 1) as f64)
+            .sqrt();
+        out.push(Point {
+            component: "statistics",
+            family: "independent seeds (2000 tracers, 2 T_L each), velocity integral time".into(),
+            headline: "velocity integral time / T_L",
+            setting: format!("{k} seeds"),
+            cost_rank: k as f64,
+            value: v,
+            reference: 1.0,
+            reference_uncertainty: 0.0,
+            value_uncertainty: sd / (k as f64).sqrt(),
             wall,
             against: "analytic",
         });
@@ -546,7 +668,11 @@ pub fn accuracy(a: AccuracyArgs) -> Result<(), CliError> {
         eprintln!("accuracy: {c} …");
         let p = match *c {
             "tracers" => tracers(a.smoke),
-            "statistics" => statistics(a.smoke),
+            "statistics" => {
+                let mut v = statistics(a.smoke);
+                v.extend(pool_sizes(&a, &out.dir)?);
+                v
+            }
             "flow" => flow(a.smoke),
             "pde" => pde(a.smoke),
             _ => particles(&a, &out.dir)?,
@@ -600,7 +726,12 @@ pub fn accuracy(a: AccuracyArgs) -> Result<(), CliError> {
         let mut fams: Vec<String> = mine.iter().map(|p| p.family.clone()).collect();
         fams.dedup();
         let mut fig = Figure::new(
-            &format!("Work-precision: {c} ({})", mine[0].headline),
+            &{
+                let mut h: Vec<&str> = mine.iter().map(|p| p.headline).collect();
+                h.sort();
+                h.dedup();
+                format!("Work-precision: {c} ({})", h.join("; "))
+            },
             &format!(
                 "ductmix accuracy — error against {} — ductmix {}",
                 mine[0].against,
