@@ -67,8 +67,11 @@ fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
     (v, t.elapsed().as_secs_f64())
 }
 
-/// Tracers: the step h/t_η and the integrator; ⟨a²⟩ and T_L against the
-/// model's own values (both ratios are 1 exactly in the stationary state).
+/// Tracers: the step h/t_η and the integrator. ⟨a²⟩ against the model's
+/// own stationary value (the ratio is 1 exactly); the velocity integral time
+/// ∫ρ_u dt over the run (truncated at the run's 2 T_L, so not T_L itself)
+/// against the exact integrator at the smallest step of the same duration,
+/// with that rung's sampling uncertainty.
 fn tracers(smoke: bool) -> Vec<Point> {
     use ductmix_turbulence::Integrator;
     use ductmix_turbulence::stats::{TracerRunConfig, run_tracers};
@@ -79,14 +82,15 @@ fn tracers(smoke: bool) -> Vec<Point> {
         Default::default(),
     );
     let m = ductmix_turbulence::ModelParams::from_flow(&flow);
-    let n = if smoke { 2000 } else { 40_000 };
-    let duration = if smoke { 0.5 } else { 3.0 } * m.t_l_mean();
+    let n = if smoke { 2000 } else { 20_000 };
+    let duration = 2.0 * m.t_l_mean();
     let ratios: &[f64] = if smoke {
         &[1.0, 0.2]
     } else {
         &[4.0, 2.0, 1.0, 0.5, 0.2, 0.1, 0.05, 0.02]
     };
-    let mut out = Vec::new();
+    let eff = (n as f64 * 3.0 * 2.0).sqrt();
+    let mut raw = Vec::new();
     for (integ, name) in [
         (Integrator::Exact, "exact"),
         (Integrator::EulerStratonovich, "euler-stratonovich"),
@@ -104,37 +108,53 @@ fn tracers(smoke: bool) -> Vec<Point> {
             };
             let (s, wall) = timed(|| run_tracers(&cfg));
             if s.failure.is_some() || s.nonfinite_count > 0 {
+                eprintln!("accuracy: tracers {name} at h = {r} t_η failed (reported, not plotted)");
                 continue;
             }
-            // Sampling error of a variance over n·(duration/T_L) effective samples.
-            let eff = (n as f64 * 3.0 * (duration / m.t_l_mean()).max(1.0)).sqrt();
-            for (headline, v, unc) in [
-                (
-                    "acceleration variance / model",
-                    s.acceleration_variance_ratio,
-                    2.0 / eff,
-                ),
-                (
-                    "velocity integral time / T_L",
-                    s.velocity_integral_time,
-                    2.0 / eff * (m.t_l_mean() / duration).sqrt().max(1.0),
-                ),
-            ] {
-                out.push(Point {
-                    component: "tracers",
-                    family: format!("{name}, {headline}"),
-                    headline,
-                    setting: format!("h = {r} t_η"),
-                    cost_rank: 1.0 / r,
-                    value: v,
-                    reference: 1.0,
-                    reference_uncertainty: 0.0,
-                    value_uncertainty: unc,
-                    wall,
-                    against: "analytic",
-                });
-            }
+            raw.push((
+                name,
+                r,
+                s.acceleration_variance_ratio,
+                s.velocity_integral_time,
+                wall,
+            ));
         }
+    }
+    // The reference integral time: the exact integrator's smallest step.
+    let t_ref = raw
+        .iter()
+        .filter(|x| x.0 == "exact")
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|x| x.3)
+        .unwrap_or(f64::NAN);
+    let mut out = Vec::new();
+    for (name, r, a2, tint, wall) in raw {
+        out.push(Point {
+            component: "tracers",
+            family: format!("{name}, acceleration variance"),
+            headline: "acceleration variance / model",
+            setting: format!("h = {r} t_η"),
+            cost_rank: 1.0 / r,
+            value: a2,
+            reference: 1.0,
+            reference_uncertainty: 0.0,
+            value_uncertainty: 2.0 / eff,
+            wall,
+            against: "analytic",
+        });
+        out.push(Point {
+            component: "tracers",
+            family: format!("{name}, velocity integral time"),
+            headline: "∫ρ_u dt over 2 T_L",
+            setting: format!("h = {r} t_η"),
+            cost_rank: 1.0 / r,
+            value: tint,
+            reference: t_ref,
+            reference_uncertainty: 2.0 / eff * t_ref,
+            value_uncertainty: 2.0 / eff * tint,
+            wall,
+            against: "finest",
+        });
     }
     out
 }
@@ -287,19 +307,19 @@ fn statistics(smoke: bool) -> Vec<Point> {
         let (s, wall) = timed(|| run_tracers(&cfg));
         out.push(Point {
             component: "statistics",
-            family: "averaging time (8000 tracers), velocity integral time".into(),
-            headline: "velocity integral time / T_L",
+            family: "averaging time (8000 tracers), velocity variance".into(),
+            headline: "velocity variance / σ_u²",
             setting: format!("{t} T_L"),
             cost_rank: t,
-            value: s.velocity_integral_time,
+            value: s.velocity_variance_ratio,
             reference: 1.0,
             reference_uncertainty: 0.0,
-            value_uncertainty: (2.0 / (8000.0 * 3.0 * t)).sqrt(),
+            value_uncertainty: (2.0 / (8000.0 * 3.0 * t.max(1.0))).sqrt(),
             wall,
             against: "analytic",
         });
     }
-    // Independent seeds: the mean of T_L over k runs of 2000 tracers × 2 T_L.
+    // Independent seeds: the mean of σ_u² over k runs of 2000 tracers × 2 T_L.
     let seeds: &[usize] = if smoke { &[1, 2] } else { &[1, 2, 4, 8, 16] };
     let mut runs: Vec<(f64, f64)> = Vec::new();
     for k in 0..*seeds.last().unwrap_or(&1) {
@@ -313,7 +333,7 @@ fn statistics(smoke: bool) -> Vec<Point> {
             model: m,
         };
         let (s, wall) = timed(|| run_tracers(&cfg));
-        runs.push((s.velocity_integral_time, wall));
+        runs.push((s.velocity_variance_ratio, wall));
     }
     for &k in seeds {
         let v = runs[..k].iter().map(|r| r.0).sum::<f64>() / k as f64;
@@ -322,8 +342,8 @@ fn statistics(smoke: bool) -> Vec<Point> {
             .sqrt();
         out.push(Point {
             component: "statistics",
-            family: "independent seeds (2000 tracers, 2 T_L each), velocity integral time".into(),
-            headline: "velocity integral time / T_L",
+            family: "independent seeds (2000 tracers, 2 T_L each), velocity variance".into(),
+            headline: "velocity variance / σ_u²",
             setting: format!("{k} seeds"),
             cost_rank: k as f64,
             value: v,
