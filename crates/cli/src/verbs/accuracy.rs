@@ -208,9 +208,13 @@ fn pool_sizes(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, Cli
                     checkpoint_every: None,
                 };
                 let (res, wall) = timed(|| super::run::run(args));
-                if let Err(e) = res {
-                    eprintln!("accuracy: pool size {fct}: {e}");
-                    continue;
+                match res {
+                    Err(e @ CliError::Interrupted(_)) => return Err(e),
+                    Err(e) => {
+                        eprintln!("accuracy: pool size {fct}: {e}");
+                        continue;
+                    }
+                    Ok(()) => {}
                 }
                 wall
             }
@@ -510,39 +514,46 @@ fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliE
         .map_err(CliError::from)?
         .mass;
     let t_c = |k: f64| std::f64::consts::PI * (0.5 * mass / k).sqrt();
-    let mut sets: Vec<(String, f64, Vec<String>, f64)> = Vec::new();
-    let divisors: &[f64] = if a.smoke {
-        &[10.0, 20.0]
-    } else {
-        &[5.0, 10.0, 20.0, 40.0]
+    // The ladders; below Rλ = 500 a transit is 3-10× longer, so the finest
+    // rungs there are t_c/20 and k = 1 N/m (the paper's contact).
+    let ladder = |rl: f64| -> Vec<(String, f64, Vec<String>)> {
+        let mut sets = Vec::new();
+        let divisors: &[f64] = if a.smoke {
+            &[10.0, 20.0]
+        } else if rl < 500.0 {
+            &[5.0, 10.0, 20.0]
+        } else {
+            &[5.0, 10.0, 20.0, 40.0]
+        };
+        for &dv in divisors {
+            sets.push((
+                "time step (k = 1 N/m)".to_string(),
+                dv,
+                vec![format!("time.step={:e}", t_c(1.0) / dv)],
+            ));
+        }
+        let ks: &[f64] = if a.smoke {
+            &[1.0, 2.0]
+        } else if rl < 500.0 {
+            &[0.25, 1.0]
+        } else {
+            &[0.25, 1.0, 4.0]
+        };
+        for &k in ks {
+            sets.push((
+                "contact stiffness (step t_c/20)".to_string(),
+                k,
+                vec![
+                    format!("effects.collisions.stiffness={k:e}"),
+                    format!("time.step={:e}", t_c(k) / 20.0),
+                ],
+            ));
+        }
+        sets
     };
-    for &dv in divisors {
-        sets.push((
-            "time step (k = 1 N/m)".into(),
-            dv,
-            vec![format!("time.step={:e}", t_c(1.0) / dv)],
-            dv,
-        ));
-    }
-    let ks: &[f64] = if a.smoke {
-        &[1.0, 2.0]
-    } else {
-        &[0.25, 1.0, 4.0]
-    };
-    for &k in ks {
-        sets.push((
-            "contact stiffness (step t_c/20)".into(),
-            k,
-            vec![
-                format!("effects.collisions.stiffness={k:e}"),
-                format!("time.step={:e}", t_c(k) / 20.0),
-            ],
-            k,
-        ));
-    }
     for &rl in &a.r_lambda {
         let mut results: Vec<(String, f64, String, f64, f64, f64, f64)> = Vec::new();
-        for (family, param, set, _) in &sets {
+        for (family, param, set) in &ladder(rl) {
             let mut set = set.clone();
             set.push(format!("flow.r_lambda={rl}"));
             set.push("time.transits=2".into());
@@ -564,9 +575,27 @@ fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliE
             let want = ductmix_scene::load_scene_file(&a.scene, &set)
                 .ok()
                 .and_then(|sc| serde_json::to_value(sc).ok());
-            let old: Option<Value> = std::fs::read_to_string(sub.join("manifest.json"))
-                .ok()
-                .and_then(|t| serde_json::from_str(&t).ok());
+            // ... in its own directory or in any other of this study (the
+            // two families share their t_c/20, k = 1 N/m rung).
+            let mut sub = sub;
+            let finished = |d: &std::path::Path| -> Option<Value> {
+                let m: Value =
+                    serde_json::from_str(&std::fs::read_to_string(d.join("manifest.json")).ok()?)
+                        .ok()?;
+                (m["status"] == "ok" && want.is_some() && m.get("config") == want.as_ref())
+                    .then_some(m)
+            };
+            if finished(&sub).is_none() {
+                if let Ok(rd) = std::fs::read_dir(dir) {
+                    let mut others: Vec<PathBuf> =
+                        rd.filter_map(|e| e.ok()).map(|e| e.path()).collect();
+                    others.sort();
+                    if let Some(d) = others.into_iter().find(|d| finished(d).is_some()) {
+                        sub = d;
+                    }
+                }
+            }
+            let old = finished(&sub);
             let wall = match old {
                 Some(m)
                     if m["status"] == "ok"
@@ -585,9 +614,14 @@ fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliE
                         checkpoint_every: None,
                     };
                     let (r, wall) = timed(|| super::run::run(args));
-                    if let Err(e) = r {
-                        eprintln!("accuracy: particles Rλ = {rl}, {family} {param}: {e}");
-                        continue;
+                    match r {
+                        // An interrupt stops the study (the run kept its checkpoint).
+                        Err(e @ CliError::Interrupted(_)) => return Err(e),
+                        Err(e) => {
+                            eprintln!("accuracy: particles Rλ = {rl}, {family} {param}: {e}");
+                            continue;
+                        }
+                        Ok(()) => {}
                     }
                     wall
                 }
