@@ -33,6 +33,10 @@ pub struct AccuracyArgs {
     pub r_lambda: Vec<f64>,
     #[arg(long)]
     pub force: bool,
+    /// Recompute the figures and the summary from the directory's
+    /// accuracy-<component>.csv without running anything.
+    #[arg(long)]
+    pub reevaluate: bool,
 }
 
 /// One rung of a ladder.
@@ -59,6 +63,61 @@ impl Point {
     fn error(&self) -> f64 {
         ((self.value - self.reference) / self.reference).abs()
     }
+    /// The error with two standard errors of the value and of the
+    /// reference added: a rung is "within" a tolerance only if this is.
+    fn error_bound(&self) -> f64 {
+        let r = self.reference.abs();
+        self.error() + 2.0 * (self.value_uncertainty + self.reference_uncertainty) / r
+    }
+}
+
+/// Split one CSV line (fields may be double-quoted, with commas inside).
+fn csv_fields(line: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut cur = String::new();
+    let mut quoted = false;
+    for ch in line.chars() {
+        match ch {
+            '"' => quoted = !quoted,
+            ',' if !quoted => out.push(std::mem::take(&mut cur)),
+            c => cur.push(c),
+        }
+    }
+    out.push(cur);
+    out
+}
+
+/// The points of an earlier pass (`--reevaluate`).
+fn load_points(path: &std::path::Path) -> Result<Vec<Point>, CliError> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        CliError::Input(format!(
+            "invalid value for `--reevaluate`: {}: {e}",
+            path.display()
+        ))
+    })?;
+    let leak = |s: &str| -> &'static str { Box::leak(s.to_string().into_boxed_str()) };
+    let mut out = Vec::new();
+    for line in text.lines().skip(1) {
+        let f = csv_fields(line);
+        if f.len() < 11 {
+            continue;
+        }
+        let num = |i: usize| f[i].parse::<f64>().unwrap_or(f64::NAN);
+        out.push(Point {
+            component: leak(&f[0]),
+            family: f[1].clone(),
+            headline: leak(&f[2]),
+            setting: f[3].clone(),
+            cost_rank: num(10),
+            value: num(4),
+            reference: num(5),
+            against: leak(&f[6]),
+            reference_uncertainty: num(7),
+            value_uncertainty: num(8),
+            wall: num(10),
+        });
+    }
+    Ok(out)
 }
 
 fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
@@ -686,7 +745,7 @@ fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliE
                 out.push(Point {
                     component: "particles",
                     family: format!("Rλ = {rl}, {family}, x_90"),
-                    headline: "mixing length x_90 (from the linear fit where Λ < 0.9 n_s in the box)",
+                    headline: "x_90 (fit-extrapolated)",
                     setting,
                     cost_rank: r.1,
                     value: r.5,
@@ -719,6 +778,10 @@ pub fn accuracy(a: AccuracyArgs) -> Result<(), CliError> {
     let out = OutDir::prepare(&a.out, "accuracy", "accuracy", &config, &[], a.force)?;
     let mut points = Vec::new();
     for c in &comps {
+        if a.reevaluate {
+            points.extend(load_points(&out.dir.join(format!("accuracy-{c}.csv")))?);
+            continue;
+        }
         eprintln!("accuracy: {c} …");
         let p = match *c {
             "tracers" => tracers(a.smoke),
@@ -778,7 +841,8 @@ pub fn accuracy(a: AccuracyArgs) -> Result<(), CliError> {
             continue;
         }
         let mut fams: Vec<String> = mine.iter().map(|p| p.family.clone()).collect();
-        fams.dedup();
+        let mut seen = std::collections::HashSet::new();
+        fams.retain(|f| seen.insert(f.clone()));
         let mut fig = Figure::new(
             &{
                 let mut h: Vec<&str> = mine.iter().map(|p| p.headline).collect();
@@ -806,9 +870,9 @@ pub fn accuracy(a: AccuracyArgs) -> Result<(), CliError> {
             ));
             let cheapest = |tol: f64| {
                 rows.iter()
-                    .filter(|p| p.error() <= tol)
+                    .filter(|p| p.error_bound() <= tol)
                     .min_by(|x, y| x.wall.total_cmp(&y.wall))
-                    .map(|p| json!({ "setting": p.setting, "error": p.error(), "wall_time_s": p.wall }))
+                    .map(|p| json!({ "setting": p.setting, "error": p.error(), "error_bound": p.error_bound(), "wall_time_s": p.wall }))
                     .unwrap_or(Value::Null)
             };
             let noise = rows
