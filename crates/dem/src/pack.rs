@@ -157,7 +157,8 @@ fn lattice<const D: usize>(
     loop {
         let mut count = 1usize;
         for k in 0..D {
-            m[k] = ((w[k] / a).floor() as usize).max(1);
+            // (1e-9: w/a of an exact fit, e.g. 3e-4/2e-5, must not floor to 14.)
+            m[k] = ((w[k] / a * (1.0 + 1e-9)).floor() as usize).max(1);
             count *= m[k];
         }
         if count >= n {
@@ -270,5 +271,17 @@ mod tests {
         let mut rng = CounterRng::new(2, StreamKind::Test, 0);
         let p = pack(&region3, r, n, 0.5, &mut rng).unwrap();
         assert!(min_gap(&p, &region3) >= 2.0 * r * (1.0 - 1e-9));
+        // The paper's 3D reservoir slab (40 r × 1 mm × 0.3 mm, y walls) at
+        // ρv = 0.5: it fits only if 0.3 mm / 2r counts as 15 sites.
+        let slab = Region::<3> {
+            lo: [0.0; 3],
+            hi: [4e-4, 1e-3, 3e-4],
+            periodic: [true, false, true],
+        };
+        let n = (0.5 * 4e-4 * 1e-3 * 3e-4 / (4.0 / 3.0 * std::f64::consts::PI * r * r * r)).round()
+            as usize;
+        let p = pack(&slab, r, n, 0.5, &mut rng).unwrap();
+        assert_eq!(p.len(), n);
+        assert!(min_gap(&p, &slab) >= 2.0 * r * (1.0 - 1e-9));
     }
 }
