@@ -218,6 +218,59 @@ fn tracers(smoke: bool) -> Vec<Point> {
     out
 }
 
+/// Run `scene` with `set` into `sub`, or reuse a finished run of the same
+/// configuration in `sub` or in any other directory of the study `dir` (a
+/// study can be resumed or re-evaluated without re-running; ladders share
+/// rungs). Returns the run's directory and its wall time, or `None` when the
+/// run failed (reported); an interrupt stops the study.
+fn run_or_reuse(
+    scene: &std::path::Path,
+    set: Vec<String>,
+    sub: PathBuf,
+    dir: &std::path::Path,
+    label: &str,
+) -> Result<Option<(PathBuf, f64)>, CliError> {
+    let want = ductmix_scene::load_scene_file(scene, &set)
+        .ok()
+        .and_then(|sc| serde_json::to_value(sc).ok());
+    let finished = |d: &std::path::Path| -> Option<f64> {
+        let m: Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("manifest.json")).ok()?).ok()?;
+        (m["status"] == "ok" && want.is_some() && m.get("config") == want.as_ref())
+            .then(|| m["wall_time_s"].as_f64().unwrap_or(f64::NAN))
+    };
+    if let Some(w) = finished(&sub) {
+        return Ok(Some((sub, w)));
+    }
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        let mut others: Vec<PathBuf> = rd.filter_map(|e| e.ok()).map(|e| e.path()).collect();
+        others.sort();
+        if let Some((d, w)) = others
+            .into_iter()
+            .find_map(|d| finished(&d).map(|w| (d, w)))
+        {
+            return Ok(Some((d, w)));
+        }
+    }
+    let args = super::run::RunArgs {
+        scene: Some(scene.to_path_buf()),
+        out: Some(sub.clone()),
+        set,
+        force: true,
+        resume: None,
+        checkpoint_every: None,
+    };
+    let (r, wall) = timed(|| super::run::run(args));
+    match r {
+        Err(e @ CliError::Interrupted(_)) => Err(e),
+        Err(e) => {
+            eprintln!("accuracy: {label}: {e}");
+            Ok(None)
+        }
+        Ok(()) => Ok(Some((sub, wall))),
+    }
+}
+
 /// Statistics of a particle run: the tracer-pool size (particles bound to
 /// a pool of 0.25 … 4 tracers per particle) on the quickstart scene, the
 /// mixing slope against the largest pool with its batch-means uncertainty.
@@ -244,39 +297,15 @@ fn pool_sizes(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, Cli
             set.push("domain.length=[0.003, 0.001]".into());
             set.push("time.transits=2".into());
         }
-        let sub = dir.join(format!("pool-{fct}"));
-        let want = ductmix_scene::load_scene_file(&scene, &set)
-            .ok()
-            .and_then(|sc| serde_json::to_value(sc).ok());
-        let old: Option<Value> = std::fs::read_to_string(sub.join("manifest.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok());
-        let wall = match old {
-            Some(m)
-                if m["status"] == "ok" && want.is_some() && m.get("config") == want.as_ref() =>
-            {
-                m["wall_time_s"].as_f64().unwrap_or(f64::NAN)
-            }
-            _ => {
-                let args = super::run::RunArgs {
-                    scene: Some(scene.clone()),
-                    out: Some(sub.clone()),
-                    set,
-                    force: true,
-                    resume: None,
-                    checkpoint_every: None,
-                };
-                let (res, wall) = timed(|| super::run::run(args));
-                match res {
-                    Err(e @ CliError::Interrupted(_)) => return Err(e),
-                    Err(e) => {
-                        eprintln!("accuracy: pool size {fct}: {e}");
-                        continue;
-                    }
-                    Ok(()) => {}
-                }
-                wall
-            }
+        let Some((sub, wall)) = run_or_reuse(
+            &scene,
+            set,
+            dir.join(format!("pool-{fct}")),
+            dir,
+            &format!("pool size {fct}"),
+        )?
+        else {
+            continue;
         };
         let s: Value = serde_json::from_str(&std::fs::read_to_string(sub.join("summary.json"))?)
             .unwrap_or_default();
@@ -629,61 +658,9 @@ fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliE
                     "k"
                 }
             ));
-            // A finished run of the same configuration is reused (a study can
-            // be resumed or re-evaluated without re-running).
-            let want = ductmix_scene::load_scene_file(&a.scene, &set)
-                .ok()
-                .and_then(|sc| serde_json::to_value(sc).ok());
-            // ... in its own directory or in any other of this study (the
-            // two families share their t_c/20, k = 1 N/m rung).
-            let mut sub = sub;
-            let finished = |d: &std::path::Path| -> Option<Value> {
-                let m: Value =
-                    serde_json::from_str(&std::fs::read_to_string(d.join("manifest.json")).ok()?)
-                        .ok()?;
-                (m["status"] == "ok" && want.is_some() && m.get("config") == want.as_ref())
-                    .then_some(m)
-            };
-            if finished(&sub).is_none() {
-                if let Ok(rd) = std::fs::read_dir(dir) {
-                    let mut others: Vec<PathBuf> =
-                        rd.filter_map(|e| e.ok()).map(|e| e.path()).collect();
-                    others.sort();
-                    if let Some(d) = others.into_iter().find(|d| finished(d).is_some()) {
-                        sub = d;
-                    }
-                }
-            }
-            let old = finished(&sub);
-            let wall = match old {
-                Some(m)
-                    if m["status"] == "ok"
-                        && want.is_some()
-                        && m.get("config") == want.as_ref() =>
-                {
-                    m["wall_time_s"].as_f64().unwrap_or(f64::NAN)
-                }
-                _ => {
-                    let args = super::run::RunArgs {
-                        scene: Some(a.scene.clone()),
-                        out: Some(sub.clone()),
-                        set,
-                        force: true,
-                        resume: None,
-                        checkpoint_every: None,
-                    };
-                    let (r, wall) = timed(|| super::run::run(args));
-                    match r {
-                        // An interrupt stops the study (the run kept its checkpoint).
-                        Err(e @ CliError::Interrupted(_)) => return Err(e),
-                        Err(e) => {
-                            eprintln!("accuracy: particles Rλ = {rl}, {family} {param}: {e}");
-                            continue;
-                        }
-                        Ok(()) => {}
-                    }
-                    wall
-                }
+            let label = format!("particles Rλ = {rl}, {family} {param}");
+            let Some((sub, wall)) = run_or_reuse(&a.scene, set, sub, dir, &label)? else {
+                continue;
             };
             let s: Value =
                 serde_json::from_str(&std::fs::read_to_string(sub.join("summary.json"))?)
