@@ -40,21 +40,7 @@ impl SolverAdi {
         rho0: Vec<f64>,
     ) -> Result<Self, String> {
         let n = grid.cells();
-        if velocity.len() != n || diffusivity.len() != n || rho0.len() != n {
-            return Err(format!("fields must have one value per cell ({n})"));
-        }
-        if let Some(p) = velocity.iter().position(|u| !(u.is_finite() && *u > 0.0)) {
-            return Err(format!(
-                "u must be > 0 in every cell to march in x (cell {p}: {})",
-                velocity[p]
-            ));
-        }
-        if let Some(p) = diffusivity
-            .iter()
-            .position(|d| !(d.is_finite() && *d >= 0.0))
-        {
-            return Err(format!("D must be ≥ 0 (cell {p}: {})", diffusivity[p]));
-        }
+        crate::check_fields(n, &velocity, &diffusivity, &rho0)?;
         let (ny, nz) = (grid.ny(), grid.nz());
         let harm = |a: f64, b: f64| {
             if a + b > 0.0 {

@@ -43,6 +43,32 @@ pub struct Marching {
     pub start_steps: usize,
 }
 
+/// The checks both cross-section solvers make of their fields: one value
+/// per cell, u > 0 (the march is in x), D ≥ 0, all finite.
+pub(crate) fn check_fields(
+    n: usize,
+    velocity: &[f64],
+    diffusivity: &[f64],
+    rho0: &[f64],
+) -> Result<(), String> {
+    if velocity.len() != n || diffusivity.len() != n || rho0.len() != n {
+        return Err(format!("fields must have one value per cell ({n})"));
+    }
+    if let Some(p) = velocity.iter().position(|u| !(u.is_finite() && *u > 0.0)) {
+        return Err(format!(
+            "u must be > 0 in every cell to march in x (cell {p}: {})",
+            velocity[p]
+        ));
+    }
+    if let Some(p) = diffusivity
+        .iter()
+        .position(|d| !(d.is_finite() && *d >= 0.0))
+    {
+        return Err(format!("D must be ≥ 0 (cell {p}: {})", diffusivity[p]));
+    }
+    Ok(())
+}
+
 /// The Heaviside inflow: species 1 below the middle of y.
 pub fn heaviside(y: f64, ly: f64) -> f64 {
     if y < 0.5 * ly { 1.0 } else { 0.0 }
