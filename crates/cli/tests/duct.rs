@@ -297,3 +297,65 @@ fn duct_results_do_not_depend_on_the_thread_count() {
     }
     assert_eq!(got[0], got[1]);
 }
+
+/// A duct scene interrupted and resumed (at the other thread count) gives
+/// the numbers of an uninterrupted run: the particle-bound tracer states and
+/// streams are in the checkpoint, and the solved field is re-attached.
+#[test]
+fn an_interrupted_duct_run_resumes_bit_identically() {
+    let dir = tmp("resume");
+    let sc = scene(&dir, "k-epsilon", true);
+    let text = std::fs::read_to_string(&sc)
+        .unwrap()
+        .replace("transits = 4.0", "transits = 8.0");
+    std::fs::write(&sc, text).unwrap();
+    let full = dir.join("full");
+    let o = ductmix()
+        .args(["run"])
+        .arg(&sc)
+        .arg("--out")
+        .arg(&full)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let part = dir.join("part");
+    let mut child = ductmix()
+        .args(["--threads", "2", "run"])
+        .arg(&sc)
+        .args(["--checkpoint-every", "0.2", "--out"])
+        .arg(&part)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let _ = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let status = child.wait().unwrap();
+    if status.code() == Some(130) {
+        let o = ductmix()
+            .args(["--threads", "1", "run", "--resume"])
+            .arg(&part)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "resume: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    } else {
+        assert!(status.success(), "run ended with {status:?}");
+    }
+    let (a, b) = (summary(&full), summary(&part));
+    for k in [
+        "steps",
+        "particles_mean",
+        "mixing_slope",
+        "inserted",
+        "removed",
+        "outflow_flux_ratio",
+        "msd_exponent",
+    ] {
+        assert_eq!(a[k], b[k], "{k} differs after resume ({status:?})");
+    }
+}
