@@ -259,7 +259,7 @@ impl FlowSolution {
     /// Wall shear stress per unit density on the wall faces: (position
     /// along the wall [m], τ_w/ρ [m²/s²]) for the y = 0 wall (along z) and the
     /// z = 0 wall (along y).
-    pub fn wall_shear(&self) -> (Vec<(f64, f64)>, Vec<(f64, f64)>) {
+    pub fn wall_shear(&self) -> (WallProfile, WallProfile) {
         let g = &self.grid;
         let nu = self.duct.viscosity;
         let a = (0..g.nz())
@@ -320,6 +320,9 @@ impl FlowSolution {
             .collect()
     }
 }
+
+/// (position along a wall [m], τ_w/ρ [m²/s²]) per wall face.
+pub type WallProfile = Vec<(f64, f64)>;
 
 /// The finite-volume operator pieces of the quarter grid.
 struct Stencil {

@@ -669,8 +669,10 @@ fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliE
             // x_90 where Λ reaches 0.9 n_s; where Λ stays below it in the
             // box, where the linear fit reaches it.
             let mut x90 = f("mixing_length_90");
-            if !x90.is_finite() {
-                if let Ok(t) = ductmix_core::output::CsvTable::read(&sub.join("lambda.csv")) {
+            if !x90.is_finite()
+                && let Ok(t) = ductmix_core::output::CsvTable::read(&sub.join("lambda.csv"))
+            {
+                {
                     let (x, fit) = (
                         t.column("x").unwrap_or_default(),
                         t.column("lambda_fit").unwrap_or_default(),
