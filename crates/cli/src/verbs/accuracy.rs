@@ -669,23 +669,24 @@ fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliE
             // x_90 where Λ reaches 0.9 n_s; where Λ stays below it in the
             // box, where the linear fit reaches it.
             let mut x90 = f("mixing_length_90");
-            if !x90.is_finite()
-                && let Ok(t) = ductmix_core::output::CsvTable::read(&sub.join("lambda.csv"))
-            {
-                {
-                    let (x, fit) = (
-                        t.column("x").unwrap_or_default(),
-                        t.column("lambda_fit").unwrap_or_default(),
-                    );
-                    let boxes = if a.smoke {
-                        10.0
-                    } else {
-                        base.analysis.boxes as f64
-                    };
-                    if let (Some(x0), Some(f0)) = (x.first(), fit.first()) {
-                        let slope = f("mixing_slope");
-                        x90 = (0.9 * boxes - (f0 - slope * x0)) / slope;
-                    }
+            let fit_table = if x90.is_finite() {
+                None
+            } else {
+                ductmix_core::output::CsvTable::read(&sub.join("lambda.csv")).ok()
+            };
+            if let Some(t) = fit_table {
+                let (x, fit) = (
+                    t.column("x").unwrap_or_default(),
+                    t.column("lambda_fit").unwrap_or_default(),
+                );
+                let boxes = if a.smoke {
+                    10.0
+                } else {
+                    base.analysis.boxes as f64
+                };
+                if let (Some(x0), Some(f0)) = (x.first(), fit.first()) {
+                    let slope = f("mixing_slope");
+                    x90 = (0.9 * boxes - (f0 - slope * x0)) / slope;
                 }
             }
             results.push((
