@@ -69,6 +69,33 @@ pub(crate) fn check_fields(
     Ok(())
 }
 
+/// The Heaviside inflow on a cross-section grid, per cell (species 1 below L_y/2).
+pub(crate) fn heaviside_cells(grid: &CrossSection) -> Vec<f64> {
+    let ly = *grid.y_faces.last().unwrap();
+    (0..grid.cells())
+        .map(|p| heaviside(grid.yc(p % grid.ny()), ly))
+        .collect()
+}
+
+/// After a step: stop on a non-finite ρ naming the cell, else advance x.
+pub(crate) fn finish_step(
+    rho: &[f64],
+    x: &mut f64,
+    steps_done: &mut usize,
+    h: f64,
+) -> Result<(), String> {
+    if let Some(p) = rho.iter().position(|r| !r.is_finite()) {
+        return Err(format!(
+            "non-finite ρ in cell {p} at x = {:e} m (step {})",
+            *x,
+            *steps_done + 1
+        ));
+    }
+    *x += h;
+    *steps_done += 1;
+    Ok(())
+}
+
 /// The Heaviside inflow: species 1 below the middle of y.
 pub fn heaviside(y: f64, ly: f64) -> f64 {
     if y < 0.5 * ly { 1.0 } else { 0.0 }

@@ -111,10 +111,7 @@ impl Solver2d {
         diffusivity: Vec<f64>,
         marching: Marching,
     ) -> Result<Self, String> {
-        let ly = *grid.y_faces.last().unwrap();
-        let rho0 = (0..grid.cells())
-            .map(|p| crate::heaviside(grid.yc(p % grid.ny()), ly))
-            .collect();
+        let rho0 = crate::heaviside_cells(&grid);
         Self::new(grid, velocity, diffusivity, marching, rho0)
     }
 
@@ -172,16 +169,7 @@ impl Solver2d {
         for p in 0..n {
             self.rho[p] = x[p];
         }
-        if let Some(p) = self.rho.iter().position(|r| !r.is_finite()) {
-            return Err(format!(
-                "non-finite ρ in cell {p} at x = {:e} m (step {})",
-                self.x,
-                self.steps_done + 1
-            ));
-        }
-        self.x += h;
-        self.steps_done += 1;
-        Ok(())
+        crate::finish_step(&self.rho, &mut self.x, &mut self.steps_done, h)
     }
 
     /// March to `x_end` (Rannacher start, then Crank–Nicolson).
