@@ -60,6 +60,34 @@ struct Point {
 }
 
 impl Point {
+    /// A rung of a deterministic ladder (no sampling uncertainty).
+    #[allow(clippy::too_many_arguments)]
+    fn exact(
+        component: &'static str,
+        family: String,
+        headline: &'static str,
+        setting: String,
+        cost_rank: f64,
+        value: f64,
+        reference: f64,
+        against: &'static str,
+        wall: f64,
+    ) -> Self {
+        Self {
+            component,
+            family,
+            headline,
+            setting,
+            cost_rank,
+            value,
+            reference,
+            reference_uncertainty: 0.0,
+            value_uncertainty: 0.0,
+            wall,
+            against,
+        }
+    }
+
     fn error(&self) -> f64 {
         ((self.value - self.reference) / self.reference).abs()
     }
@@ -496,19 +524,17 @@ fn flow(smoke: bool) -> Vec<Point> {
             _ => (rows.last().map(|r| r.2).unwrap_or(f64::NAN), "finest"),
         };
         for (ny, nz, f, wall) in rows {
-            out.push(Point {
-                component: "flow",
-                family: name.into(),
-                headline: "Darcy friction factor",
-                setting: format!("{ny}×{nz} quarter"),
-                cost_rank: (ny * nz) as f64,
-                value: f,
+            out.push(Point::exact(
+                "flow",
+                name.into(),
+                "Darcy friction factor",
+                format!("{ny}×{nz} quarter"),
+                (ny * nz) as f64,
+                f,
                 reference,
-                reference_uncertainty: 0.0,
-                value_uncertainty: 0.0,
-                wall,
                 against,
-            });
+                wall,
+            ));
         }
     }
     out
@@ -553,19 +579,17 @@ fn pde(smoke: bool) -> Vec<Point> {
     };
     for &c in cells {
         let (v, wall) = lam(c, fine_s);
-        out.push(Point {
-            component: "pde",
-            family: format!("Δy ({fine_s} x-steps)"),
-            headline: "Λ at the outflow slice",
-            setting: format!("{c} cells"),
-            cost_rank: c as f64,
-            value: v,
+        out.push(Point::exact(
+            "pde",
+            format!("Δy ({fine_s} x-steps)"),
+            "Λ at the outflow slice",
+            format!("{c} cells"),
+            c as f64,
+            v,
             reference,
-            reference_uncertainty: 0.0,
-            value_uncertainty: 0.0,
+            "finest",
             wall,
-            against: "finest",
-        });
+        ));
     }
     let steps: &[usize] = if smoke {
         &[20, 40]
@@ -574,19 +598,17 @@ fn pde(smoke: bool) -> Vec<Point> {
     };
     for &s in steps {
         let (v, wall) = lam(fine_c, s);
-        out.push(Point {
-            component: "pde",
-            family: format!("Δx ({fine_c} cells)"),
-            headline: "Λ at the outflow slice",
-            setting: format!("{s} x-steps"),
-            cost_rank: s as f64,
-            value: v,
+        out.push(Point::exact(
+            "pde",
+            format!("Δx ({fine_c} cells)"),
+            "Λ at the outflow slice",
+            format!("{s} x-steps"),
+            s as f64,
+            v,
             reference,
-            reference_uncertainty: 0.0,
-            value_uncertainty: 0.0,
+            "finest",
             wall,
-            against: "finest",
-        });
+        ));
     }
     out
 }
@@ -722,19 +744,17 @@ fn particles(a: &AccuracyArgs, dir: &std::path::Path) -> Result<Vec<Point>, CliE
                     wall: r.6,
                     against: "finest",
                 });
-                out.push(Point {
-                    component: "particles",
-                    family: format!("Rλ = {rl}, {family}, x_90"),
-                    headline: "x_90 (fit-extrapolated)",
+                out.push(Point::exact(
+                    "particles",
+                    format!("Rλ = {rl}, {family}, x_90"),
+                    "x_90 (fit-extrapolated)",
                     setting,
-                    cost_rank: r.1,
-                    value: r.5,
-                    reference: fine.5,
-                    reference_uncertainty: 0.0,
-                    value_uncertainty: 0.0,
-                    wall: r.6,
-                    against: "finest",
-                });
+                    r.1,
+                    r.5,
+                    fine.5,
+                    "finest",
+                    r.6,
+                ));
             }
         }
     }
