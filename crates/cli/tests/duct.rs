@@ -37,6 +37,13 @@ fn scene(dir: &Path, model: &str, turbulence: bool) -> PathBuf {
     p
 }
 
+/// Run a command that must succeed; its stderr is the failure message.
+fn ok(cmd: &mut Command) -> std::process::Output {
+    let o = cmd.output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
 fn summary(dir: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
@@ -46,15 +53,12 @@ fn flow_verb_writes_the_summary_fields_and_figures() {
     let dir = tmp("flow");
     let sc = scene(&dir, "k-epsilon", false);
     let out = dir.join("out");
-    let o = ductmix()
+    ok(ductmix()
         .args(["flow"])
         .arg(&sc)
         .arg("--out")
         .arg(&out)
-        .arg("--vtk")
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        .arg("--vtk"));
     let s = summary(&out);
     for k in [
         "bulk_velocity",
@@ -112,14 +116,7 @@ fn particle_flux_through_the_box_follows_the_solved_velocity_profile() {
     let dir = tmp("flux");
     let sc = scene(&dir, "k-epsilon", false);
     let out = dir.join("out");
-    let o = ductmix()
-        .args(["run"])
-        .arg(&sc)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    ok(ductmix().args(["run"]).arg(&sc).arg("--out").arg(&out));
     let s = summary(&out);
     let ratio = s["outflow_flux_ratio"].as_f64().unwrap();
     let worst = s["outflow_flux_max_bin_deviation"].as_f64().unwrap();
@@ -140,14 +137,7 @@ fn the_pde_beside_a_duct_scene_uses_the_solved_flow_and_the_eddy_diffusivity() {
     text.push_str("[pde]\ncells_y = 100\nsteps = 500\n");
     std::fs::write(&sc, text).unwrap();
     let out = dir.join("pde");
-    let o = ductmix()
-        .args(["pde"])
-        .arg(&sc)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    ok(ductmix().args(["pde"]).arg(&sc).arg("--out").arg(&out));
     let s = summary(&out);
     assert_eq!(s["pde_velocity"], "solved u(y,z) of the duct mean flow");
     assert!(
@@ -175,14 +165,7 @@ fn the_pde_beside_a_duct_scene_uses_the_solved_flow_and_the_eddy_diffusivity() {
     );
     // Beside the particles: the three PDE variants in the run summary.
     let run = dir.join("run");
-    let o = ductmix()
-        .args(["run"])
-        .arg(&sc)
-        .arg("--out")
-        .arg(&run)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    ok(ductmix().args(["run"]).arg(&sc).arg("--out").arg(&run));
     let s = summary(&run);
     for k in [
         "pde_mixing_slope_taylor",
@@ -200,14 +183,7 @@ fn turbulent_duct_particles_conserve_the_flux_and_bad_duct_scenes_are_refused() 
     let dir = tmp("turb");
     let sc = scene(&dir, "k-epsilon", true);
     let out = dir.join("out");
-    let o = ductmix()
-        .args(["run"])
-        .arg(&sc)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    ok(ductmix().args(["run"]).arg(&sc).arg("--out").arg(&out));
     let s = summary(&out);
     assert_eq!(s["nonfinite_count"], 0);
     let ratio = s["outflow_flux_ratio"].as_f64().unwrap();
@@ -240,12 +216,9 @@ fn accuracy_study_writes_its_ladders() {
     let dir = tmp("accuracy");
     for c in ["pde", "flow"] {
         let out = dir.join(c);
-        let o = ductmix()
+        ok(ductmix()
             .args(["accuracy", "--smoke", "--component", c, "--out"])
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            .arg(&out));
         assert!(out.join(format!("work_precision_{c}.svg")).is_file());
         let csv = std::fs::read_to_string(out.join("accuracy.csv")).unwrap();
         assert!(csv.lines().count() > 3, "{csv}");
@@ -279,14 +252,11 @@ fn duct_results_do_not_depend_on_the_thread_count() {
     let mut got = Vec::new();
     for t in ["1", "2"] {
         let out = dir.join(format!("t{t}"));
-        let o = ductmix()
+        ok(ductmix()
             .args(["--threads", t, "run"])
             .arg(&sc)
             .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            .arg(&out));
         let s = summary(&out);
         got.push((
             s["particles_mean"].as_f64().unwrap(),
@@ -310,14 +280,7 @@ fn an_interrupted_duct_run_resumes_bit_identically() {
         .replace("transits = 4.0", "transits = 8.0");
     std::fs::write(&sc, text).unwrap();
     let full = dir.join("full");
-    let o = ductmix()
-        .args(["run"])
-        .arg(&sc)
-        .arg("--out")
-        .arg(&full)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    ok(ductmix().args(["run"]).arg(&sc).arg("--out").arg(&full));
     let part = dir.join("part");
     let mut child = ductmix()
         .args(["--threads", "2", "run"])
