@@ -30,6 +30,7 @@ use ductmix_turbulence::{Integrator, ModelParams, TracerPool};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 /// What a face does (mirrors the scene's `Face`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -270,7 +271,23 @@ impl<const D: usize> Particles<D> {
 pub struct NeighborList {
     pub start: Vec<u32>,
     pub index: Vec<u32>,
+    /// The particle i owning each entry of `index` (i of the pair (i, j)).
+    #[serde(default)]
+    pub owner: Vec<u32>,
     pub builds: u64,
+}
+
+impl NeighborList {
+    /// Set `owner` from `start` (after a build, or after reading a
+    /// checkpoint written before `owner` existed).
+    pub fn fill_owner(&mut self) {
+        self.owner.clear();
+        self.owner.reserve(self.index.len());
+        for (i, w) in self.start.windows(2).enumerate() {
+            self.owner
+                .extend(std::iter::repeat_n(i as u32, (w[1] - w[0]) as usize));
+        }
+    }
 }
 
 /// The reservoir feeding the inflow: a pre-packed periodic slab of length
@@ -442,6 +459,483 @@ impl<'a, const D: usize> FluidAt<'a, D> {
             let slip = us - *v;
             let k = law.slip_factor(slip.norm(), dt);
             *v = us - k * slip;
+        }
+    }
+}
+
+/// `f(i, item)` for every item, in parallel, with a stable mapping of items
+/// to threads: thread t of the current pool always takes the t-th contiguous
+/// share. The particle passes use it so that each core keeps its share of
+/// the particle arrays in its own cache from one pass to the next (with work
+/// stealing the shares wander between cores, and the data with them). The
+/// results are in item order, and items are fixed-size chunks, so nothing
+/// computed depends on the thread count. The workers wait for each other
+/// and for the next region spinning (`KEEP_AWAKE_MICROS`), as MPI ranks do.
+/// Counts the parallel regions of `stable_chunk_map` (the keep-awake
+/// spinners of one region stop when the next begins).
+static REGION_EPOCH: AtomicU64 = AtomicU64::new(0);
+
+/// How long an idle worker spins after a region, waiting for the next
+/// [µs]. A rayon worker idle for more than about 10 µs goes to sleep, and
+/// waking it costs 10-50 µs (measured on the 2-core CI machine): at the
+/// reference workloads' 30,000 particles a step's two regions take about
+/// 30 and 80 µs, so without this the second core would sleep through a
+/// third of every step. The gap between regions is a few µs; 200 µs bounds
+/// the spin if a run stops.
+const KEEP_AWAKE_MICROS: u64 = 200;
+
+fn stable_chunk_map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(usize, T) -> R + Sync) -> Vec<R> {
+    let n = items.len();
+    if rayon::current_num_threads() <= 1 || n <= 1 {
+        return items
+            .into_iter()
+            .enumerate()
+            .map(|(i, t)| f(i, t))
+            .collect();
+    }
+    let slots: Vec<std::sync::Mutex<Option<T>>> = items
+        .into_iter()
+        .map(|t| std::sync::Mutex::new(Some(t)))
+        .collect();
+    let take = |i: usize| {
+        slots[i]
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take()
+            .expect("each item is taken once")
+    };
+    REGION_EPOCH.fetch_add(1, Ordering::AcqRel);
+    let done = AtomicUsize::new(0);
+    let shares: Vec<Vec<R>> = rayon::broadcast(|ctx| {
+        let (t, nt) = (ctx.index(), ctx.num_threads());
+        let r: Vec<R> = (t * n / nt..(t + 1) * n / nt)
+            .map(|i| f(i, take(i)))
+            .collect();
+        // Wait for the others spinning, not sleeping (see above), but not
+        // for long: with several worlds on one pool (tests run in parallel)
+        // a worker may be in another world's region, and rayon's own wait
+        // (which runs other jobs meanwhile) must take over.
+        done.fetch_add(1, Ordering::AcqRel);
+        let t = std::time::Instant::now();
+        while done.load(Ordering::Acquire) < nt
+            && t.elapsed() < std::time::Duration::from_micros(KEEP_AWAKE_MICROS)
+        {
+            std::hint::spin_loop();
+        }
+        r
+    });
+    let epoch = REGION_EPOCH.load(Ordering::Acquire);
+    for _ in 1..rayon::current_num_threads() {
+        rayon::spawn(move || {
+            let t = std::time::Instant::now();
+            // A job that spins keeps its worker awake; it ends as soon as the
+            // next region is posted, and the worker takes that at once.
+            while REGION_EPOCH.load(Ordering::Acquire) == epoch
+                && t.elapsed() < std::time::Duration::from_micros(KEEP_AWAKE_MICROS)
+            {
+                std::hint::spin_loop();
+            }
+        });
+    }
+    shares.into_iter().flatten().collect()
+}
+
+/// A slice of vectors as the flat slice of their components (nalgebra's
+/// vectors are plain old data: bytemuck checks size and alignment).
+fn flat<const D: usize>(s: &[Vect<D>]) -> &[f64] {
+    bytemuck::cast_slice(s)
+}
+
+fn flat_mut<const D: usize>(s: &mut [Vect<D>]) -> &mut [f64] {
+    bytemuck::cast_slice_mut(s)
+}
+
+/// The rows of one chunk of the drift pass.
+struct DriftRows<'c, const D: usize> {
+    xs: &'c mut [Vect<D>],
+    vs: &'c mut [Vect<D>],
+    fs: &'c [Vect<D>],
+    ss: &'c [u8],
+    al: &'c [bool],
+    ts: &'c [u32],
+}
+
+/// What the drift pass reads, gathered once per pass (plain values, so the
+/// loop keeps them in registers).
+struct DriftKernel<'a, const D: usize> {
+    dt: f64,
+    /// Half kick factor dt / (2m) [s/kg].
+    h: f64,
+    uin: f64,
+    r: f64,
+    lengths: [f64; D],
+    faces: [[FaceKind; 2]; D],
+    track: bool,
+    vbar: Vect<D>,
+    v_res: Vect<D>,
+    fluid: FluidAt<'a, D>,
+    close_previous: bool,
+    /// Per axis, the interval inside which a particle needs no face action
+    /// (conservative: `faces` decides exactly) [m].
+    inside_lo: [f64; D],
+    inside_hi: [f64; D],
+}
+
+impl<const D: usize> DriftKernel<'_, D> {
+    /// The faces for a particle that left the interior `inside_lo..inside_hi`
+    /// on some axis: periodic wrap, reflection, outflow, wall escape.
+    /// Returns the event flags, the axis of an escape and whether the
+    /// particle was mirrored.
+    #[cold]
+    #[inline(never)]
+    fn faces(&self, x: &mut [f64; D], v: &mut [f64; D]) -> (u8, u8, bool) {
+        let (r, lengths, faces) = (self.r, self.lengths, self.faces);
+        let mut ev = 0u8;
+        let mut axis = 0u8;
+        let mut mirrored = false;
+        for k in 0..D {
+            let [fmin, fmax] = faces[k];
+            let l = lengths[k];
+            if fmin == FaceKind::Periodic {
+                if x[k] < 0.0 {
+                    x[k] += l;
+                } else if x[k] >= l {
+                    x[k] -= l;
+                }
+                continue;
+            }
+            let (lo, hi) = if k == 0 { (0.0, l) } else { (r, l - r) };
+            if x[k] < lo {
+                match fmin {
+                    FaceKind::Reflecting | FaceKind::Inflow => {
+                        x[k] = 2.0 * lo - x[k];
+                        v[k] = -v[k];
+                        mirrored = true;
+                        if fmin == FaceKind::Reflecting {
+                            ev |= EV_REBIND;
+                        }
+                    }
+                    FaceKind::Wall if x[k] < 0.0 => {
+                        ev |= EV_ESCAPE;
+                        axis = k as u8;
+                    }
+                    _ => {}
+                }
+            }
+            if x[k] > hi {
+                match fmax {
+                    FaceKind::Outflow => ev |= EV_REMOVED,
+                    FaceKind::Reflecting => {
+                        x[k] = 2.0 * hi - x[k];
+                        v[k] = -v[k];
+                        mirrored = true;
+                        ev |= EV_REBIND;
+                    }
+                    FaceKind::Wall if x[k] > l => {
+                        ev |= EV_ESCAPE;
+                        axis = k as u8;
+                    }
+                    _ => {}
+                }
+            }
+        }
+        (ev, axis, mirrored)
+    }
+    /// Closing half of the previous step (with the drag when `DRAG`), the
+    /// opening half kick and drift, the faces and the deviation bound of the
+    /// particles `base..base + rows.xs.len()`.
+    #[inline(always)]
+    fn chunk<const DRAG: bool, const FLAT: bool>(
+        &self,
+        base: usize,
+        rows: DriftRows<'_, D>,
+    ) -> DriftChunk<D> {
+        let DriftRows {
+            xs,
+            vs,
+            fs,
+            ss,
+            al,
+            ts,
+        } = rows;
+        let (dt, h, uin) = (self.dt, self.h, self.uin);
+        let track = self.track;
+        let vbar: [f64; D] = self.vbar.into();
+        let v_res: [f64; D] = self.v_res.into();
+        let vbar2: f64 = vbar.iter().map(|c| c * c).sum();
+        let close = self.close_previous;
+        let mut velocity_sum = [0.0f64; D];
+        let mut events = Vec::new();
+        let mut max_dev2: f64 = 0.0;
+        // 0 while every state is finite: 0 × (inf or NaN) is NaN.
+        let mut poison = 0.0f64;
+        let n = xs.len();
+        let (vs, fs, ss, al, ts) = (&mut vs[..n], &fs[..n], &ss[..n], &al[..n], &ts[..n]);
+        if FLAT {
+            // Every row is a live box particle without drag: the kicks and
+            // the drift are the same on every component, one flat loop that
+            // the compiler vectorises (the same operations in the same order
+            // as the row loop below).
+            let xf = flat_mut(xs);
+            let vf = flat_mut(vs);
+            let ff = flat(fs);
+            if close {
+                // An OR of flags (not a sum, which would chain the loop).
+                let mut bad = false;
+                for ((v, x), f) in vf.iter_mut().zip(xf.iter()).zip(ff) {
+                    *v += h * f;
+                    bad |= !(v.is_finite() & x.is_finite());
+                }
+                if bad {
+                    poison = f64::NAN;
+                }
+            }
+            for ((v, x), f) in vf.iter_mut().zip(xf.iter_mut()).zip(ff) {
+                *v += h * f;
+                *x += dt * *v;
+            }
+        }
+        for li in 0..n {
+            // Component by component on copies, each vector written once: a
+            // store and a reload of differently split halves of one vector
+            // stall store forwarding, which cost more than the arithmetic.
+            let mut x: [f64; D] = xs[li].into();
+            let mut v: [f64; D] = vs[li].into();
+            let sp = ss[li];
+            let alive = al[li];
+            if FLAT {
+                let mut outside = false;
+                for k in 0..D {
+                    outside |= x[k] < self.inside_lo[k] || x[k] >= self.inside_hi[k];
+                }
+                let (mut ev, mut axis, mut mirrored) = (0u8, 0u8, false);
+                if outside {
+                    (ev, axis, mirrored) = self.faces(&mut x, &mut v);
+                    xs[li] = x.into();
+                    vs[li] = v.into();
+                }
+                if track {
+                    let mut dev2 = 0.0;
+                    let mut vi2 = 0.0;
+                    for k in 0..D {
+                        velocity_sum[k] += v[k];
+                        dev2 += (v[k] - vbar[k]) * (v[k] - vbar[k]);
+                        vi2 += v[k] * v[k];
+                    }
+                    if mirrored {
+                        dev2 = 2.0 * (vi2 + vbar2);
+                    }
+                    if dev2 > max_dev2 {
+                        max_dev2 = dev2;
+                    }
+                }
+                if ev != 0 {
+                    events.push(((base + li) as u32, ev, axis));
+                }
+                continue;
+            }
+            let f: [f64; D] = fs[li].into();
+            if close {
+                if DRAG {
+                    let mut vv = Vect::<D>::from(v);
+                    self.fluid.close_step(
+                        &mut vv,
+                        &fs[li],
+                        &xs[li],
+                        base + li,
+                        sp,
+                        ts[li],
+                        alive,
+                        h,
+                        dt,
+                    );
+                    v = vv.into();
+                } else if sp != RESERVOIR {
+                    for k in 0..D {
+                        v[k] += h * f[k];
+                    }
+                }
+                for k in 0..D {
+                    poison += 0.0 * (v[k] + x[k]);
+                }
+            }
+            let mut ev = 0u8;
+            let mut axis = 0u8;
+            let mut mirrored = false;
+            if sp == RESERVOIR {
+                x[0] += dt * uin;
+                if x[0] >= 0.0 {
+                    ev |= EV_ENTERED;
+                }
+            } else if alive {
+                for k in 0..D {
+                    v[k] += h * f[k];
+                    x[k] += dt * v[k];
+                }
+                // Most particles touch no face: one conservative test here,
+                // the face logic out of line (so x and v stay in registers).
+                let mut outside = false;
+                for k in 0..D {
+                    outside |= x[k] < self.inside_lo[k] || x[k] >= self.inside_hi[k];
+                }
+                if outside {
+                    (ev, axis, mirrored) = self.faces(&mut x, &mut v);
+                }
+            }
+            if track {
+                let vi = if sp == RESERVOIR { v_res } else { v };
+                // A mirrored particle moved at most |v| dt, so its bound is
+                // |v| + |v̄| ≤ √(2(|v|² + |v̄|²)) (its velocity was reversed).
+                // Squares here, one root per chunk.
+                let mut dev2 = 0.0;
+                let mut vi2 = 0.0;
+                for k in 0..D {
+                    velocity_sum[k] += vi[k];
+                    dev2 += (vi[k] - vbar[k]) * (vi[k] - vbar[k]);
+                    vi2 += vi[k] * vi[k];
+                }
+                if mirrored {
+                    dev2 = 2.0 * (vi2 + vbar2);
+                }
+                if dev2 > max_dev2 {
+                    max_dev2 = dev2;
+                }
+            }
+            xs[li] = x.into();
+            vs[li] = v.into();
+            if ev != 0 {
+                events.push(((base + li) as u32, ev, axis));
+            }
+        }
+        // The first non-finite state of the chunk, found only when there is one.
+        let nonfinite = if poison == 0.0 {
+            None
+        } else {
+            (0..n)
+                .find(|&li| {
+                    !(vs[li].iter().all(|c| c.is_finite()) && xs[li].iter().all(|c| c.is_finite()))
+                })
+                .map(|li| base + li)
+                .or(Some(base))
+        };
+        DriftChunk {
+            velocity_sum: velocity_sum.into(),
+            max_deviation: max_dev2.sqrt(),
+            events,
+            nonfinite,
+        }
+    }
+}
+
+/// Per-chunk result of the force pass.
+struct ForceChunk<const D: usize> {
+    contacts: f64,
+    max_overlap: f64,
+    /// First pair closer than one radius: (i, j, δ/r).
+    bad: Option<(usize, usize, f64)>,
+    /// Pair forces on particles beyond the chunk, applied after the pass in
+    /// chunk order (few: the chunk boundaries).
+    cross: Vec<(u32, Vect<D>)>,
+}
+
+/// What the force pass reads, gathered once per pass.
+struct ForceKernel<'a, const D: usize> {
+    x: &'a [Vect<D>],
+    v: &'a [Vect<D>],
+    alive: &'a [bool],
+    species: &'a [u8],
+    start: &'a [u32],
+    index: &'a [u32],
+    owner: &'a [u32],
+    /// Gravity force m g [N].
+    mg: Vect<D>,
+    r: f64,
+    /// Contact distance squared (2r)² [m²].
+    d2: f64,
+    k: f64,
+    gamma: f64,
+    lengths: [f64; D],
+    periodic: [bool; D],
+    walls: [[bool; 2]; D],
+}
+
+impl<const D: usize> ForceKernel<'_, D> {
+    /// Forces on the particles `lo..lo + fc.len()`: walls and pairs in one
+    /// loop per particle. `GUARD` is false when the world holds neither
+    /// removed nor reservoir particles, so the liveness tests compile out.
+    #[inline(always)]
+    fn chunk<const GUARD: bool>(&self, lo: usize, fc: &mut [Vect<D>]) -> ForceChunk<D> {
+        let hi = lo + fc.len();
+        let (r, d2, kk, gamma) = (self.r, self.d2, self.k, self.gamma);
+        let mut contacts = 0.0;
+        let mut maxo: f64 = 0.0;
+        let mut bad = None;
+        let mut cross = Vec::new();
+        let x = &self.x[..hi];
+        let v = &self.v[..hi];
+        // Gravity and the contact walls.
+        for (li, fi) in fc.iter_mut().enumerate() {
+            let i = lo + li;
+            *fi = self.mg;
+            if GUARD && (self.species[i] == RESERVOIR || !self.alive[i]) {
+                continue;
+            }
+            let (xi, vi) = (x[i], v[i]);
+            for k in 0..D {
+                if self.walls[k][0] && xi[k] < r {
+                    let delta = r - xi[k];
+                    fi[k] += kk * delta - gamma * vi[k];
+                    maxo = maxo.max(delta / r);
+                }
+                if self.walls[k][1] && xi[k] > self.lengths[k] - r {
+                    let delta = xi[k] - (self.lengths[k] - r);
+                    fi[k] -= kk * delta + gamma * vi[k];
+                    maxo = maxo.max(delta / r);
+                }
+            }
+        }
+        // The pairs of the chunk's particles as one flat run of list
+        // entries (owner i, neighbour j > i), in list order: no inner loop
+        // whose varying length the branch predictor would miss once per
+        // particle, and the summation order of every force is that of the
+        // nested loop.
+        let (e0, e1) = (self.start[lo] as usize, self.start[hi] as usize);
+        for (&i, &j) in self.owner[e0..e1].iter().zip(&self.index[e0..e1]) {
+            let (i, j) = (i as usize, j as usize);
+            if GUARD
+                && (!self.alive[i]
+                    || !self.alive[j]
+                    || (self.species[i] == RESERVOIR && self.species[j] == RESERVOIR))
+            {
+                continue;
+            }
+            let mut d = x[i] - self.x[j];
+            min_image(&mut d, &self.lengths, &self.periodic);
+            let rr = d.norm_squared();
+            if rr < d2 {
+                let dist = rr.sqrt();
+                let delta = 2.0 * r - dist;
+                if delta > r && bad.is_none() {
+                    bad = Some((i, j, delta / r));
+                }
+                let n = d / dist.max(1e-300);
+                let vn = -(v[i] - self.v[j]).dot(&n);
+                let fij = (kk * delta + gamma * vn) * n;
+                fc[i - lo] += fij;
+                if j < hi {
+                    fc[j - lo] -= fij;
+                } else {
+                    cross.push((j as u32, fij));
+                }
+                contacts += 1.0;
+                maxo = maxo.max(delta / r);
+            }
+        }
+        ForceChunk {
+            contacts,
+            max_overlap: maxo,
+            bad,
+            cross,
         }
     }
 }
@@ -906,9 +1400,13 @@ impl<const D: usize> World<D> {
             cs[k] = l / nc[k] as f64;
         }
         let n = self.p.len();
+        // Cells are numbered with x (the streamwise axis, along which runs
+        // are to be split into slabs) slowest: the neighbours of a particle
+        // are then within a few y-z layers in storage, which keeps them in
+        // the fastest cache.
         let cell_of = |x: &Vect<D>| -> usize {
             let mut f = 0usize;
-            for k in (0..D).rev() {
+            for k in 0..D {
                 let mut c = ((x[k] - lo[k]) / cs[k]).floor() as i64;
                 if periodic[k] {
                     c = c.rem_euclid(nc[k] as i64);
@@ -948,6 +1446,16 @@ impl<const D: usize> World<D> {
         // found once per cell, not once per particle.
         const CELLS_PER_BLOCK: usize = 1024;
         let vel = &self.p.v;
+        // Flat offsets of the 3^D neighbour cells of an interior cell, in
+        // the order of the general loop below (x slowest).
+        let mut stencil = [0isize; 27];
+        for (m, off) in stencil[..combos].iter_mut().enumerate() {
+            let mut mm = m;
+            for k in 0..D {
+                *off = *off * nc[k] as isize + (mm % 3) as isize - 1;
+                mm /= 3;
+            }
+        }
         #[allow(clippy::type_complexity)]
         let parts: Vec<(Vec<u32>, Vec<u32>, (f64, usize, usize))> = (0..total
             .div_ceil(CELLS_PER_BLOCK))
@@ -968,44 +1476,53 @@ impl<const D: usize> World<D> {
                     }
                     let mut ci = [0usize; D];
                     let mut rem = c;
-                    for k in 0..D {
+                    for k in (0..D).rev() {
                         ci[k] = rem % nc[k];
                         rem /= nc[k];
                     }
                     let mut nn = 0;
-                    'm: for m in 0..combos {
-                        let mut mm = m;
-                        let mut f = 0usize;
-                        let mut mult = 1usize;
-                        for k in 0..D {
-                            let off = (mm % 3) as i64 - 1;
-                            mm /= 3;
-                            let mut cc = ci[k] as i64 + off;
-                            if periodic[k] {
-                                cc = cc.rem_euclid(nc[k] as i64);
-                            } else if cc < 0 || cc >= nc[k] as i64 {
-                                continue 'm;
+                    if (0..D).all(|k| ci[k] >= 1 && ci[k] + 2 <= nc[k]) {
+                        // Interior cell: the stencil is a fixed set of
+                        // offsets in the flat numbering.
+                        for (m, off) in stencil[..combos].iter().enumerate() {
+                            near[m] = (c as isize + off) as usize;
+                        }
+                        nn = combos;
+                    } else {
+                        'm: for m in 0..combos {
+                            let mut mm = m;
+                            let mut f = 0usize;
+                            for k in 0..D {
+                                let off = (mm % 3) as i64 - 1;
+                                mm /= 3;
+                                let mut cc = ci[k] as i64 + off;
+                                if periodic[k] {
+                                    cc = cc.rem_euclid(nc[k] as i64);
+                                } else if cc < 0 || cc >= nc[k] as i64 {
+                                    continue 'm;
+                                }
+                                f = f * nc[k] + cc as usize;
                             }
-                            f += cc as usize * mult;
-                            mult *= nc[k];
+                            // A periodic axis with fewer than 3 cells maps several
+                            // offsets onto one cell: visit each cell once.
+                            if dedupe && near[..nn].contains(&f) {
+                                continue;
+                            }
+                            near[nn] = f;
+                            nn += 1;
                         }
-                        // A periodic axis with fewer than 3 cells maps several
-                        // offsets onto one cell: visit each cell once.
-                        if dedupe && near[..nn].contains(&f) {
-                            continue;
-                        }
-                        near[nn] = f;
-                        nn += 1;
                     }
                     for i in p_lo..p_hi {
                         let before = index.len();
                         let xi = x[i];
                         for &f in &near[..nn] {
-                            for j in cstart[f] as usize..cstart[f + 1] as usize {
+                            // Half list: only j > i is kept, so start there.
+                            let j0 = (cstart[f] as usize).max(i + 1);
+                            for j in j0..cstart[f + 1] as usize {
                                 let mut d = xi - x[j];
                                 min_image(&mut d, &lengths, &periodic);
                                 let rr = d.norm_squared();
-                                if j > i && rr < rc2 {
+                                if rr < rc2 {
                                     index.push(j as u32);
                                     let approach =
                                         -(vel[i] - vel[j]).dot(&d) / rr.sqrt().max(1e-300);
@@ -1037,6 +1554,7 @@ impl<const D: usize> World<D> {
                 fastest = *f;
             }
         }
+        self.nbr.fill_owner();
         self.fastest_approach =
             (fastest.0 > 0.0).then(|| (fastest.0, self.p.id[fastest.1], self.p.id[fastest.2]));
         self.nbr.builds += 1;
@@ -1170,120 +1688,75 @@ impl<const D: usize> World<D> {
                 .then_some((&self.p.lu_prev[..], &self.p.lu_now[..])),
             self.local_time,
         );
+        // What needs a face action (see `DriftKernel::faces`): leaving a
+        // periodic axis, passing a reflecting or inflow face by r (by 0 on
+        // x), the outflow face, or going through a contact wall.
+        let mut inside_lo = [f64::NEG_INFINITY; D];
+        let mut inside_hi = [f64::INFINITY; D];
+        for k in 0..D {
+            let l = lengths[k];
+            let (lo, hi) = if k == 0 { (0.0, l) } else { (r, l - r) };
+            let [fmin, fmax] = faces[k];
+            if fmin == FaceKind::Periodic {
+                inside_lo[k] = 0.0;
+                inside_hi[k] = l;
+                continue;
+            }
+            inside_lo[k] = match fmin {
+                FaceKind::Reflecting | FaceKind::Inflow => lo,
+                FaceKind::Wall => 0.0,
+                _ => f64::NEG_INFINITY,
+            };
+            inside_hi[k] = match fmax {
+                FaceKind::Outflow | FaceKind::Reflecting => hi,
+                FaceKind::Wall => l,
+                _ => f64::INFINITY,
+            };
+        }
         const CH: usize = 4096;
-        let chunks: Vec<DriftChunk<D>> = self
+        let kernel = DriftKernel {
+            dt,
+            h: 0.5 * dt / m,
+            uin,
+            r,
+            lengths,
+            faces,
+            track,
+            vbar,
+            v_res,
+            fluid,
+            close_previous,
+            inside_lo,
+            inside_hi,
+        };
+        let drag = fluid.drag.is_some();
+        // No reservoir and no removed particle: every row is a live box
+        // particle (the flat kick and drift apply).
+        let all_live = self.reservoir.is_none() && self.dead == 0;
+        let rows: Vec<DriftRows<D>> = self
             .p
             .x
-            .par_chunks_mut(CH)
-            .zip(self.p.v.par_chunks_mut(CH))
-            .zip(self.p.f.par_chunks(CH))
-            .zip(self.p.species.par_chunks(CH))
-            .zip(self.p.alive.par_chunks(CH))
-            .zip(self.p.tracer.par_chunks(CH))
-            .enumerate()
-            .map(|(ci, (((((xs, vs), fs), ss), al), ts))| {
-                let mut out = DriftChunk {
-                    velocity_sum: Vect::zeros(),
-                    max_deviation: 0.0,
-                    events: Vec::new(),
-                    nonfinite: None,
-                };
-                let mut max_dev2: f64 = 0.0;
-                let rows = xs
-                    .iter_mut()
-                    .zip(vs.iter_mut())
-                    .zip(fs)
-                    .zip(ss)
-                    .zip(al)
-                    .zip(ts);
-                for (li, (((((x, v), f), &sp), &alive), &tr)) in rows.enumerate() {
-                    if close_previous {
-                        fluid.close_step(v, f, x, ci * CH + li, sp, tr, alive, 0.5 * dt / m, dt);
-                        if out.nonfinite.is_none()
-                            && !(v.iter().all(|c| c.is_finite()) && x.iter().all(|c| c.is_finite()))
-                        {
-                            out.nonfinite = Some(ci * CH + li);
-                        }
-                    }
-                    let mut ev = 0u8;
-                    let mut axis = 0u8;
-                    let mut mirrored = false;
-                    if sp == RESERVOIR {
-                        x[0] += dt * uin;
-                        if x[0] >= 0.0 {
-                            ev |= EV_ENTERED;
-                        }
-                    } else if alive {
-                        *v += (0.5 * dt / m) * f;
-                        *x += dt * *v;
-                        for k in 0..D {
-                            let [fmin, fmax] = faces[k];
-                            let l = lengths[k];
-                            if fmin == FaceKind::Periodic {
-                                if x[k] < 0.0 {
-                                    x[k] += l;
-                                } else if x[k] >= l {
-                                    x[k] -= l;
-                                }
-                                continue;
-                            }
-                            let (lo, hi) = if k == 0 { (0.0, l) } else { (r, l - r) };
-                            if x[k] < lo {
-                                match fmin {
-                                    FaceKind::Reflecting | FaceKind::Inflow => {
-                                        x[k] = 2.0 * lo - x[k];
-                                        v[k] = -v[k];
-                                        mirrored = true;
-                                        if fmin == FaceKind::Reflecting {
-                                            ev |= EV_REBIND;
-                                        }
-                                    }
-                                    FaceKind::Wall if x[k] < 0.0 => {
-                                        ev |= EV_ESCAPE;
-                                        axis = k as u8;
-                                    }
-                                    _ => {}
-                                }
-                            }
-                            if x[k] > hi {
-                                match fmax {
-                                    FaceKind::Outflow => ev |= EV_REMOVED,
-                                    FaceKind::Reflecting => {
-                                        x[k] = 2.0 * hi - x[k];
-                                        v[k] = -v[k];
-                                        mirrored = true;
-                                        ev |= EV_REBIND;
-                                    }
-                                    FaceKind::Wall if x[k] > l => {
-                                        ev |= EV_ESCAPE;
-                                        axis = k as u8;
-                                    }
-                                    _ => {}
-                                }
-                            }
-                        }
-                    }
-                    if track {
-                        let vi = if sp == RESERVOIR { v_res } else { *v };
-                        out.velocity_sum += vi;
-                        // A mirrored particle moved at most |v| dt, so its
-                        // bound is |v| + |v̄| ≤ √(2(|v|² + |v̄|²)) (its velocity
-                        // was reversed). Squares here, one root per chunk.
-                        let dev2 = if mirrored {
-                            2.0 * (vi.norm_squared() + vbar.norm_squared())
-                        } else {
-                            (vi - vbar).norm_squared()
-                        };
-                        max_dev2 = max_dev2.max(dev2);
-                    }
-                    if ev != 0 {
-                        out.events.push(((ci * CH + li) as u32, ev, axis));
-                    }
-                }
-                out.max_deviation = max_dev2.sqrt();
-                out
+            .chunks_mut(CH)
+            .zip(self.p.v.chunks_mut(CH))
+            .zip(self.p.f.chunks(CH))
+            .zip(self.p.species.chunks(CH))
+            .zip(self.p.alive.chunks(CH))
+            .zip(self.p.tracer.chunks(CH))
+            .map(|(((((xs, vs), fs), ss), al), ts)| DriftRows {
+                xs,
+                vs,
+                fs,
+                ss,
+                al,
+                ts,
             })
             .collect();
+        let chunks: Vec<DriftChunk<D>> =
+            stable_chunk_map(rows, |ci, rows| match (drag, all_live) {
+                (true, _) => kernel.chunk::<true, false>(ci * CH, rows),
+                (false, true) => kernel.chunk::<false, true>(ci * CH, rows),
+                (false, false) => kernel.chunk::<false, false>(ci * CH, rows),
+            });
         if let Some(i) = chunks.iter().find_map(|c| c.nonfinite) {
             return Err(self.nonfinite(i));
         }
@@ -1422,6 +1895,9 @@ impl<const D: usize> World<D> {
             self.p.f.par_iter_mut().for_each(|f| *f = mg);
             return Ok(());
         };
+        if self.nbr.owner.len() != self.nbr.index.len() {
+            self.nbr.fill_owner();
+        }
         let r = self.cfg.radius;
         let d2 = 4.0 * r * r;
         let periodic = self.periodic();
@@ -1446,85 +1922,45 @@ impl<const D: usize> World<D> {
         // the chunk applied at once and the others returned (few: the chunk
         // boundaries), to be applied in chunk order after the parallel pass.
         // The order of every sum is fixed, whatever the thread count.
-        #[allow(clippy::type_complexity)]
-        let results: Vec<(f64, f64, Option<(usize, usize, f64)>, Vec<(u32, Vect<D>)>)> = self
-            .p
-            .f
-            .par_chunks_mut(CH)
-            .enumerate()
-            .map(|(ci, fc)| {
-                let lo = ci * CH;
-                let hi = lo + fc.len();
-                let mut contacts = 0.0;
-                let mut maxo: f64 = 0.0;
-                let mut bad = None;
-                let mut cross = Vec::new();
-                for (li, fi) in fc.iter_mut().enumerate() {
-                    let i = lo + li;
-                    *fi = mg;
-                    if species[i] == RESERVOIR || !alive[i] {
-                        continue;
-                    }
-                    let xi = x[i];
-                    let vi = v[i];
-                    for k in 0..D {
-                        if walls[k][0] && xi[k] < r {
-                            let delta = r - xi[k];
-                            fi[k] += c.stiffness * delta - c.damping * vi[k];
-                            maxo = maxo.max(delta / r);
-                        }
-                        if walls[k][1] && xi[k] > lengths[k] - r {
-                            let delta = xi[k] - (lengths[k] - r);
-                            fi[k] -= c.stiffness * delta + c.damping * vi[k];
-                            maxo = maxo.max(delta / r);
-                        }
-                    }
-                }
-                for i in lo..hi {
-                    if !alive[i] {
-                        continue;
-                    }
-                    let xi = x[i];
-                    let vi = v[i];
-                    let res_i = species[i] == RESERVOIR;
-                    for &j in &index[start[i] as usize..start[i + 1] as usize] {
-                        let j = j as usize;
-                        if !alive[j] || (res_i && species[j] == RESERVOIR) {
-                            continue;
-                        }
-                        let mut d = xi - x[j];
-                        min_image(&mut d, &lengths, &periodic);
-                        let rr = d.norm_squared();
-                        if rr < d2 {
-                            let dist = rr.sqrt();
-                            let delta = 2.0 * r - dist;
-                            if delta > r && bad.is_none() {
-                                bad = Some((i, j, delta / r));
-                            }
-                            let n = d / dist.max(1e-300);
-                            let vn = -(vi - v[j]).dot(&n);
-                            let fij = (c.stiffness * delta + c.damping * vn) * n;
-                            fc[i - lo] += fij;
-                            if j < hi {
-                                fc[j - lo] -= fij;
-                            } else {
-                                cross.push((j as u32, fij));
-                            }
-                            contacts += 1.0;
-                            maxo = maxo.max(delta / r);
-                        }
-                    }
-                }
-                (contacts, maxo, bad, cross)
-            })
-            .collect();
-        for (_, _, _, cross) in &results {
-            for (j, fij) in cross {
+        let guard = self.reservoir.is_some() || self.dead > 0;
+        let kernel = ForceKernel {
+            x,
+            v,
+            alive,
+            species,
+            start,
+            index,
+            owner: &self.nbr.owner,
+            mg,
+            r,
+            d2,
+            k: c.stiffness,
+            gamma: c.damping,
+            lengths,
+            periodic,
+            walls,
+        };
+        let rows: Vec<&mut [Vect<D>]> = self.p.f.chunks_mut(CH).collect();
+        let results: Vec<ForceChunk<D>> = stable_chunk_map(rows, |ci, fc| {
+            if guard {
+                kernel.chunk::<true>(ci * CH, fc)
+            } else {
+                kernel.chunk::<false>(ci * CH, fc)
+            }
+        });
+        for ch in &results {
+            for (j, fij) in &ch.cross {
                 self.p.f[*j as usize] -= fij;
             }
         }
         let mut contacts = 0.0;
-        for (cn, mo, bad, _) in results {
+        for ForceChunk {
+            contacts: cn,
+            max_overlap: mo,
+            bad,
+            ..
+        } in results
+        {
             contacts += cn;
             self.contacts.max_overlap_ratio = self.contacts.max_overlap_ratio.max(mo);
             if let Some((i, j, o)) = bad {

@@ -3,6 +3,7 @@
 //! the CSV it plots, atomically.
 
 use ductmix_core::output::{CsvTable, write_atomic};
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -79,118 +80,137 @@ impl Figure {
         }
     }
 
-    /// Render to SVG text.
-    pub fn render(&self) -> Result<String, String> {
-        let mut svg = String::new();
-        {
-            let root = SVGBackend::with_string(&mut svg, (800, 560)).into_drawing_area();
-            root.fill(&WHITE).map_err(|e| e.to_string())?;
-            let (main, foot) = root.split_vertically(530);
-            let pts: Vec<(f64, f64)> = self
-                .series
-                .iter()
-                .flat_map(|s| {
-                    s.points
-                        .iter()
-                        .filter_map(|&(x, y)| Some((tr(x, self.log_x)?, tr(y, self.log_y)?)))
-                })
-                .collect();
-            let (mut x0, mut x1, mut y0, mut y1) = pts
-                .iter()
-                .fold((f64::MAX, f64::MIN, f64::MAX, f64::MIN), |a, p| {
-                    (a.0.min(p.0), a.1.max(p.0), a.2.min(p.1), a.3.max(p.1))
-                });
-            if pts.is_empty() {
-                (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
-            }
-            if x1 - x0 <= 0.0 {
-                x1 = x0 + 1.0;
-            }
-            if y1 - y0 <= 0.0 {
-                y1 = y0 + 1.0;
-            }
-            let py = 0.05 * (y1 - y0);
-            let xl = if self.log_x {
-                format!("log10 {}", self.x_label)
-            } else {
-                self.x_label.clone()
-            };
-            let yl = if self.log_y {
-                format!("log10 {}", self.y_label)
-            } else {
-                self.y_label.clone()
-            };
-            let mut chart = ChartBuilder::on(&main)
-                .caption(&self.title, ("sans-serif", 20))
-                .margin(12)
-                .x_label_area_size(45)
-                .y_label_area_size(70)
-                .build_cartesian_2d(x0..x1, (y0 - py)..(y1 + py))
-                .map_err(|e| e.to_string())?;
-            chart
-                .configure_mesh()
-                .x_desc(xl)
-                .y_desc(yl)
-                .draw()
-                .map_err(|e| e.to_string())?;
-            for (i, s) in self.series.iter().enumerate() {
-                let c = COLORS[i % COLORS.len()];
-                let data: Vec<(f64, f64)> = s
-                    .points
+    /// Draw the chart (axes, series, legend; no caption) on `area`.
+    fn draw(&self, area: &DrawingArea<SVGBackend<'_>, Shift>) -> Result<(), String> {
+        let pts: Vec<(f64, f64)> = self
+            .series
+            .iter()
+            .flat_map(|s| {
+                s.points
                     .iter()
                     .filter_map(|&(x, y)| Some((tr(x, self.log_x)?, tr(y, self.log_y)?)))
-                    .collect();
-                if s.markers {
-                    chart
-                        .draw_series(data.iter().map(|&p| Circle::new(p, 3, c.filled())))
-                        .map_err(|e| e.to_string())?
-                        .label(&s.name)
-                        .legend(move |(x, y)| Circle::new((x + 10, y), 3, c.filled()));
-                } else {
-                    chart
-                        .draw_series(LineSeries::new(data, c.stroke_width(2)))
-                        .map_err(|e| e.to_string())?
-                        .label(&s.name)
-                        .legend(move |(x, y)| {
-                            PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                        });
-                }
-            }
-            for (x, label) in &self.vlines {
-                if let Some(xv) = tr(*x, self.log_x) {
-                    chart
-                        .draw_series(LineSeries::new(
-                            vec![(xv, y0 - py), (xv, y1 + py)],
-                            BLACK.mix(0.5).stroke_width(1),
-                        ))
-                        .map_err(|e| e.to_string())?
-                        .label(label.as_str())
-                        .legend(|(x, y)| {
-                            PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.5))
-                        });
-                }
-            }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .draw()
-                .map_err(|e| e.to_string())?;
-            foot.draw(&Text::new(
-                self.caption.clone(),
-                (10, 8),
-                ("sans-serif", 13),
-            ))
-            .map_err(|e| e.to_string())?;
-            root.present().map_err(|e| e.to_string())?;
+            })
+            .collect();
+        let (mut x0, mut x1, mut y0, mut y1) = pts
+            .iter()
+            .fold((f64::MAX, f64::MIN, f64::MAX, f64::MIN), |a, p| {
+                (a.0.min(p.0), a.1.max(p.0), a.2.min(p.1), a.3.max(p.1))
+            });
+        if pts.is_empty() {
+            (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
         }
-        Ok(svg)
+        if x1 - x0 <= 0.0 {
+            x1 = x0 + 1.0;
+        }
+        if y1 - y0 <= 0.0 {
+            y1 = y0 + 1.0;
+        }
+        let py = 0.05 * (y1 - y0);
+        let xl = if self.log_x {
+            format!("log10 {}", self.x_label)
+        } else {
+            self.x_label.clone()
+        };
+        let yl = if self.log_y {
+            format!("log10 {}", self.y_label)
+        } else {
+            self.y_label.clone()
+        };
+        let mut chart = ChartBuilder::on(area)
+            .caption(&self.title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x0..x1, (y0 - py)..(y1 + py))
+            .map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc(xl)
+            .y_desc(yl)
+            .draw()
+            .map_err(|e| e.to_string())?;
+        for (i, s) in self.series.iter().enumerate() {
+            let c = COLORS[i % COLORS.len()];
+            let data: Vec<(f64, f64)> = s
+                .points
+                .iter()
+                .filter_map(|&(x, y)| Some((tr(x, self.log_x)?, tr(y, self.log_y)?)))
+                .collect();
+            if s.markers {
+                chart
+                    .draw_series(data.iter().map(|&p| Circle::new(p, 3, c.filled())))
+                    .map_err(|e| e.to_string())?
+                    .label(&s.name)
+                    .legend(move |(x, y)| Circle::new((x + 10, y), 3, c.filled()));
+            } else {
+                chart
+                    .draw_series(LineSeries::new(data, c.stroke_width(2)))
+                    .map_err(|e| e.to_string())?
+                    .label(&s.name)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                    });
+            }
+        }
+        for (x, label) in &self.vlines {
+            if let Some(xv) = tr(*x, self.log_x) {
+                chart
+                    .draw_series(LineSeries::new(
+                        vec![(xv, y0 - py), (xv, y1 + py)],
+                        BLACK.mix(0.5).stroke_width(1),
+                    ))
+                    .map_err(|e| e.to_string())?
+                    .label(label.as_str())
+                    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.5)));
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| e.to_string())?;
+        Ok(())
+    }
+
+    /// Render to SVG text.
+    pub fn render(&self) -> Result<String, String> {
+        render_panels(std::slice::from_ref(self), &self.caption)
     }
 
     pub fn write(&self, path: &Path) -> Result<(), String> {
         let svg = self.render()?;
         write_atomic(path, svg.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
     }
+}
+
+/// Figures stacked vertically in one SVG (panels a, b, ... of a figure)
+/// above one caption; the caption may have several lines ('\n').
+pub fn render_panels(panels: &[Figure], caption: &str) -> Result<String, String> {
+    let lines: Vec<&str> = caption.lines().collect();
+    let foot_h = 14 + 16 * lines.len().max(1) as u32;
+    let panel_h = if panels.len() > 1 { 440 } else { 530 };
+    let h = panel_h * panels.len().max(1) as u32 + foot_h;
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (800, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        let (main, foot) = root.split_vertically(h - foot_h);
+        let areas = main.split_evenly((panels.len().max(1), 1));
+        for (f, area) in panels.iter().zip(&areas) {
+            f.draw(area)?;
+        }
+        for (i, l) in lines.iter().enumerate() {
+            foot.draw(&Text::new(
+                l.to_string(),
+                (10, 8 + 16 * i as i32),
+                ("sans-serif", 13),
+            ))
+            .map_err(|e| e.to_string())?;
+        }
+        root.present().map_err(|e| e.to_string())?;
+    }
+    Ok(svg)
 }
 
 /// The particles seen from above (x–y), coloured by species (paper Fig. 1).
@@ -405,22 +425,7 @@ pub fn rerender(dir: &Path) -> Result<usize, String> {
                 serde_json::from_str(&std::fs::read_to_string(&p).map_err(|e| e.to_string())?)
                     .map_err(|e| format!("{}: {e}", p.display()))?;
             let csv = CsvTable::read(&dir.join(&spec.csv)).map_err(|e| e.to_string())?;
-            let fig = spec.figure(&csv)?;
-            if spec.kind == "field" {
-                spec.write_field(&dir.join(format!("{stem}.svg")), &csv)?;
-            } else if spec.kind == "snapshot" {
-                let pts = snapshot_points(&csv)?;
-                snapshot(
-                    &dir.join(format!("{stem}.svg")),
-                    &spec.title,
-                    &spec.caption,
-                    spec.lx,
-                    spec.ly,
-                    &pts,
-                )?;
-            } else {
-                fig.write(&dir.join(format!("{stem}.svg")))?;
-            }
+            spec.write_svg(&dir.join(format!("{stem}.svg")), &csv)?;
             n += 1;
         }
     }
@@ -449,6 +454,10 @@ pub struct FigureSpec {
     pub lx: f64,
     #[serde(default)]
     pub ly: f64,
+    /// Kind "panels": x–y panels of the same CSV stacked in one SVG (their
+    /// own captions unused: the figure's caption is drawn once).
+    #[serde(default)]
+    pub panels: Vec<FigureSpec>,
 }
 
 /// (x, y, species) of a snapshot CSV (columns x, y, species).
@@ -495,6 +504,37 @@ impl FigureSpec {
             vlines: vec![],
             lx: 0.0,
             ly: 0.0,
+            panels: vec![],
+        }
+    }
+
+    /// x–y panels of one CSV stacked in one figure with one caption.
+    pub fn panels(csv: &str, title: &str, caption: &str, panels: Vec<FigureSpec>) -> Self {
+        Self {
+            kind: "panels".into(),
+            panels,
+            ..Self::xy(csv, title, caption, "", "", "", &[])
+        }
+    }
+
+    /// Write the SVG of this spec from its CSV table.
+    fn write_svg(&self, path: &Path, csv: &CsvTable) -> Result<(), String> {
+        match self.kind.as_str() {
+            "field" => self.write_field(path, csv),
+            "snapshot" => {
+                let pts = snapshot_points(csv)?;
+                snapshot(path, &self.title, &self.caption, self.lx, self.ly, &pts)
+            }
+            "panels" => {
+                let figs = self
+                    .panels
+                    .iter()
+                    .map(|p| p.figure(csv))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let svg = render_panels(&figs, &self.caption)?;
+                write_atomic(path, svg.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
+            }
+            _ => self.figure(csv)?.write(path),
         }
     }
 
@@ -546,7 +586,7 @@ impl FigureSpec {
         f.log_x = self.log_x;
         f.log_y = self.log_y;
         f.vlines = self.vlines.clone();
-        if self.kind == "snapshot" || self.kind == "field" {
+        if self.kind == "snapshot" || self.kind == "field" || self.kind == "panels" {
             return Ok(f);
         }
         let x = csv
@@ -572,21 +612,7 @@ impl FigureSpec {
         let json = serde_json::to_string_pretty(self).map_err(|e| e.to_string())?;
         write_atomic(&dir.join(format!("{stem}.fig.json")), json.as_bytes())
             .map_err(|e| e.to_string())?;
-        if self.kind == "field" {
-            return self.write_field(&dir.join(format!("{stem}.svg")), csv);
-        }
-        if self.kind == "snapshot" {
-            let pts = snapshot_points(csv)?;
-            return snapshot(
-                &dir.join(format!("{stem}.svg")),
-                &self.title,
-                &self.caption,
-                self.lx,
-                self.ly,
-                &pts,
-            );
-        }
-        self.figure(csv)?.write(&dir.join(format!("{stem}.svg")))
+        self.write_svg(&dir.join(format!("{stem}.svg")), csv)
     }
 }
 
