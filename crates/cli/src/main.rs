@@ -49,6 +49,9 @@ enum Verb {
     Flow(verbs::flow::FlowArgs),
     /// Parameter sweeps: plan, run (one shard), merge.
     Sweep(verbs::sweep::SweepArgs),
+    /// The paper's figures (Figs. 1-6 and the displacement figure) from the
+    /// sweeps of a paper set, in one command.
+    Paper(verbs::paper::PaperArgs),
     /// Re-render a run's figures from its CSVs.
     Figures { dir: PathBuf },
     /// Work-precision studies: error of headline numbers against wall time.
@@ -76,6 +79,7 @@ fn main() -> ExitCode {
         Verb::Pde(a) => verbs::pde::pde(a),
         Verb::Flow(a) => verbs::flow::flow(a),
         Verb::Sweep(a) => verbs::sweep::sweep(a),
+        Verb::Paper(a) => verbs::paper::paper(a),
         Verb::Figures { dir } => verbs::figures::figures(&dir),
         Verb::Bench(a) => verbs::bench::bench(a),
         Verb::Accuracy(a) => verbs::accuracy::accuracy(a),

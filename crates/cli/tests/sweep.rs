@@ -91,3 +91,113 @@ fn merge_is_shard_count_independent() {
     assert_eq!(csv.lines().count(), 5, "{csv}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// `ductmix paper` on a micro paper set: every figure is drawn from the
+/// sweeps with its CSV and sidecar, the caption states the scale, Fig. 4
+/// plots the cases' own slopes, and `ductmix figures` re-renders the same
+/// SVGs from the CSVs.
+#[test]
+fn paper_set_draws_every_figure_from_its_sweeps() {
+    let root = std::env::temp_dir().join(format!("ductmix-paper-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).unwrap();
+    let base = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/quickstart.toml");
+    let common = "[set]\n\"domain.length\" = [0.002, 0.0005]\n\"time.transits\" = 1.5\n";
+    std::fs::write(
+        root.join("s2d.toml"),
+        format!(
+            "base = {:?}\n[axes]\n\"flow.r_lambda\" = [500.0, 1000.0]\n\"particles.volume_fraction\" = [0.1, 0.2]\n{common}",
+            base.display().to_string()
+        ),
+    )
+    .unwrap();
+    // The assembly does not look at the dimension: a second 2D sweep stands
+    // in for the 3D one, which keeps the test short.
+    std::fs::write(
+        root.join("s3d.toml"),
+        format!(
+            "base = {:?}\n[axes]\n\"flow.r_lambda\" = [500.0, 1000.0]\n{common}",
+            base.display().to_string()
+        ),
+    )
+    .unwrap();
+    std::fs::write(
+        root.join("set.toml"),
+        "scale = \"micro test scale\"\ntwo_d = \"s2d.toml\"\nthree_d = \"s3d.toml\"\n",
+    )
+    .unwrap();
+    let out = root.join("out");
+    ok(ductmix()
+        .arg("paper")
+        .arg(root.join("set.toml"))
+        .arg("--out")
+        .arg(&out));
+    let stems = [
+        "fig1_snapshot",
+        "fig2_mu",
+        "fig3_lambda_rl",
+        "fig4_slope",
+        "fig5a_dispersion_profiles",
+        "fig5b_dispersion_ref",
+        "fig6_lambda_rho",
+        "fig_msd",
+    ];
+    let mut svgs = Vec::new();
+    for s in stems {
+        let svg = std::fs::read_to_string(out.join(format!("{s}.svg")))
+            .unwrap_or_else(|e| panic!("{s}.svg: {e}"));
+        assert!(svg.contains("micro test scale"), "{s}: no scale line");
+        assert!(svg.contains("seed"), "{s}: no seed in the caption");
+        assert!(
+            out.join(format!("{s}.fig.json")).is_file(),
+            "{s}: no sidecar"
+        );
+        svgs.push(svg);
+    }
+    // Fig. 4 holds the 2D cases' own slopes, in Rλ order per density.
+    let table = std::fs::read_to_string(out.join("2d/sweep.csv")).unwrap();
+    let mut lines = table.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let (ir, irho, islope) = (
+        col("flow.r_lambda"),
+        col("particles.volume_fraction"),
+        col("mixing_slope"),
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| {
+            l.split(',')
+                .map(|v| v.parse::<f64>().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    let fig4 = std::fs::read_to_string(out.join("fig4_slope.csv")).unwrap();
+    let mut f4 = fig4.lines();
+    let h4: Vec<&str> = f4.next().unwrap().split(',').collect();
+    let r4: Vec<Vec<f64>> = f4
+        .map(|l| {
+            l.split(',')
+                .map(|v| v.parse::<f64>().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    for (k, rho) in [0.1, 0.2].iter().enumerate() {
+        let c = h4.iter().position(|h| *h == format!("slope_{k}")).unwrap();
+        for row in rows.iter().filter(|r| r[irho] == *rho) {
+            let at = r4.iter().find(|r| r[0] == row[ir]).unwrap();
+            assert_eq!(
+                at[c].to_bits(),
+                row[islope].to_bits(),
+                "ρv {rho}, Rλ {}",
+                row[ir]
+            );
+        }
+    }
+    // Re-rendering from the CSVs gives the same figures.
+    ok(ductmix().arg("figures").arg(&out));
+    for (s, before) in stems.iter().zip(&svgs) {
+        let after = std::fs::read_to_string(out.join(format!("{s}.svg"))).unwrap();
+        assert_eq!(&after, before, "{s} re-rendered differently");
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -3,6 +3,7 @@ pub mod bench;
 pub mod check;
 pub mod figures;
 pub mod flow;
+pub mod paper;
 pub mod params;
 pub mod pde;
 pub mod run;

@@ -173,11 +173,11 @@ fn shard_of(arg: Option<&str>) -> Result<(usize, usize), CliError> {
     }
 }
 
-fn case_dir(out: &Path, c: &Case) -> PathBuf {
+pub(crate) fn case_dir(out: &Path, c: &Case) -> PathBuf {
     out.join("cases").join(format!("case-{}", c.id))
 }
 
-fn case_status(dir: &Path) -> &'static str {
+pub(crate) fn case_status(dir: &Path) -> &'static str {
     let m: Option<Value> = std::fs::read_to_string(dir.join("manifest.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());

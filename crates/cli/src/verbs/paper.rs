@@ -1,0 +1,697 @@
+//! `ductmix paper [SET] --out DIR`: the paper's Figs. 2-6 and the
+//! displacement figure, from the sweeps of a paper set, in one command.
+//!
+//! A paper set (TOML, `configs/paper/reduced.toml`) names three sweeps: the
+//! 2D one over Rλ × ρv, the 3D one over Rλ at the paper's ρv = 0.2 and
+//! (optionally) a denser 3D one, and states the scale they run at. The
+//! command runs every sweep into DIR/<role>/ (finished cases are skipped and
+//! interrupted ones resumed, so it can be re-run or the sweeps run on a job
+//! array beforehand), merges them, and writes the figures with their CSVs and
+//! `.fig.json` sidecars in DIR (so `ductmix figures DIR` re-renders them).
+
+use crate::common::CliError;
+use crate::verbs::sweep::{self, Plan, SweepAction, SweepArgs};
+use clap::Args;
+use ductmix_core::output::{CsvTable, write_json_atomic};
+use ductmix_figures::FigureSpec;
+use ductmix_scene::load_scene_file;
+use serde::Deserialize;
+use serde_json::{Value, json};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Args, Debug)]
+pub struct PaperArgs {
+    /// The paper set: which sweeps make the figures, and at what scale.
+    #[arg(default_value = "configs/paper/reduced.toml")]
+    pub set: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Only merge and draw from the sweeps already in DIR (run nothing).
+    #[arg(long)]
+    pub figures_only: bool,
+}
+
+/// The paper set file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PaperSet {
+    /// One line stating the scale, drawn on every figure.
+    scale: String,
+    /// 2D sweep over `flow.r_lambda` × `particles.volume_fraction`.
+    two_d: String,
+    /// 3D sweep over `flow.r_lambda`.
+    three_d: String,
+    /// 3D sweep over `flow.r_lambda` at a second density.
+    #[serde(default)]
+    three_d_dense: Option<String>,
+}
+
+/// One finished case: its axis values, summary and folder.
+struct CaseData {
+    r_lambda: f64,
+    /// Box lengths [m].
+    lengths: Vec<f64>,
+    volume_fraction: f64,
+    summary: Value,
+    dir: PathBuf,
+}
+
+/// A merged sweep: its cases and the names for the caption.
+struct SweepData {
+    cases: Vec<CaseData>,
+    sweep_name: String,
+    scene_name: String,
+    seed: u64,
+    lx: f64,
+}
+
+fn read_sweep(dir: &Path, sweep_file: &Path) -> Result<SweepData, CliError> {
+    let text = std::fs::read_to_string(dir.join("sweep.json")).map_err(|e| {
+        CliError::Input(format!(
+            "{}: no sweep.json ({e}); run the sweep first (or drop --figures-only)",
+            dir.display()
+        ))
+    })?;
+    let plan: Plan =
+        serde_json::from_str(&text).map_err(|e| CliError::Input(format!("sweep.json: {e}")))?;
+    let load =
+        |o: &[String]| load_scene_file(&plan.base, o).map_err(|e| CliError::Input(e.to_string()));
+    let scene = load(&[])?;
+    let nominal_rho = scene.particles.volume_fraction;
+    let mut cases = Vec::new();
+    for c in &plan.cases {
+        let cd = sweep::case_dir(dir, c);
+        if sweep::case_status(&cd) != "ok" {
+            continue;
+        }
+        let summary: Value =
+            serde_json::from_str(&std::fs::read_to_string(cd.join("summary.json"))?)
+                .map_err(|e| CliError::Io(e.to_string()))?;
+        let axis = |k: &str| {
+            c.axes
+                .iter()
+                .find(|(p, _)| p == k)
+                .and_then(|(_, v)| v.parse::<f64>().ok())
+        };
+        let case_scene = load(&c.overrides)?;
+        cases.push(CaseData {
+            r_lambda: axis("flow.r_lambda")
+                .or(case_scene.flow.r_lambda)
+                .unwrap_or(f64::NAN),
+            lengths: case_scene.domain.length.clone(),
+            volume_fraction: axis("particles.volume_fraction").unwrap_or(nominal_rho),
+            summary,
+            dir: cd,
+        });
+    }
+    cases.sort_by(|a, b| {
+        (a.volume_fraction, a.r_lambda)
+            .partial_cmp(&(b.volume_fraction, b.r_lambda))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    let lx = cases
+        .first()
+        .map(|c| c.lengths[0])
+        .unwrap_or(scene.domain.length[0]);
+    Ok(SweepData {
+        cases,
+        sweep_name: sweep_file
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("sweep")
+            .to_string(),
+        scene_name: scene.name.clone(),
+        seed: scene.seed,
+        lx,
+    })
+}
+
+/// A table of named columns of different lengths, the short ones padded
+/// with NaN (which the figures skip), so that curves on different x grids
+/// share one CSV.
+fn padded(cols: &[(String, Vec<f64>)]) -> CsvTable {
+    let names: Vec<&str> = cols.iter().map(|(n, _)| n.as_str()).collect();
+    let mut t = CsvTable::new(&names);
+    let rows = cols.iter().map(|(_, v)| v.len()).max().unwrap_or(0);
+    for r in 0..rows {
+        t.push(
+            cols.iter()
+                .map(|(_, v)| v.get(r).copied().unwrap_or(f64::NAN))
+                .collect(),
+        );
+    }
+    t
+}
+
+fn column(dir: &Path, csv: &str, name: &str) -> Vec<f64> {
+    CsvTable::read(&dir.join(csv))
+        .ok()
+        .and_then(|t| t.column(name))
+        .unwrap_or_default()
+}
+
+/// Least-squares c of D = c Rλ² through the origin (paper Fig. 5b).
+pub fn quadratic_through_origin(pts: &[(f64, f64)]) -> Option<f64> {
+    let good: Vec<&(f64, f64)> = pts
+        .iter()
+        .filter(|p| p.0.is_finite() && p.1.is_finite() && p.1 > 0.0)
+        .collect();
+    let (sxy, sxx) = good.iter().fold((0.0, 0.0), |a, p| {
+        (a.0 + p.0 * p.0 * p.1, a.1 + p.0.powi(4))
+    });
+    (good.len() >= 2 && sxx > 0.0).then(|| sxy / sxx)
+}
+
+fn fmt_g(v: f64) -> String {
+    if v.fract() == 0.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v}")
+    }
+}
+
+pub fn paper(a: PaperArgs) -> Result<(), CliError> {
+    let text = std::fs::read_to_string(&a.set)
+        .map_err(|e| CliError::Input(format!("cannot read paper set {}: {e}", a.set.display())))?;
+    let set: PaperSet =
+        toml::from_str(&text).map_err(|e| CliError::Input(format!("{}: {e}", a.set.display())))?;
+    let here = a.set.parent().unwrap_or(Path::new("."));
+    let mut roles: Vec<(&str, PathBuf)> = vec![
+        ("2d", here.join(&set.two_d)),
+        ("3d", here.join(&set.three_d)),
+    ];
+    if let Some(d) = &set.three_d_dense {
+        roles.push(("3d-dense", here.join(d)));
+    }
+    std::fs::create_dir_all(&a.out)?;
+    for (role, file) in &roles {
+        let dir = a.out.join(role);
+        if !a.figures_only {
+            eprintln!("paper: sweep {} into {}", file.display(), dir.display());
+            sweep::sweep(SweepArgs {
+                action: SweepAction::Run {
+                    sweep: file.clone(),
+                    out: dir.clone(),
+                    shard: Some("0/1".into()),
+                },
+            })?;
+        }
+        sweep::sweep(SweepArgs {
+            action: SweepAction::Merge { dir },
+        })?;
+    }
+    let d2 = read_sweep(&a.out.join("2d"), &roles[0].1)?;
+    let d3 = read_sweep(&a.out.join("3d"), &roles[1].1)?;
+    let d3b = match roles.get(2) {
+        Some((r, f)) => Some(read_sweep(&a.out.join(r), f)?),
+        None => None,
+    };
+    let n = draw(&a.out, &set.scale, &d2, &d3, d3b.as_ref())?;
+    println!("paper: {n} figures in {}", a.out.display());
+    Ok(())
+}
+
+/// The figures; returns how many were written.
+fn draw(
+    out: &Path,
+    scale: &str,
+    d2: &SweepData,
+    d3: &SweepData,
+    d3b: Option<&SweepData>,
+) -> Result<usize, CliError> {
+    let version = ductmix_core::VERSION;
+    let caption = |s: &SweepData, what: &str| {
+        format!(
+            "ductmix {version} — scene {} (seed {}), sweep {} — {what}\nscale: {scale}",
+            s.scene_name, s.seed, s.sweep_name
+        )
+    };
+    let e = |e: String| CliError::Io(e);
+    let rhos: Vec<f64> = {
+        let mut v: Vec<f64> = d2.cases.iter().map(|c| c.volume_fraction).collect();
+        v.dedup();
+        v
+    };
+    let (Some(&rho_lo), Some(rl_max)) = (
+        rhos.first(),
+        d2.cases.iter().map(|c| c.r_lambda).reduce(f64::max),
+    ) else {
+        return Err(CliError::Input(
+            "the 2D sweep has no finished case: nothing to draw".into(),
+        ));
+    };
+    fn at_rho(s: &SweepData, rho: f64) -> Vec<&CaseData> {
+        s.cases
+            .iter()
+            .filter(|c| (c.volume_fraction - rho).abs() < 1e-12)
+            .collect()
+    }
+    let reference = d2
+        .cases
+        .iter()
+        .find(|c| c.r_lambda == rl_max && (c.volume_fraction - rho_lo).abs() < 1e-12)
+        .ok_or_else(|| CliError::Input("no 2D case at the largest Rλ and lowest ρv".into()))?;
+    let ref_what = format!(
+        "Rλ = {}, ρv = {}",
+        fmt_g(reference.r_lambda),
+        fmt_g(reference.volume_fraction)
+    );
+    let mut n = 0;
+
+    // Fig. 2: µ_i across two slices, ρ_i,k at the centre slice below.
+    let mu = CsvTable::read(&reference.dir.join("mu.csv"))?;
+    let panel = |title: &str, y_label: &str, curves: &[(&str, &str, bool)]| {
+        FigureSpec::xy("fig2_mu.csv", title, "", "y", "y [m]", y_label, curves)
+    };
+    FigureSpec::panels(
+        "fig2_mu.csv",
+        "Fig. 2",
+        &caption(d2, &ref_what),
+        vec![
+            panel(
+                "(a) µ_i across the centre and the last slice",
+                "µ_i",
+                &[
+                    ("mu_mid", "µ (centre slice)", true),
+                    ("mu_last", "µ (last slice)", true),
+                ],
+            ),
+            panel(
+                "(b) relative densities ρ_i,k at the centre slice",
+                "ρ_i,k",
+                &[
+                    ("rho1_mid", "species 1", false),
+                    ("rho2_mid", "species 2", false),
+                ],
+            ),
+        ],
+    )
+    .write_all(out, "fig2_mu", &mu)
+    .map_err(e)?;
+    n += 1;
+
+    // Figs. 3 and 6: Λ(x) with the linear fits, over Rλ and over ρv.
+    let lambda_fig = |stem: &str,
+                      title: &str,
+                      what: &str,
+                      sets: &[(&SweepData, Vec<&CaseData>)],
+                      label: &dyn Fn(&CaseData) -> String|
+     -> Result<(), CliError> {
+        let mut cols: Vec<(String, Vec<f64>)> = Vec::new();
+        let mut panels = Vec::new();
+        for (k, (s, cases)) in sets.iter().enumerate() {
+            let xname = format!("x_{k}");
+            let mut curves: Vec<(String, String, bool)> = Vec::new();
+            if let Some(c0) = cases.first() {
+                cols.push((xname.clone(), column(&c0.dir, "lambda.csv", "x")));
+            }
+            for c in cases {
+                let tag = format!("{}_{}", k, label(c).replace([' ', '=', ','], ""));
+                cols.push((
+                    format!("lambda_{tag}"),
+                    column(&c.dir, "lambda.csv", "lambda"),
+                ));
+                cols.push((
+                    format!("fit_{tag}"),
+                    column(&c.dir, "lambda.csv", "lambda_fit"),
+                ));
+                let slope = c.summary["mixing_slope"].as_f64().unwrap_or(f64::NAN);
+                let r2 = c.summary["mixing_fit_r2"].as_f64().unwrap_or(f64::NAN);
+                curves.push((format!("lambda_{tag}"), label(c), true));
+                curves.push((
+                    format!("fit_{tag}"),
+                    format!("fit: dΛ/dx = {slope:.0} 1/m, R² = {r2:.3}"),
+                    false,
+                ));
+            }
+            let curves_ref: Vec<(&str, &str, bool)> = curves
+                .iter()
+                .map(|(a, b, c)| (a.as_str(), b.as_str(), *c))
+                .collect();
+            panels.push(FigureSpec::xy(
+                &format!("{stem}.csv"),
+                &format!(
+                    "({}) {}D",
+                    (b'a' + k as u8) as char,
+                    if s.sweep_name.contains("3d") { 3 } else { 2 }
+                ),
+                "",
+                &xname,
+                "x [m]",
+                "Λ",
+                &curves_ref,
+            ));
+        }
+        let table = padded(&cols);
+        let cap = caption(sets[0].0, what);
+        let spec = if panels.len() == 1 {
+            FigureSpec {
+                title: title.into(),
+                caption: cap,
+                ..panels.remove(0)
+            }
+        } else {
+            FigureSpec::panels(&format!("{stem}.csv"), title, &cap, panels)
+        };
+        spec.write_all(out, stem, &table).map_err(e)
+    };
+    lambda_fig(
+        "fig3_lambda_rl",
+        "Fig. 3: Λ(x) for several Rλ",
+        &format!("ρv = {}", fmt_g(rho_lo)),
+        &[(d2, at_rho(d2, rho_lo))],
+        &|c| format!("Rλ = {}", fmt_g(c.r_lambda)),
+    )?;
+    n += 1;
+    let rl_of = |s: &SweepData| s.cases.iter().map(|c| c.r_lambda).reduce(f64::max);
+    let mut sets6: Vec<(&SweepData, Vec<&CaseData>)> = vec![(
+        d2,
+        d2.cases.iter().filter(|c| c.r_lambda == rl_max).collect(),
+    )];
+    if let Some(b) = d3b {
+        if let (Some(r3), Some(rb)) = (rl_of(d3), rl_of(b)) {
+            let both = r3.min(rb);
+            let mut v: Vec<&CaseData> = d3.cases.iter().filter(|c| c.r_lambda == both).collect();
+            v.extend(b.cases.iter().filter(|c| c.r_lambda == both));
+            // Both 3D sweeps have the same box: one x grid serves.
+            sets6.push((d3, v));
+        }
+    }
+    lambda_fig(
+        "fig6_lambda_rho",
+        "Fig. 6: Λ(x) for several ρv",
+        &format!("Rλ = {} (2D)", fmt_g(rl_max)),
+        &sets6,
+        &|c| {
+            format!(
+                "ρv = {}, Rλ = {}",
+                fmt_g(c.volume_fraction),
+                fmt_g(c.r_lambda)
+            )
+        },
+    )?;
+    n += 1;
+
+    // Fig. 4: dΛ/dx against Rλ, 2D and 3D, two densities each.
+    let mut groups: Vec<(String, Vec<&CaseData>)> = Vec::new();
+    for &rho in &rhos {
+        groups.push((format!("2D, ρv = {}", fmt_g(rho)), at_rho(d2, rho)));
+    }
+    for s in std::iter::once(d3).chain(d3b) {
+        let mut rs: Vec<f64> = s.cases.iter().map(|c| c.volume_fraction).collect();
+        rs.dedup();
+        for rho in rs {
+            groups.push((format!("3D, ρv = {}", fmt_g(rho)), at_rho(s, rho)));
+        }
+    }
+    let mut rls: Vec<f64> = groups
+        .iter()
+        .flat_map(|(_, cs)| cs.iter().map(|c| c.r_lambda))
+        .collect();
+    rls.sort_by(f64::total_cmp);
+    rls.dedup();
+    let mut cols = vec![("r_lambda".to_string(), rls.clone())];
+    let mut curves = Vec::new();
+    for (k, (name, cs)) in groups.iter().enumerate() {
+        let val = |key: &str| -> Vec<f64> {
+            rls.iter()
+                .map(|r| {
+                    cs.iter()
+                        .find(|c| c.r_lambda == *r)
+                        .and_then(|c| c.summary[key].as_f64())
+                        .unwrap_or(f64::NAN)
+                })
+                .collect()
+        };
+        cols.push((format!("slope_{k}"), val("mixing_slope")));
+        cols.push((format!("stderr_{k}"), val("mixing_slope_stderr")));
+        cols.push((format!("r2_{k}"), val("mixing_fit_r2")));
+        curves.push((format!("slope_{k}"), name.clone(), true));
+    }
+    let curves_ref: Vec<(&str, &str, bool)> = curves
+        .iter()
+        .map(|(a, b, c)| (a.as_str(), b.as_str(), *c))
+        .collect();
+    let cap4 = format!(
+        "ductmix {version} — sweeps {}, {}{} (seed {}) — standard errors (batch means) in the CSV\nscale: {scale}",
+        d2.sweep_name,
+        d3.sweep_name,
+        d3b.map(|b| format!(", {}", b.sweep_name))
+            .unwrap_or_default(),
+        d2.seed
+    );
+    FigureSpec::xy(
+        "fig4_slope.csv",
+        "Fig. 4: dΛ/dx against Rλ",
+        &cap4,
+        "r_lambda",
+        "Rλ",
+        "dΛ/dx [1/m]",
+        &curves_ref,
+    )
+    .write_all(out, "fig4_slope", &padded(&cols))
+    .map_err(e)?;
+    n += 1;
+
+    // Fig. 5a: D(x)/D(x_ref) for several Rλ (x_ref = 0.8 Lx).
+    let mut cols = Vec::new();
+    let mut curves = Vec::new();
+    let lows = at_rho(d2, rho_lo);
+    for (k, c) in lows.iter().enumerate() {
+        let x = column(&c.dir, "lambda.csv", "x");
+        let d = column(&c.dir, "lambda.csv", "dispersion");
+        let Some(iref) = (0..x.len()).min_by(|&a, &b| {
+            (x[a] - 0.8 * d2.lx)
+                .abs()
+                .total_cmp(&(x[b] - 0.8 * d2.lx).abs())
+        }) else {
+            continue;
+        };
+        let dref = d[iref];
+        cols.push((
+            format!("x_over_lx_{k}"),
+            x.iter().map(|v| v / d2.lx).collect(),
+        ));
+        cols.push((
+            format!("ratio_{k}"),
+            d.iter().map(|v| v / dref).collect::<Vec<f64>>(),
+        ));
+        curves.push((k, format!("Rλ = {}", fmt_g(c.r_lambda))));
+    }
+    if !curves.is_empty() {
+        let panels: Vec<FigureSpec> = vec![{
+            let mut p = FigureSpec::xy(
+                "fig5a_dispersion_profiles.csv",
+                "",
+                "",
+                "x_over_lx_0",
+                "x / Lx",
+                "D(x)/D(x_ref)",
+                &[],
+            );
+            // All cases share the slices: one x column serves.
+            p.curves = curves
+                .iter()
+                .map(|(k, name)| (format!("ratio_{k}"), name.clone(), true))
+                .collect();
+            p
+        }];
+        FigureSpec {
+            title: "Fig. 5a: D(x)/D(x_ref), x_ref = 0.8 Lx".into(),
+            caption: caption(
+                d2,
+                &format!("ρv = {}, D from the erf fits (eq. 31)", fmt_g(rho_lo)),
+            ),
+            ..panels
+                .into_iter()
+                .next()
+                .unwrap_or_else(|| FigureSpec::xy("", "", "", "", "", "", &[]))
+        }
+        .write_all(out, "fig5a_dispersion_profiles", &padded(&cols))
+        .map_err(e)?;
+        n += 1;
+    }
+
+    // Fig. 5b: D(x_ref) against Rλ with a quadratic fit, and D_E.
+    let mut grid: Vec<f64> = rls.clone();
+    let (lo, hi) = (
+        rls.first().copied().unwrap_or(0.0),
+        rls.last().copied().unwrap_or(1.0),
+    );
+    grid.extend((0..=24).map(|i| lo + (hi - lo) * i as f64 / 24.0));
+    grid.sort_by(f64::total_cmp);
+    grid.dedup();
+    let mut cols = vec![("r_lambda".to_string(), grid.clone())];
+    let mut curves: Vec<(String, String, bool)> = Vec::new();
+    let mut fits = Vec::new();
+    for (k, &rho) in rhos.iter().enumerate() {
+        let cs = at_rho(d2, rho);
+        let pts: Vec<(f64, f64)> = cs
+            .iter()
+            .map(|c| {
+                (
+                    c.r_lambda,
+                    c.summary["dispersion_coefficient"]
+                        .as_f64()
+                        .unwrap_or(f64::NAN),
+                )
+            })
+            .collect();
+        let on_grid = |f: &dyn Fn(f64) -> f64| -> Vec<f64> { grid.iter().map(|&r| f(r)).collect() };
+        cols.push((
+            format!("d_ref_{k}"),
+            on_grid(&|r| {
+                pts.iter()
+                    .find(|p| p.0 == r)
+                    .map(|p| p.1)
+                    .unwrap_or(f64::NAN)
+            }),
+        ));
+        curves.push((
+            format!("d_ref_{k}"),
+            format!("D(0.8 Lx), 2D, ρv = {}", fmt_g(rho)),
+            true,
+        ));
+        if let Some(c2) = quadratic_through_origin(&pts) {
+            cols.push((format!("fit_{k}"), on_grid(&|r| c2 * r * r)));
+            curves.push((
+                format!("fit_{k}"),
+                format!("{c2:.3e} Rλ², ρv = {}", fmt_g(rho)),
+                false,
+            ));
+            fits.push(json!({"volume_fraction": rho, "coefficient": c2}));
+        }
+    }
+    let de: Vec<(f64, f64)> = d2
+        .cases
+        .iter()
+        .map(|c| {
+            (
+                c.r_lambda,
+                c.summary["taylor_diffusivity"].as_f64().unwrap_or(f64::NAN),
+            )
+        })
+        .collect();
+    cols.push((
+        "taylor".into(),
+        grid.iter()
+            .map(|r| {
+                de.iter()
+                    .find(|p| p.0 == *r)
+                    .map(|p| p.1)
+                    .unwrap_or(f64::NAN)
+            })
+            .collect(),
+    ));
+    curves.push(("taylor".into(), "D_E (Taylor, eq. 33)".into(), true));
+    let curves_ref: Vec<(&str, &str, bool)> = curves
+        .iter()
+        .map(|(a, b, c)| (a.as_str(), b.as_str(), *c))
+        .collect();
+    let mut spec = FigureSpec::xy(
+        "fig5b_dispersion_ref.csv",
+        "Fig. 5b: D(x_ref) against Rλ, quadratic fit, D_E",
+        &caption(d2, "x_ref = 0.8 Lx"),
+        "r_lambda",
+        "Rλ",
+        "D [m²/s]",
+        &curves_ref,
+    );
+    spec.log_y = true;
+    spec.write_all(out, "fig5b_dispersion_ref", &padded(&cols))
+        .map_err(e)?;
+    n += 1;
+
+    // The lateral mean-squared displacement since entry, log axes, with the
+    // ballistic (t²) and diffusive (t) slopes through its last point.
+    let t = column(&reference.dir, "msd.csv", "t");
+    let m = column(&reference.dir, "msd.csv", "msd");
+    let b = column(&reference.dir, "msd.csv", "ballistic");
+    if let (Some(&tl), Some(&ml)) = (t.last(), m.last()) {
+        let slope2: Vec<f64> = t.iter().map(|v| ml * (v / tl).powi(2)).collect();
+        let slope1: Vec<f64> = t.iter().map(|v| ml * v / tl).collect();
+        let table = padded(&[
+            ("t".into(), t.clone()),
+            ("msd".into(), m),
+            ("ballistic_fluid".into(), b),
+            ("slope_2".into(), slope2),
+            ("slope_1".into(), slope1),
+        ]);
+        let mut spec = FigureSpec::xy(
+            "fig_msd.csv",
+            "Lateral MSD of particles since entry",
+            &caption(
+                d2,
+                &format!(
+                    "{ref_what}; fitted exponent {:.2}",
+                    reference.summary["msd_exponent"]
+                        .as_f64()
+                        .unwrap_or(f64::NAN)
+                ),
+            ),
+            "t",
+            "t [s]",
+            "⟨Δy²⟩ [m²]",
+            &[
+                ("msd", "particles", true),
+                ("slope_2", "∝ t² (ballistic)", false),
+                ("slope_1", "∝ t (diffusive)", false),
+                ("ballistic_fluid", "σ_u² t² (fluid, ballistic)", false),
+            ],
+        );
+        spec.log_x = true;
+        spec.log_y = true;
+        spec.write_all(out, "fig_msd", &table).map_err(e)?;
+        n += 1;
+    }
+    // Fig. 1 (a snapshot from above) is the reference case's own snapshot.
+    if let Ok(snap) = CsvTable::read(&reference.dir.join("snapshot.csv")) {
+        let (lx, ly) = (reference.lengths[0], reference.lengths[1]);
+        if ly.is_finite() {
+            FigureSpec::snapshot(
+                "fig1_snapshot.csv",
+                "Fig. 1: particles seen from above, by species",
+                &caption(d2, &ref_what),
+                lx,
+                ly,
+            )
+            .write_all(out, "fig1_snapshot", &snap)
+            .map_err(e)?;
+            n += 1;
+        }
+    }
+    let mut index = BTreeMap::new();
+    index.insert("scale", json!(scale));
+    index.insert("reference_case", json!(reference.dir.display().to_string()));
+    index.insert("quadratic_fits", json!(fits));
+    write_json_atomic(&out.join("paper.json"), &index)?;
+    Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quadratic_fit_recovers_the_coefficient() {
+        let pts: Vec<(f64, f64)> = [300.0, 500.0, 1000.0]
+            .iter()
+            .map(|&r| (r, 4.0e-12 * r * r))
+            .collect();
+        let c = quadratic_through_origin(&pts).unwrap();
+        assert!((c / 4.0e-12 - 1.0).abs() < 1e-12, "{c}");
+        // NaN and non-positive values are left out; one point is not a fit.
+        assert!(quadratic_through_origin(&[(300.0, f64::NAN), (500.0, 1.0e-6)]).is_none());
+    }
+
+    #[test]
+    fn padded_table_fills_short_columns_with_nan() {
+        let t = padded(&[("a".into(), vec![1.0, 2.0, 3.0]), ("b".into(), vec![5.0])]);
+        let b = t.column("b").unwrap();
+        assert_eq!(b.len(), 3);
+        assert_eq!(b[0], 5.0);
+        assert!(b[1].is_nan() && b[2].is_nan());
+        assert_eq!(t.column("a").unwrap(), vec![1.0, 2.0, 3.0]);
+    }
+}
