@@ -694,33 +694,35 @@ impl<const D: usize> DriftKernel<'_, D> {
                 *v += h * f;
                 *x += dt * *v;
             }
-        }
-        for li in 0..n {
-            // Component by component on copies, each vector written once: a
-            // store and a reload of differently split halves of one vector
-            // stall store forwarding, which cost more than the arithmetic.
-            let mut x: [f64; D] = xs[li].into();
-            let mut v: [f64; D] = vs[li].into();
-            let sp = ss[li];
-            let alive = al[li];
-            if FLAT {
+            // The faces and the deviation bound, reading the components in
+            // place (copies of a 3-vector to the stack and back stall store
+            // forwarding).
+            for (li, (xc, vc)) in xf
+                .chunks_exact_mut(D)
+                .zip(vf.chunks_exact_mut(D))
+                .enumerate()
+            {
                 let mut outside = false;
                 for k in 0..D {
-                    outside |= x[k] < self.inside_lo[k] || x[k] >= self.inside_hi[k];
+                    outside |= xc[k] < self.inside_lo[k] || xc[k] >= self.inside_hi[k];
                 }
                 let (mut ev, mut axis, mut mirrored) = (0u8, 0u8, false);
                 if outside {
+                    let mut x = [0.0; D];
+                    let mut v = [0.0; D];
+                    x.copy_from_slice(xc);
+                    v.copy_from_slice(vc);
                     (ev, axis, mirrored) = self.faces(&mut x, &mut v);
-                    xs[li] = x.into();
-                    vs[li] = v.into();
+                    xc.copy_from_slice(&x);
+                    vc.copy_from_slice(&v);
                 }
                 if track {
                     let mut dev2 = 0.0;
                     let mut vi2 = 0.0;
                     for k in 0..D {
-                        velocity_sum[k] += v[k];
-                        dev2 += (v[k] - vbar[k]) * (v[k] - vbar[k]);
-                        vi2 += v[k] * v[k];
+                        velocity_sum[k] += vc[k];
+                        dev2 += (vc[k] - vbar[k]) * (vc[k] - vbar[k]);
+                        vi2 += vc[k] * vc[k];
                     }
                     if mirrored {
                         dev2 = 2.0 * (vi2 + vbar2);
@@ -732,8 +734,18 @@ impl<const D: usize> DriftKernel<'_, D> {
                 if ev != 0 {
                     events.push(((base + li) as u32, ev, axis));
                 }
-                continue;
             }
+        }
+        // The general row loop (the flat path above has done every row).
+        let rows = if FLAT { 0 } else { n };
+        for li in 0..rows {
+            // Component by component on copies, each vector written once: a
+            // store and a reload of differently split halves of one vector
+            // stall store forwarding, which cost more than the arithmetic.
+            let mut x: [f64; D] = xs[li].into();
+            let mut v: [f64; D] = vs[li].into();
+            let sp = ss[li];
+            let alive = al[li];
             let f: [f64; D] = fs[li].into();
             if close {
                 if DRAG {
@@ -1456,6 +1468,11 @@ impl<const D: usize> World<D> {
                 mm /= 3;
             }
         }
+        let forward: Vec<isize> = stencil[..combos]
+            .iter()
+            .copied()
+            .filter(|&o| o >= 0)
+            .collect();
         #[allow(clippy::type_complexity)]
         let parts: Vec<(Vec<u32>, Vec<u32>, (f64, usize, usize))> = (0..total
             .div_ceil(CELLS_PER_BLOCK))
@@ -1483,11 +1500,13 @@ impl<const D: usize> World<D> {
                     let mut nn = 0;
                     if (0..D).all(|k| ci[k] >= 1 && ci[k] + 2 <= nc[k]) {
                         // Interior cell: the stencil is a fixed set of
-                        // offsets in the flat numbering.
-                        for (m, off) in stencil[..combos].iter().enumerate() {
+                        // offsets in the flat numbering, and the cells
+                        // before this one hold only particles j < i (storage
+                        // is in cell order): the forward half suffices.
+                        for (m, off) in forward.iter().enumerate() {
                             near[m] = (c as isize + off) as usize;
                         }
-                        nn = combos;
+                        nn = forward.len();
                     } else {
                         'm: for m in 0..combos {
                             let mut mm = m;
