@@ -106,6 +106,12 @@ impl Figure {
             y1 = y0 + 1.0;
         }
         let py = 0.05 * (y1 - y0);
+        // Markers at the ends of the range stay inside the frame.
+        let px = if self.series.iter().any(|s| s.markers) {
+            0.03 * (x1 - x0)
+        } else {
+            0.0
+        };
         let xl = if self.log_x {
             format!("log10 {}", self.x_label)
         } else {
@@ -121,7 +127,7 @@ impl Figure {
             .margin(12)
             .x_label_area_size(45)
             .y_label_area_size(70)
-            .build_cartesian_2d(x0..x1, (y0 - py)..(y1 + py))
+            .build_cartesian_2d((x0 - px)..(x1 + px), (y0 - py)..(y1 + py))
             .map_err(|e| e.to_string())?;
         chart
             .configure_mesh()
@@ -184,10 +190,27 @@ impl Figure {
     }
 }
 
+/// Characters of 13 px sans-serif that fit across an 800 px figure.
+const CAPTION_CHARS: usize = 118;
+
 /// Figures stacked vertically in one SVG (panels a, b, ... of a figure)
 /// above one caption; the caption may have several lines ('\n').
 pub fn render_panels(panels: &[Figure], caption: &str) -> Result<String, String> {
-    let lines: Vec<&str> = caption.lines().collect();
+    // Lines longer than the figure is wide are wrapped at spaces.
+    let mut lines: Vec<String> = Vec::new();
+    for l in caption.lines() {
+        let mut cur = String::new();
+        for w in l.split(' ') {
+            if !cur.is_empty() && cur.chars().count() + 1 + w.chars().count() > CAPTION_CHARS {
+                lines.push(std::mem::take(&mut cur));
+            }
+            if !cur.is_empty() {
+                cur.push(' ');
+            }
+            cur.push_str(w);
+        }
+        lines.push(cur);
+    }
     let foot_h = 14 + 16 * lines.len().max(1) as u32;
     let panel_h = if panels.len() > 1 { 440 } else { 530 };
     let h = panel_h * panels.len().max(1) as u32 + foot_h;
@@ -202,7 +225,7 @@ pub fn render_panels(panels: &[Figure], caption: &str) -> Result<String, String>
         }
         for (i, l) in lines.iter().enumerate() {
             foot.draw(&Text::new(
-                l.to_string(),
+                l.clone(),
                 (10, 8 + 16 * i as i32),
                 ("sans-serif", 13),
             ))

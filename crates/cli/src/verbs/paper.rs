@@ -78,7 +78,6 @@ fn read_sweep(dir: &Path, sweep_file: &Path) -> Result<SweepData, CliError> {
     let load =
         |o: &[String]| load_scene_file(&plan.base, o).map_err(|e| CliError::Input(e.to_string()));
     let scene = load(&[])?;
-    let nominal_rho = scene.particles.volume_fraction;
     let mut cases = Vec::new();
     for c in &plan.cases {
         let cd = sweep::case_dir(dir, c);
@@ -100,7 +99,7 @@ fn read_sweep(dir: &Path, sweep_file: &Path) -> Result<SweepData, CliError> {
                 .or(case_scene.flow.r_lambda)
                 .unwrap_or(f64::NAN),
             lengths: case_scene.domain.length.clone(),
-            volume_fraction: axis("particles.volume_fraction").unwrap_or(nominal_rho),
+            volume_fraction: case_scene.particles.volume_fraction,
             summary,
             dir: cd,
         });
