@@ -540,6 +540,34 @@ fn stable_chunk_map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(usize, T) -> R +
     shares.into_iter().flatten().collect()
 }
 
+/// Adds a particle's velocity v to the sum and raises the largest squared
+/// deviation |v − v̄|² of the pass. A mirrored particle moved at most |v| dt,
+/// so its bound is |v| + |v̄| ≤ √(2(|v|² + |v̄|²)) (its velocity was
+/// reversed). Squares here, one root per chunk.
+#[inline(always)]
+fn deviation<const D: usize>(
+    v: &[f64],
+    vbar: &[f64; D],
+    vbar2: f64,
+    mirrored: bool,
+    velocity_sum: &mut [f64; D],
+    max_dev2: &mut f64,
+) {
+    let mut dev2 = 0.0;
+    let mut vi2 = 0.0;
+    for k in 0..D {
+        velocity_sum[k] += v[k];
+        dev2 += (v[k] - vbar[k]) * (v[k] - vbar[k]);
+        vi2 += v[k] * v[k];
+    }
+    if mirrored {
+        dev2 = 2.0 * (vi2 + vbar2);
+    }
+    if dev2 > *max_dev2 {
+        *max_dev2 = dev2;
+    }
+}
+
 /// A slice of vectors as the flat slice of their components (nalgebra's
 /// vectors are plain old data: bytemuck checks size and alignment).
 fn flat<const D: usize>(s: &[Vect<D>]) -> &[f64] {
@@ -717,19 +745,7 @@ impl<const D: usize> DriftKernel<'_, D> {
                     vc.copy_from_slice(&v);
                 }
                 if track {
-                    let mut dev2 = 0.0;
-                    let mut vi2 = 0.0;
-                    for k in 0..D {
-                        velocity_sum[k] += vc[k];
-                        dev2 += (vc[k] - vbar[k]) * (vc[k] - vbar[k]);
-                        vi2 += vc[k] * vc[k];
-                    }
-                    if mirrored {
-                        dev2 = 2.0 * (vi2 + vbar2);
-                    }
-                    if dev2 > max_dev2 {
-                        max_dev2 = dev2;
-                    }
+                    deviation(vc, &vbar, vbar2, mirrored, &mut velocity_sum, &mut max_dev2);
                 }
                 if ev != 0 {
                     events.push(((base + li) as u32, ev, axis));
@@ -796,22 +812,14 @@ impl<const D: usize> DriftKernel<'_, D> {
             }
             if track {
                 let vi = if sp == RESERVOIR { v_res } else { v };
-                // A mirrored particle moved at most |v| dt, so its bound is
-                // |v| + |v̄| ≤ √(2(|v|² + |v̄|²)) (its velocity was reversed).
-                // Squares here, one root per chunk.
-                let mut dev2 = 0.0;
-                let mut vi2 = 0.0;
-                for k in 0..D {
-                    velocity_sum[k] += vi[k];
-                    dev2 += (vi[k] - vbar[k]) * (vi[k] - vbar[k]);
-                    vi2 += vi[k] * vi[k];
-                }
-                if mirrored {
-                    dev2 = 2.0 * (vi2 + vbar2);
-                }
-                if dev2 > max_dev2 {
-                    max_dev2 = dev2;
-                }
+                deviation(
+                    &vi,
+                    &vbar,
+                    vbar2,
+                    mirrored,
+                    &mut velocity_sum,
+                    &mut max_dev2,
+                );
             }
             xs[li] = x.into();
             vs[li] = v.into();
