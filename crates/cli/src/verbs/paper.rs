@@ -607,6 +607,7 @@ fn draw(
     let t = column(&reference.dir, "msd.csv", "t");
     let m = column(&reference.dir, "msd.csv", "msd");
     let b = column(&reference.dir, "msd.csv", "ballistic");
+    let tr = column(&reference.dir, "msd.csv", "tracers");
     if let (Some(&tl), Some(&ml)) = (t.last(), m.last()) {
         let slope2: Vec<f64> = t.iter().map(|v| ml * (v / tl).powi(2)).collect();
         let slope1: Vec<f64> = t.iter().map(|v| ml * v / tl).collect();
@@ -614,6 +615,7 @@ fn draw(
             ("t".into(), t.clone()),
             ("msd".into(), m),
             ("ballistic_fluid".into(), b),
+            ("tracers".into(), tr),
             ("slope_2".into(), slope2),
             ("slope_1".into(), slope1),
         ]);
@@ -634,6 +636,7 @@ fn draw(
             "⟨Δy²⟩ [m²]",
             &[
                 ("msd", "particles", true),
+                ("tracers", "fluid tracers (same model and transit)", false),
                 ("slope_2", "∝ t² (ballistic)", false),
                 ("slope_1", "∝ t (diffusive)", false),
                 ("ballistic_fluid", "σ_u² t² (fluid, ballistic)", false),

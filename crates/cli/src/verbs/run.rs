@@ -487,11 +487,41 @@ fn run_d<const D: usize>(
         .write_all(&out.dir, "mu", &mu)
         .map_err(CliError::Io)?;
     }
-    let mut m = CsvTable::new(&["t", "msd", "ballistic"]);
+    // The tracers' own lateral dispersion over the same transit: free
+    // tracers of the scene's model, integrator and step (2000 of them, a
+    // stream of their own), ⟨Y²⟩(t) from a stationary start.
+    let tracer_msd: Option<Vec<[f64; 2]>> = w.cfg.turbulence.map(|tc| {
+        ductmix_turbulence::stats::run_tracers(&ductmix_turbulence::stats::TracerRunConfig {
+            dimension: D,
+            tracers: 2000,
+            duration: r.transit_time.min(r.duration),
+            step: tc.step,
+            integrator: tc.integrator,
+            seed: s.seed.wrapping_add(0x7472_6163_6572),
+            model: tc.model,
+        })
+        .msd
+    });
+    let tracer_at = |t: f64| -> f64 {
+        let Some(c) = &tracer_msd else {
+            return f64::NAN;
+        };
+        match c.iter().position(|p| p[0] >= t) {
+            Some(0) => c[0][1],
+            Some(k) => {
+                let (a, b) = (c[k - 1], c[k]);
+                a[1] + (b[1] - a[1]) * (t - a[0]) / (b[0] - a[0])
+            }
+            None => f64::NAN,
+        }
+    };
+    let mut m = CsvTable::new(&["t", "msd", "ballistic", "tracers"]);
     let su2 = r.params.velocity_variance;
-    for (t, y2) in msd.curve() {
-        m.push(vec![t, y2, su2 * t * t]);
+    let curve = msd.curve();
+    for &(t, y2) in &curve {
+        m.push(vec![t, y2, su2 * t * t, tracer_at(t)]);
     }
+    let msd_transit = curve.last().map(|&(t, y2)| (t, y2, tracer_at(t)));
     let mut f = fspec(
         "msd.csv",
         "Lateral MSD of particles since entry",
@@ -500,6 +530,7 @@ fn run_d<const D: usize>(
         "⟨Δy²⟩ [m²]",
         &[
             ("msd", "particles", true),
+            ("tracers", "fluid tracers (same model)", false),
             ("ballistic", "fluid ballistic σ_u² t²", false),
         ],
     );
@@ -547,6 +578,9 @@ fn run_d<const D: usize>(
         "dispersion_coefficient": res.dispersion_at(0.8 * lx),
         "taylor_diffusivity": r.params.taylor_diffusivity,
         "msd_exponent": msd.exponent(),
+        "msd_time": msd_transit.map(|v| v.0),
+        "particle_msd": msd_transit.map(|v| v.1),
+        "tracer_msd": msd_transit.map(|v| v.2).filter(|v| v.is_finite()),
         "analysis_samples": res.samples,
         "statistical_errors": "batch means over analysis.batches consecutive time batches",
     });
