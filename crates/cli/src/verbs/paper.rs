@@ -62,6 +62,7 @@ struct SweepData {
     cases: Vec<CaseData>,
     sweep_name: String,
     scene_name: String,
+    dimension: usize,
     seed: u64,
     lx: f64,
 }
@@ -121,6 +122,7 @@ fn read_sweep(dir: &Path, sweep_file: &Path) -> Result<SweepData, CliError> {
             .unwrap_or("sweep")
             .to_string(),
         scene_name: scene.name.clone(),
+        dimension: scene.dimension,
         seed: scene.seed,
         lx,
     })
@@ -330,11 +332,7 @@ fn draw(
                 .collect();
             panels.push(FigureSpec::xy(
                 &format!("{stem}.csv"),
-                &format!(
-                    "({}) {}D",
-                    (b'a' + k as u8) as char,
-                    if s.sweep_name.contains("3d") { 3 } else { 2 }
-                ),
+                &format!("({}) {}D", (b'a' + k as u8) as char, s.dimension),
                 "",
                 &xname,
                 "x [m]",
@@ -479,36 +477,25 @@ fn draw(
         curves.push((k, format!("Rλ = {}", fmt_g(c.r_lambda))));
     }
     if !curves.is_empty() {
-        let panels: Vec<FigureSpec> = vec![{
-            let mut p = FigureSpec::xy(
-                "fig5a_dispersion_profiles.csv",
-                "",
-                "",
-                "x_over_lx_0",
-                "x / Lx",
-                "D(x)/D(x_ref)",
-                &[],
-            );
-            // All cases share the slices: one x column serves.
-            p.curves = curves
-                .iter()
-                .map(|(k, name)| (format!("ratio_{k}"), name.clone(), true))
-                .collect();
-            p
-        }];
-        FigureSpec {
-            title: "Fig. 5a: D(x)/D(x_ref), x_ref = 0.8 Lx".into(),
-            caption: caption(
+        // All cases share the slices: one x column serves.
+        let mut spec = FigureSpec::xy(
+            "fig5a_dispersion_profiles.csv",
+            "Fig. 5a: D(x)/D(x_ref), x_ref = 0.8 Lx",
+            &caption(
                 d2,
                 &format!("ρv = {}, D from the erf fits (eq. 31)", fmt_g(rho_lo)),
             ),
-            ..panels
-                .into_iter()
-                .next()
-                .unwrap_or_else(|| FigureSpec::xy("", "", "", "", "", "", &[]))
-        }
-        .write_all(out, "fig5a_dispersion_profiles", &padded(&cols))
-        .map_err(e)?;
+            "x_over_lx_0",
+            "x / Lx",
+            "D(x)/D(x_ref)",
+            &[],
+        );
+        spec.curves = curves
+            .iter()
+            .map(|(k, name)| (format!("ratio_{k}"), name.clone(), true))
+            .collect();
+        spec.write_all(out, "fig5a_dispersion_profiles", &padded(&cols))
+            .map_err(e)?;
         n += 1;
     }
 

@@ -392,11 +392,7 @@ fn merge(dir: &Path) -> Result<(), CliError> {
                 .copied()
                 .filter(|p| p.0.is_finite() && p.1.is_finite() && p.1 > 0.0)
                 .collect();
-            let (sxy, sxx) = good.iter().fold((0.0, 0.0), |a, p| {
-                (a.0 + p.0 * p.0 * p.1, a.1 + p.0.powi(4))
-            });
-            if good.len() >= 2 && sxx > 0.0 {
-                let c = sxy / sxx;
+            if let Some(c) = super::paper::quadratic_through_origin(&good) {
                 let (lo, hi) = good
                     .iter()
                     .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
