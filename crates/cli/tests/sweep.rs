@@ -193,7 +193,14 @@ fn paper_set_draws_every_figure_from_its_sweeps() {
             );
         }
     }
-    // Re-rendering from the CSVs gives the same figures.
+    // Re-rendering from the CSVs gives the same figures, for the paper's
+    // folder and for a sweep's (redrawn from its cases).
+    let slope_svg = std::fs::read(out.join("2d/mixing_slope.svg")).unwrap();
+    ok(ductmix().arg("figures").arg(out.join("2d")));
+    assert_eq!(
+        std::fs::read(out.join("2d/mixing_slope.svg")).unwrap(),
+        slope_svg
+    );
     ok(ductmix().arg("figures").arg(&out));
     for (s, before) in stems.iter().zip(&svgs) {
         let after = std::fs::read_to_string(out.join(format!("{s}.svg"))).unwrap();

@@ -1,9 +1,18 @@
-//! `ductmix figures DIR`: re-render a run's figures from its CSVs.
+//! `ductmix figures DIR`: re-render a run's figures from its CSVs; in a
+//! sweep's folder (it holds `sweep.json`) the sweep's tables and figures are
+//! redrawn from its cases' CSVs and summaries (the merge).
 
 use crate::common::CliError;
 use std::path::Path;
 
 pub fn figures(dir: &Path) -> Result<(), CliError> {
+    if dir.join("sweep.json").is_file() {
+        return crate::verbs::sweep::sweep(crate::verbs::sweep::SweepArgs {
+            action: crate::verbs::sweep::SweepAction::Merge {
+                dir: dir.to_path_buf(),
+            },
+        });
+    }
     let n = ductmix_figures::rerender(dir).map_err(CliError::Input)?;
     println!("re-rendered {n} figure(s) in {}", dir.display());
     Ok(())
