@@ -32,6 +32,9 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
+mod blocks;
+use blocks::BLOCK;
+
 /// What a face does (mirrors the scene's `Face`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum FaceKind {
@@ -240,8 +243,8 @@ impl<const D: usize> Particles<D> {
         }
     }
     fn permute(&mut self, order: &[usize]) {
-        fn p<T: Clone>(v: &mut Vec<T>, o: &[usize]) {
-            *v = o.iter().map(|&i| v[i].clone()).collect();
+        fn p<T: Clone + Send + Sync>(v: &mut Vec<T>, o: &[usize]) {
+            *v = o.par_iter().map(|&i| v[i].clone()).collect();
         }
         p(&mut self.id, order);
         p(&mut self.species, order);
@@ -274,6 +277,10 @@ pub struct NeighborList {
     /// The particle i owning each entry of `index` (i of the pair (i, j)).
     #[serde(default)]
     pub owner: Vec<u32>,
+    /// Per block of `BLOCK` particles, the lowest block owning an entry
+    /// that reaches into it (see the `blocks` module).
+    #[serde(default)]
+    pub first_reader: Vec<u32>,
     pub builds: u64,
 }
 
@@ -360,6 +367,10 @@ pub struct World<const D: usize> {
     /// Fastest approach of a neighbour pair at the last build: (speed [m/s],
     /// ids); a pair closing more than r/2 in one step can pass through.
     pub fastest_approach: Option<(f64, u64, u64)>,
+    /// Per block, the force contributions from pairs owned by other blocks
+    /// (scratch of the force pass, kept for its capacity).
+    #[serde(skip)]
+    inbox: Vec<Vec<(u32, Vect<D>)>>,
 }
 
 /// What happened to a particle in the drift pass (bit flags).
@@ -847,119 +858,6 @@ impl<const D: usize> DriftKernel<'_, D> {
     }
 }
 
-/// Per-chunk result of the force pass.
-struct ForceChunk<const D: usize> {
-    contacts: f64,
-    max_overlap: f64,
-    /// First pair closer than one radius: (i, j, δ/r).
-    bad: Option<(usize, usize, f64)>,
-    /// Pair forces on particles beyond the chunk, applied after the pass in
-    /// chunk order (few: the chunk boundaries).
-    cross: Vec<(u32, Vect<D>)>,
-}
-
-/// What the force pass reads, gathered once per pass.
-struct ForceKernel<'a, const D: usize> {
-    x: &'a [Vect<D>],
-    v: &'a [Vect<D>],
-    alive: &'a [bool],
-    species: &'a [u8],
-    start: &'a [u32],
-    index: &'a [u32],
-    owner: &'a [u32],
-    /// Gravity force m g [N].
-    mg: Vect<D>,
-    r: f64,
-    /// Contact distance squared (2r)² [m²].
-    d2: f64,
-    k: f64,
-    gamma: f64,
-    lengths: [f64; D],
-    periodic: [bool; D],
-    walls: [[bool; 2]; D],
-}
-
-impl<const D: usize> ForceKernel<'_, D> {
-    /// Forces on the particles `lo..lo + fc.len()`: walls and pairs in one
-    /// loop per particle. `GUARD` is false when the world holds neither
-    /// removed nor reservoir particles, so the liveness tests compile out.
-    #[inline(always)]
-    fn chunk<const GUARD: bool>(&self, lo: usize, fc: &mut [Vect<D>]) -> ForceChunk<D> {
-        let hi = lo + fc.len();
-        let (r, d2, kk, gamma) = (self.r, self.d2, self.k, self.gamma);
-        let mut contacts = 0.0;
-        let mut maxo: f64 = 0.0;
-        let mut bad = None;
-        let mut cross = Vec::new();
-        let x = &self.x[..hi];
-        let v = &self.v[..hi];
-        // Gravity and the contact walls.
-        for (li, fi) in fc.iter_mut().enumerate() {
-            let i = lo + li;
-            *fi = self.mg;
-            if GUARD && (self.species[i] == RESERVOIR || !self.alive[i]) {
-                continue;
-            }
-            let (xi, vi) = (x[i], v[i]);
-            for k in 0..D {
-                if self.walls[k][0] && xi[k] < r {
-                    let delta = r - xi[k];
-                    fi[k] += kk * delta - gamma * vi[k];
-                    maxo = maxo.max(delta / r);
-                }
-                if self.walls[k][1] && xi[k] > self.lengths[k] - r {
-                    let delta = xi[k] - (self.lengths[k] - r);
-                    fi[k] -= kk * delta + gamma * vi[k];
-                    maxo = maxo.max(delta / r);
-                }
-            }
-        }
-        // The pairs of the chunk's particles as one flat run of list
-        // entries (owner i, neighbour j > i), in list order: no inner loop
-        // whose varying length the branch predictor would miss once per
-        // particle, and the summation order of every force is that of the
-        // nested loop.
-        let (e0, e1) = (self.start[lo] as usize, self.start[hi] as usize);
-        for (&i, &j) in self.owner[e0..e1].iter().zip(&self.index[e0..e1]) {
-            let (i, j) = (i as usize, j as usize);
-            if GUARD
-                && (!self.alive[i]
-                    || !self.alive[j]
-                    || (self.species[i] == RESERVOIR && self.species[j] == RESERVOIR))
-            {
-                continue;
-            }
-            let mut d = x[i] - self.x[j];
-            min_image(&mut d, &self.lengths, &self.periodic);
-            let rr = d.norm_squared();
-            if rr < d2 {
-                let dist = rr.sqrt();
-                let delta = 2.0 * r - dist;
-                if delta > r && bad.is_none() {
-                    bad = Some((i, j, delta / r));
-                }
-                let n = d / dist.max(1e-300);
-                let vn = -(v[i] - self.v[j]).dot(&n);
-                let fij = (kk * delta + gamma * vn) * n;
-                fc[i - lo] += fij;
-                if j < hi {
-                    fc[j - lo] -= fij;
-                } else {
-                    cross.push((j as u32, fij));
-                }
-                contacts += 1.0;
-                maxo = maxo.max(delta / r);
-            }
-        }
-        ForceChunk {
-            contacts,
-            max_overlap: maxo,
-            bad,
-            cross,
-        }
-    }
-}
-
 fn min_image<const D: usize>(d: &mut Vect<D>, lengths: &[f64; D], periodic: &[bool; D]) {
     for k in 0..D {
         if periodic[k] {
@@ -1007,6 +905,7 @@ impl<const D: usize> World<D> {
             mean_velocity: Vect::zeros(),
             drift_bound: 0.0,
             fastest_approach: None,
+            inbox: Vec::new(),
         };
         w.p.local = w.cfg.duct.is_some_and(|d| d.turbulence);
         if w.cfg.faces[0][0] == FaceKind::Inflow && w.cfg.duct.is_none() {
@@ -1427,7 +1326,10 @@ impl<const D: usize> World<D> {
         let cell_of = |x: &Vect<D>| -> usize {
             let mut f = 0usize;
             for k in 0..D {
-                let mut c = ((x[k] - lo[k]) / cs[k]).floor() as i64;
+                // floor, without the libm call of a baseline x86-64 build
+                // (the argument is almost always non-negative).
+                let a = (x[k] - lo[k]) / cs[k];
+                let mut c = if a >= 0.0 { a as i64 } else { a.floor() as i64 };
                 if periodic[k] {
                     c = c.rem_euclid(nc[k] as i64);
                 } else {
@@ -1466,21 +1368,20 @@ impl<const D: usize> World<D> {
         // found once per cell, not once per particle.
         const CELLS_PER_BLOCK: usize = 1024;
         let vel = &self.p.v;
-        // Flat offsets of the 3^D neighbour cells of an interior cell, in
-        // the order of the general loop below (x slowest).
-        let mut stencil = [0isize; 27];
-        for (m, off) in stencil[..combos].iter_mut().enumerate() {
+        // The stencil rows (offsets along the slow axes, the fastest axis
+        // last) that can hold j > i: the own row and those after it.
+        let mut rows: Vec<[isize; 3]> = Vec::new();
+        for m in 0..3usize.pow(D as u32 - 1) {
+            let mut row = [0isize; 3];
             let mut mm = m;
-            for k in 0..D {
-                *off = *off * nc[k] as isize + (mm % 3) as isize - 1;
+            for k in (0..D - 1).rev() {
+                row[k] = (mm % 3) as isize - 1;
                 mm /= 3;
             }
+            if row[..D - 1] >= [0isize; 3][..D - 1] {
+                rows.push(row);
+            }
         }
-        let forward: Vec<isize> = stencil[..combos]
-            .iter()
-            .copied()
-            .filter(|&o| o >= 0)
-            .collect();
         #[allow(clippy::type_complexity)]
         let parts: Vec<(Vec<u32>, Vec<u32>, (f64, usize, usize))> = (0..total
             .div_ceil(CELLS_PER_BLOCK))
@@ -1491,31 +1392,75 @@ impl<const D: usize> World<D> {
                 let np = (cstart[c_hi] - cstart[c_lo]) as usize;
                 let mut counts = Vec::with_capacity(np);
                 let mut index = Vec::with_capacity(4 * np);
-                let mut near = [0usize; 27];
+                let mut near = [(0usize, 0usize); 27];
                 // Fastest approach of a neighbour pair (speed, i, j).
                 let mut fastest = (0.0f64, 0usize, 0usize);
+                // The cell's coordinates, counted along (no divisions).
+                let mut ci = [0usize; D];
+                let mut rem = c_lo;
+                for k in (0..D).rev() {
+                    ci[k] = rem % nc[k];
+                    rem /= nc[k];
+                }
                 for c in c_lo..c_hi {
+                    if c > c_lo {
+                        for k in (0..D).rev() {
+                            ci[k] += 1;
+                            if ci[k] < nc[k] {
+                                break;
+                            }
+                            ci[k] = 0;
+                        }
+                    }
                     let (p_lo, p_hi) = (cstart[c] as usize, cstart[c + 1] as usize);
                     if p_lo == p_hi {
                         continue;
                     }
-                    let mut ci = [0usize; D];
-                    let mut rem = c;
-                    for k in (0..D).rev() {
-                        ci[k] = rem % nc[k];
-                        rem /= nc[k];
-                    }
+                    // The candidate particles as ranges of storage. Where
+                    // the slow axes are interior, the cells of a stencil row
+                    // along the fastest axis are adjacent in the numbering:
+                    // one range per row (two where the row wraps round a
+                    // periodic face), and only the own row and the rows
+                    // after it can hold j > i (5 rows of 9 in 3D, 2 of 3 in
+                    // 2D). Ranges come in ascending order, so each list comes
+                    // out sorted.
                     let mut nn = 0;
-                    if (0..D).all(|k| ci[k] >= 1 && ci[k] + 2 <= nc[k]) {
-                        // Interior cell: the stencil is a fixed set of
-                        // offsets in the flat numbering, and the cells
-                        // before this one hold only particles j < i (storage
-                        // is in cell order): the forward half suffices.
-                        for (m, off) in forward.iter().enumerate() {
-                            near[m] = (c as isize + off) as usize;
+                    let slow_interior = (0..D - 1).all(|k| ci[k] >= 1 && ci[k] + 2 <= nc[k]);
+                    let mut wraps = false;
+                    let interior = slow_interior;
+                    if slow_interior {
+                        let kf = D - 1;
+                        let (z, nz) = (ci[kf], nc[kf]);
+                        for row in &rows {
+                            let mut base = 0usize;
+                            for k in 0..D - 1 {
+                                base = base * nc[k] + (ci[k] as isize + row[k]) as usize;
+                            }
+                            base *= nz;
+                            let mut push = |a: usize, b: usize| {
+                                near[nn] = (cstart[base + a] as usize, cstart[base + b] as usize);
+                                nn += 1;
+                            };
+                            if !periodic[kf] {
+                                push(z.saturating_sub(1), (z + 2).min(nz));
+                            } else if nz == 1 {
+                                push(0, 1);
+                                wraps = true;
+                            } else if z == 0 {
+                                push(0, 2);
+                                push(nz - 1, nz);
+                                wraps = true;
+                            } else if z == nz - 1 {
+                                push(0, 1);
+                                push(nz - 2, nz);
+                                wraps = true;
+                            } else {
+                                push(z - 1, z + 2);
+                            }
                         }
-                        nn = forward.len();
                     } else {
+                        let mut cells = [0usize; 27];
+                        let mut nf = 0;
                         'm: for m in 0..combos {
                             let mut mm = m;
                             let mut f = 0usize;
@@ -1532,22 +1477,28 @@ impl<const D: usize> World<D> {
                             }
                             // A periodic axis with fewer than 3 cells maps several
                             // offsets onto one cell: visit each cell once.
-                            if dedupe && near[..nn].contains(&f) {
+                            if dedupe && cells[..nf].contains(&f) {
                                 continue;
                             }
-                            near[nn] = f;
+                            cells[nf] = f;
+                            nf += 1;
+                        }
+                        for &f in &cells[..nf] {
+                            near[nn] = (cstart[f] as usize, cstart[f + 1] as usize);
                             nn += 1;
                         }
+                        wraps = true;
                     }
                     for i in p_lo..p_hi {
                         let before = index.len();
                         let xi = x[i];
-                        for &f in &near[..nn] {
+                        for &(a, b) in &near[..nn] {
                             // Half list: only j > i is kept, so start there.
-                            let j0 = (cstart[f] as usize).max(i + 1);
-                            for j in j0..cstart[f + 1] as usize {
+                            for j in a.max(i + 1)..b {
                                 let mut d = xi - x[j];
-                                min_image(&mut d, &lengths, &periodic);
+                                if wraps {
+                                    min_image(&mut d, &lengths, &periodic);
+                                }
                                 let rr = d.norm_squared();
                                 if rr < rc2 {
                                     index.push(j as u32);
@@ -1559,29 +1510,56 @@ impl<const D: usize> World<D> {
                                 }
                             }
                         }
-                        index[before..].sort_unstable();
+                        if !interior {
+                            index[before..].sort_unstable();
+                        }
                         counts.push((index.len() - before) as u32);
                     }
                 }
                 (counts, index, fastest)
             })
             .collect();
-        self.nbr.start.clear();
-        self.nbr.index.clear();
-        self.nbr.start.push(0);
-        let mut acc = 0u32;
+        // The parts into one list, in parallel: each part writes its own
+        // ranges of `start`, `index` and `owner`.
         let mut fastest = (0.0f64, 0usize, 0usize);
-        for (counts, index, f) in &parts {
-            for c in counts {
-                acc += c;
-                self.nbr.start.push(acc);
-            }
-            self.nbr.index.extend_from_slice(index);
+        for (_, _, f) in &parts {
             if f.0 > fastest.0 {
                 fastest = *f;
             }
         }
-        self.nbr.fill_owner();
+        let entries: usize = parts.iter().map(|p| p.1.len()).sum();
+        let nbr = &mut self.nbr;
+        nbr.start.clear();
+        nbr.start.resize(n + 1, 0);
+        nbr.index.clear();
+        nbr.index.resize(entries, 0);
+        nbr.owner.clear();
+        nbr.owner.resize(entries, 0);
+        {
+            let mut jobs = Vec::with_capacity(parts.len());
+            let (mut sr, mut ir, mut or) = (&mut nbr.start[1..], &mut nbr.index[..], &mut nbr.owner[..]);
+            let (mut p0, mut e0) = (0usize, 0usize);
+            for part in &parts {
+                let (np, ne) = (part.0.len(), part.1.len());
+                let (s, st) = std::mem::take(&mut sr).split_at_mut(np);
+                let (ix, it) = std::mem::take(&mut ir).split_at_mut(ne);
+                let (ow, ot) = std::mem::take(&mut or).split_at_mut(ne);
+                (sr, ir, or) = (st, it, ot);
+                jobs.push((s, ix, ow, p0, e0, part));
+                p0 += np;
+                e0 += ne;
+            }
+            jobs.into_par_iter().for_each(|(s, ix, ow, p0, e0, (counts, index, _))| {
+                ix.copy_from_slice(index);
+                let mut acc = 0usize;
+                for (k, &c) in counts.iter().enumerate() {
+                    ow[acc..acc + c as usize].fill((p0 + k) as u32);
+                    acc += c as usize;
+                    s[k] = (e0 + acc) as u32;
+                }
+            });
+        }
+        self.nbr.fill_readers(n);
         self.fastest_approach =
             (fastest.0 > 0.0).then(|| (fastest.0, self.p.id[fastest.1], self.p.id[fastest.2]));
         self.nbr.builds += 1;
@@ -1611,12 +1589,25 @@ impl<const D: usize> World<D> {
         // DUCTMIX_PROFILE=1 prints the time per particle-step of each phase.
         let prof = std::env::var_os("DUCTMIX_PROFILE").is_some();
         let now = || prof.then(std::time::Instant::now);
-        let mut tt = [0.0f64; 3];
+        let mut tt = [0.0f64; 2];
         for s in 0..n {
             let t0 = now();
-            // Closing half of the previous step (s > 0), opening half of this
-            // one, faces and the displacement check, fused.
-            self.drift(s > 0)?;
+            // The forces of the previous step (s > 0), its closing half
+            // kick, the opening half kick and drift of this one, faces and
+            // the displacement check: in one sweep over the blocks where
+            // every row is a live box particle without drag.
+            let fused = self.cfg.contact.is_some()
+                && self.cfg.drag.is_none()
+                && self.reservoir.is_none()
+                && self.dead == 0;
+            if s == 0 {
+                self.drift(false)?;
+            } else if fused {
+                self.block_pass(true)?;
+            } else {
+                self.compute_forces()?;
+                self.drift(true)?;
+            }
             let t1 = now();
             self.advance_pool()?;
             self.advance_local()?;
@@ -1626,23 +1617,20 @@ impl<const D: usize> World<D> {
                 self.rebuild();
                 self.check_approach()?;
             }
-            let t2 = now();
-            self.compute_forces()?;
-            if let (Some(t0), Some(t1), Some(t2)) = (t0, t1, t2) {
+            if let (Some(t0), Some(t1)) = (t0, t1) {
                 tt[0] += (t1 - t0).as_secs_f64();
-                tt[1] += (t2 - t1).as_secs_f64();
-                tt[2] += t2.elapsed().as_secs_f64();
+                tt[1] += t1.elapsed().as_secs_f64();
             }
         }
         if prof {
             let ps = (n as f64) * self.p.len() as f64 * 1e-9;
             eprintln!(
-                "ns/particle-step: drift {:.1}, pool+rebuild {:.1}, forces {:.1}",
+                "ns/particle-step: forces+drift {:.1}, pool+rebuild {:.1}",
                 tt[0] / ps,
                 tt[1] / ps,
-                tt[2] / ps
             );
         }
+        self.compute_forces()?;
         self.kick_and_drag()
     }
 
@@ -1690,6 +1678,46 @@ impl<const D: usize> World<D> {
     /// the common (mean) displacement. Per-particle work runs in parallel;
     /// the rare events are then applied in index order.
     fn drift(&mut self, close_previous: bool) -> Result<(), NumericalFailure> {
+        // The rows are taken out of the world for the pass (a move, not a
+        // copy), so that the kernel can borrow the rest of it.
+        let mut xs = std::mem::take(&mut self.p.x);
+        let mut vs = std::mem::take(&mut self.p.v);
+        let chunks = {
+            let kernel = self.drift_kernel(close_previous);
+            let drag = kernel.fluid.drag.is_some();
+            // No reservoir and no removed particle: every row is a live box
+            // particle (the flat kick and drift apply).
+            let all_live = self.reservoir.is_none() && self.dead == 0;
+            let rows: Vec<DriftRows<D>> = xs
+                .chunks_mut(BLOCK)
+                .zip(vs.chunks_mut(BLOCK))
+                .zip(self.p.f.chunks(BLOCK))
+                .zip(self.p.species.chunks(BLOCK))
+                .zip(self.p.alive.chunks(BLOCK))
+                .zip(self.p.tracer.chunks(BLOCK))
+                .map(|(((((xs, vs), fs), ss), al), ts)| DriftRows {
+                    xs,
+                    vs,
+                    fs,
+                    ss,
+                    al,
+                    ts,
+                })
+                .collect();
+            stable_chunk_map(rows, |ci, rows| match (drag, all_live) {
+                (true, _) => kernel.chunk::<true, false>(ci * BLOCK, rows),
+                (false, true) => kernel.chunk::<false, true>(ci * BLOCK, rows),
+                (false, false) => kernel.chunk::<false, false>(ci * BLOCK, rows),
+            })
+        };
+        self.p.x = xs;
+        self.p.v = vs;
+        self.finish_drift(chunks)
+    }
+
+    /// What the drift pass reads: the step, the faces, the fluid for the
+    /// drag, the common velocity of the previous pass.
+    fn drift_kernel(&self, close_previous: bool) -> DriftKernel<'_, D> {
         let dt = self.cfg.dt;
         let m = self.cfg.mass;
         let uin = self.cfg.inflow_velocity;
@@ -1740,8 +1768,7 @@ impl<const D: usize> World<D> {
                 _ => f64::INFINITY,
             };
         }
-        const CH: usize = 4096;
-        let kernel = DriftKernel {
+        DriftKernel {
             dt,
             h: 0.5 * dt / m,
             uin,
@@ -1755,35 +1782,16 @@ impl<const D: usize> World<D> {
             close_previous,
             inside_lo,
             inside_hi,
-        };
-        let drag = fluid.drag.is_some();
-        // No reservoir and no removed particle: every row is a live box
-        // particle (the flat kick and drift apply).
-        let all_live = self.reservoir.is_none() && self.dead == 0;
-        let rows: Vec<DriftRows<D>> = self
-            .p
-            .x
-            .chunks_mut(CH)
-            .zip(self.p.v.chunks_mut(CH))
-            .zip(self.p.f.chunks(CH))
-            .zip(self.p.species.chunks(CH))
-            .zip(self.p.alive.chunks(CH))
-            .zip(self.p.tracer.chunks(CH))
-            .map(|(((((xs, vs), fs), ss), al), ts)| DriftRows {
-                xs,
-                vs,
-                fs,
-                ss,
-                al,
-                ts,
-            })
-            .collect();
-        let chunks: Vec<DriftChunk<D>> =
-            stable_chunk_map(rows, |ci, rows| match (drag, all_live) {
-                (true, _) => kernel.chunk::<true, false>(ci * CH, rows),
-                (false, true) => kernel.chunk::<false, true>(ci * CH, rows),
-                (false, false) => kernel.chunk::<false, false>(ci * CH, rows),
-            });
+        }
+    }
+
+    /// After the drift pass (its chunks in particle order): the first
+    /// non-finite state, the clock, the common velocity and the deviation
+    /// bound, then the rare events in particle order.
+    fn finish_drift(&mut self, chunks: Vec<DriftChunk<D>>) -> Result<(), NumericalFailure> {
+        let dt = self.cfg.dt;
+        let uin = self.cfg.inflow_velocity;
+        let lengths = self.cfg.lengths;
         if let Some(i) = chunks.iter().find_map(|c| c.nonfinite) {
             return Err(self.nonfinite(i));
         }
@@ -1911,101 +1919,9 @@ impl<const D: usize> World<D> {
     }
 
     /// Contact forces (and gravity) at the current positions and velocities.
+    /// The forces at the current positions (see the `blocks` module).
     fn compute_forces(&mut self) -> Result<(), NumericalFailure> {
-        let m = self.cfg.mass;
-        let g: Vect<D> = match &self.cfg.gravity {
-            Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
-            None => Vect::zeros(),
-        };
-        let Some(c) = self.cfg.contact else {
-            let mg = m * g;
-            self.p.f.par_iter_mut().for_each(|f| *f = mg);
-            return Ok(());
-        };
-        if self.nbr.owner.len() != self.nbr.index.len() {
-            self.nbr.fill_owner();
-        }
-        let r = self.cfg.radius;
-        let d2 = 4.0 * r * r;
-        let periodic = self.periodic();
-        let lengths = self.cfg.lengths;
-        let mut walls = [[false; 2]; D];
-        for k in 0..D {
-            walls[k] = [
-                self.cfg.faces[k][0] == FaceKind::Wall,
-                self.cfg.faces[k][1] == FaceKind::Wall,
-            ];
-        }
-        let x = &self.p.x;
-        let v = &self.p.v;
-        let alive = &self.p.alive;
-        let species = &self.p.species;
-        let start = &self.nbr.start;
-        let index = &self.nbr.index;
-        let mg = m * g;
-        const CH: usize = 2048;
-        // The list is a half list (j > i), each pair computed once. Per
-        // chunk: forces on the chunk's particles, with pairs whose j lies in
-        // the chunk applied at once and the others returned (few: the chunk
-        // boundaries), to be applied in chunk order after the parallel pass.
-        // The order of every sum is fixed, whatever the thread count.
-        let guard = self.reservoir.is_some() || self.dead > 0;
-        let kernel = ForceKernel {
-            x,
-            v,
-            alive,
-            species,
-            start,
-            index,
-            owner: &self.nbr.owner,
-            mg,
-            r,
-            d2,
-            k: c.stiffness,
-            gamma: c.damping,
-            lengths,
-            periodic,
-            walls,
-        };
-        let rows: Vec<&mut [Vect<D>]> = self.p.f.chunks_mut(CH).collect();
-        let results: Vec<ForceChunk<D>> = stable_chunk_map(rows, |ci, fc| {
-            if guard {
-                kernel.chunk::<true>(ci * CH, fc)
-            } else {
-                kernel.chunk::<false>(ci * CH, fc)
-            }
-        });
-        for ch in &results {
-            for (j, fij) in &ch.cross {
-                self.p.f[*j as usize] -= fij;
-            }
-        }
-        let mut contacts = 0.0;
-        for ForceChunk {
-            contacts: cn,
-            max_overlap: mo,
-            bad,
-            ..
-        } in results
-        {
-            contacts += cn;
-            self.contacts.max_overlap_ratio = self.contacts.max_overlap_ratio.max(mo);
-            if let Some((i, j, o)) = bad {
-                return Err(NumericalFailure {
-                    step: self.step,
-                    time: self.time,
-                    entity: format!("particles {} and {}", self.p.id[i], self.p.id[j]),
-                    quantity: format!("overlap δ/r = {o:.3}: centres closer than one radius"),
-                    cause: format!(
-                        "the particles pass through each other: the contact is too soft for their relative speed (δ_max = v_n √(m_eff/k)); raise effects.collisions.stiffness (now {} N/m) and lower time.step accordingly",
-                        c.stiffness
-                    ),
-                });
-            }
-        }
-        self.contacts.contact_sum += contacts;
-        self.contacts.particle_sum += self.p.len() as f64;
-        Ok(())
+        self.block_pass(false)
     }
 
     /// Record the overlap distribution of the current contacts (for the summary).

@@ -349,3 +349,131 @@ fn drag_relaxation_in_the_world_matches_analytic() {
         }
     }
 }
+
+/// A box of `lengths` with walls on y and periodic x (and z), a random
+/// fill at ρv = `phi` and random velocities (0.05 m/s per component).
+fn walled_gas<const D: usize>(lengths: [f64; D], phi: f64, seed: u64) -> World<D> {
+    let mut faces = vec![[FaceKind::Periodic; 2], [FaceKind::Wall; 2]];
+    if D == 3 {
+        faces.push([FaceKind::Periodic; 2]);
+    }
+    let cfg = WorldConfig {
+        volume_fraction: phi,
+        seed,
+        inflow_velocity: 0.0,
+        ..WorldConfig::collisions_only(
+            lengths,
+            faces,
+            R,
+            mass(),
+            contact_time() / 20.0,
+            Some(ContactLaw::paper(R)),
+        )
+    };
+    let mut w = World::<D>::new(cfg).unwrap();
+    w.fill_random().unwrap();
+    let mut rng = ductmix_core::CounterRng::new(seed, ductmix_core::rng::StreamKind::Test, 1);
+    for v in w.p.v.iter_mut() {
+        for k in 0..D {
+            v[k] = 0.05 * rng.normal();
+        }
+    }
+    w
+}
+
+/// The neighbour list holds exactly the pairs closer than 2r + skin
+/// (minimum image), each once as (i, j > i), sorted per particle: checked
+/// against all pairs, in boxes whose periodic axes have 1, 3 and many cells
+/// (the row ranges of the search, their wrap round a periodic face, and the
+/// general stencil at the seams).
+#[test]
+fn neighbour_list_matches_all_pairs() {
+    fn check<const D: usize>(lengths: [f64; D], seed: u64) {
+        let mut w = walled_gas::<D>(lengths, 0.3, seed);
+        // Move the particles off the fill's positions first.
+        w.advance(200).unwrap();
+        w.rebuild();
+        let rc = 2.0 * R + 0.25 * R;
+        let n = w.p.len();
+        let periodic: Vec<bool> = (0..D).map(|k| k != 1).collect();
+        let mut want = Vec::new();
+        for i in 0..n {
+            for j in i + 1..n {
+                let mut d = w.p.x[i] - w.p.x[j];
+                for k in 0..D {
+                    if periodic[k] {
+                        d[k] -= lengths[k] * (d[k] / lengths[k]).round();
+                    }
+                }
+                if d.norm_squared() < rc * rc {
+                    want.push((i as u32, j as u32));
+                }
+            }
+        }
+        let mut got = Vec::new();
+        for i in 0..n {
+            let row = &w.nbr.index[w.nbr.start[i] as usize..w.nbr.start[i + 1] as usize];
+            assert!(row.windows(2).all(|p| p[0] < p[1]), "{D}D: list of {i} not sorted: {row:?}");
+            got.extend(row.iter().map(|&j| (i as u32, j)));
+        }
+        assert!(want.len() > n / 4, "{D}D: the test needs pairs ({} for {n})", want.len());
+        assert_eq!(got, want, "{D}D {lengths:?}: list differs from all pairs");
+    }
+    check::<3>([60.0 * R, 40.0 * R, 5.0 * R], 11); // 1 cell along z
+    check::<3>([60.0 * R, 30.0 * R, 7.0 * R], 12); // 3 cells along z
+    check::<3>([40.0 * R, 30.0 * R, 30.0 * R], 13);
+    check::<2>([200.0 * R, 60.0 * R], 14);
+    check::<2>([30.0 * R, 5.0 * R], 15); // walls 5 r apart
+}
+
+/// `advance(n)` (forces and drift fused into one sweep over the blocks)
+/// gives bit for bit the state of n calls of `step_once` (separate passes),
+/// and the same at 1, 2 and 3 threads, with contacts across the threads'
+/// shares and the periodic seam (dense enough for many contacts, large
+/// enough for several blocks per share).
+#[test]
+fn fused_sweep_matches_separate_passes_at_any_thread_count() {
+    fn state<const D: usize>(w: &World<D>) -> Vec<(u64, Vec<u64>)> {
+        let mut v: Vec<(u64, Vec<u64>)> = (0..w.p.len())
+            .map(|i| {
+                let bits = w.p.x[i]
+                    .iter()
+                    .chain(w.p.v[i].iter())
+                    .map(|c| c.to_bits())
+                    .collect();
+                (w.p.id[i], bits)
+            })
+            .collect();
+        v.sort();
+        v
+    }
+    fn run<const D: usize>(lengths: [f64; D], threads: usize, fused: bool) -> (Vec<(u64, Vec<u64>)>, f64, u64) {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                let mut w = walled_gas::<D>(lengths, 0.35, 21);
+                if fused {
+                    w.advance(400).unwrap();
+                } else {
+                    for _ in 0..400 {
+                        w.step_once().unwrap();
+                    }
+                }
+                (state(&w), w.contacts_per_particle(), w.nbr.builds)
+            })
+    }
+    fn check<const D: usize>(lengths: [f64; D]) {
+        let (reference, contacts, builds) = run::<D>(lengths, 1, false);
+        assert!(reference.len() > 4 * 512, "{D}D: {} particles, want several blocks", reference.len());
+        assert!(contacts > 0.02, "{D}D: the test needs contacts ({contacts})");
+        assert!(builds > 2, "{D}D: the test needs rebuilds ({builds})");
+        for (threads, fused) in [(1, true), (2, true), (3, true), (2, false)] {
+            let (s, _, _) = run::<D>(lengths, threads, fused);
+            assert!(s == reference, "{D}D: {threads} threads, fused {fused}: state differs");
+        }
+    }
+    check::<3>([60.0 * R, 40.0 * R, 12.0 * R]);
+    check::<2>([600.0 * R, 40.0 * R]);
+}

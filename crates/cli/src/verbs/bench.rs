@@ -412,17 +412,23 @@ fn bench_dem(a: &BenchArgs) -> Result<(), CliError> {
             };
             ke_lines.push(format!("{}: kinetic energy after 100 steps {ke:.8e} J, peers {ke_ref:.8e} J, relative difference {:.2e} ({})", w.tag, (ke / ke_ref - 1.0).abs(), if (ke / ke_ref - 1.0).abs() < 1e-6 { "within 1e-6" } else { "OUTSIDE 1e-6" }));
         }
-        let ((r1, n, b), (r2, _, _)) = if w.dim == 2 {
-            (
-                dem_rate::<2>(w, scale, steps, 1, rep, start.as_ref()),
-                dem_rate::<2>(w, scale, steps, 2, rep, start.as_ref()),
-            )
-        } else {
-            (
-                dem_rate::<3>(w, scale, steps, 1, rep, start.as_ref()),
-                dem_rate::<3>(w, scale, steps, 2, rep, start.as_ref()),
-            )
+        // DUCTMIX_BENCH_THREADS=1 (or 2) measures one of the two columns
+        // only (profiling one thread count with perf).
+        let only_threads: Option<usize> = std::env::var("DUCTMIX_BENCH_THREADS")
+            .ok()
+            .and_then(|t| t.parse().ok());
+        let rate = |threads: usize| {
+            if only_threads.is_some_and(|t| t != threads) {
+                return (f64::NAN, 0, f64::NAN);
+            }
+            if w.dim == 2 {
+                dem_rate::<2>(w, scale, steps, threads, rep, start.as_ref())
+            } else {
+                dem_rate::<3>(w, scale, steps, threads, rep, start.as_ref())
+            }
         };
+        let ((r1, n1, b1), (r2, n2, b2)) = (rate(1), rate(2));
+        let (n, b) = if n1 > 0 { (n1, b1) } else { (n2, b2) };
         let lmp = |ranks: usize, readme: f64| {
             measured
                 .as_ref()

@@ -1,0 +1,452 @@
+//! The force pass over fixed blocks of particles, alone or fused with the
+//! kick and drift of the next step.
+//!
+//! Storage is in cell order with x slowest, and the neighbour list is a half
+//! list (j > i): the pairs owned by a block reach only into that block and a
+//! few y-z layers ahead (and, across a periodic x face, into the last layer).
+//! A particle's x and v are read only by owners at or before it, and its
+//! force receives contributions only from them. So once the pairs of block b
+//! are done, the force on every particle of b is complete, nothing later
+//! reads b, and b can be kicked and drifted at once, while its rows are in
+//! the fastest cache: one sweep over the particles per step instead of two,
+//! each streaming the whole of x, v and f.
+//!
+//! Each thread takes a contiguous share of blocks, as an MPI rank takes a
+//! slab. A block whose first reader lies in another share is *deferred*: its
+//! x and v are copied for the readers beforehand (ghosts), the contributions
+//! from the other share come through an outbox, and it is finished after
+//! the parallel region. Every force is summed in one order whatever the
+//! shares are: the pairs of its own block in list order, then the pairs from
+//! other blocks in owner order, then gravity and the walls.
+
+use super::*;
+
+/// Particles per block [-]. Fixed, not derived from the thread count, so
+/// that the summation order (and so every result) is the same at any thread
+/// count. 512: the x, v and f of a block (36 kB in 3D) and the layers its
+/// pairs reach stay in the per-core cache between the forces and the drift,
+/// while the per-block overhead stays below 1 %.
+pub(super) const BLOCK: usize = 512;
+
+/// A contribution to the force on particle `.0` from a pair owned by
+/// another block [N].
+type Contribution<const D: usize> = (u32, Vect<D>);
+
+impl NeighborList {
+    /// Set `first_reader` from `owner` and `index` for `n` particles.
+    pub fn fill_readers(&mut self, n: usize) {
+        let nb = n.div_ceil(BLOCK);
+        self.first_reader.clear();
+        self.first_reader.extend(0..nb as u32);
+        for (&i, &j) in self.owner.iter().zip(&self.index) {
+            let (bi, bj) = (i / BLOCK as u32, j as usize / BLOCK);
+            if bi < self.first_reader[bj] {
+                self.first_reader[bj] = bi;
+            }
+        }
+    }
+}
+
+/// The rows of one share of blocks (a contiguous range of particles).
+struct ShareRows<'s, const D: usize> {
+    /// Blocks `b0..b1`.
+    b0: usize,
+    b1: usize,
+    /// Index of the share's first particle.
+    lo: usize,
+    x: &'s mut [Vect<D>],
+    v: &'s mut [Vect<D>],
+    f: &'s mut [Vect<D>],
+    /// Contributions from other blocks of the share, per block of the share.
+    inbox: &'s mut [Vec<Contribution<D>>],
+}
+
+/// Per block: contact statistics and, in a fused pass, the drift results.
+struct BlockResult<const D: usize> {
+    contacts: f64,
+    max_overlap: f64,
+    /// First pair closer than one radius: (i, j, δ/r).
+    bad: Option<(usize, usize, f64)>,
+    drift: Option<DriftChunk<D>>,
+}
+
+/// What the block pass reads (plain values and shared slices).
+struct BlockKernel<'a, const D: usize> {
+    n: usize,
+    start: &'a [u32],
+    index: &'a [u32],
+    owner: &'a [u32],
+    species: &'a [u8],
+    alive: &'a [bool],
+    tracer: &'a [u32],
+    /// Whether each block is finished after the parallel region.
+    deferred: &'a [bool],
+    /// x and v of the deferred blocks as their readers in other shares see
+    /// them; block b starts at `ghost_at[b]`.
+    gx: &'a [Vect<D>],
+    gv: &'a [Vect<D>],
+    ghost_at: &'a [usize],
+    /// Gravity force m g [N].
+    mg: Vect<D>,
+    r: f64,
+    /// Contact distance squared (2r)² [m²].
+    d2: f64,
+    k: f64,
+    gamma: f64,
+    lengths: [f64; D],
+    periodic: [bool; D],
+    walls: [[bool; 2]; D],
+    /// The kick and drift that follow the forces (fused pass), if any.
+    drift: Option<&'a DriftKernel<'a, D>>,
+}
+
+impl<const D: usize> BlockKernel<'_, D> {
+    fn rows(&self, b: usize) -> (usize, usize) {
+        (b * BLOCK, ((b + 1) * BLOCK).min(self.n))
+    }
+
+    /// The pairs owned by block `b`, its forces accumulated in `fb` (its
+    /// rows, zeroed here): on the block's own particles directly, on other
+    /// blocks of the share to their inbox, on other shares to `outbox`.
+    /// `GUARD` is false when the world holds neither removed nor reservoir
+    /// particles, so the liveness tests compile out.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn pairs<const GUARD: bool>(
+        &self,
+        b: usize,
+        (lo, x, v): (usize, &[Vect<D>], &[Vect<D>]),
+        fb: &mut [Vect<D>],
+        (b0, inbox): (usize, &mut [Vec<Contribution<D>>]),
+        outbox: &mut Vec<Contribution<D>>,
+    ) -> BlockResult<D> {
+        let (plo, phi) = self.rows(b);
+        let len = x.len();
+        let (r, d2, kk, gamma) = (self.r, self.d2, self.k, self.gamma);
+        let mut contacts = 0.0;
+        let mut maxo: f64 = 0.0;
+        let mut bad = None;
+        for f in fb.iter_mut() {
+            *f = Vect::zeros();
+        }
+        let (e0, e1) = (self.start[plo] as usize, self.start[phi] as usize);
+        for (&i, &j) in self.owner[e0..e1].iter().zip(&self.index[e0..e1]) {
+            let (i, j) = (i as usize, j as usize);
+            if GUARD
+                && (!self.alive[i]
+                    || !self.alive[j]
+                    || (self.species[i] == RESERVOIR && self.species[j] == RESERVOIR))
+            {
+                continue;
+            }
+            // j > i ≥ lo: j is in the share or in a later one (a ghost).
+            let (li, lj) = (i - lo, j - lo);
+            let local = lj < len;
+            let ghost = |a: &[Vect<D>]| a[self.ghost_at[j / BLOCK] + j % BLOCK];
+            let xj = if local { x[lj] } else { ghost(self.gx) };
+            let mut d = x[li] - xj;
+            min_image(&mut d, &self.lengths, &self.periodic);
+            let rr = d.norm_squared();
+            if rr < d2 {
+                let vj = if local { v[lj] } else { ghost(self.gv) };
+                let dist = rr.sqrt();
+                let delta = 2.0 * r - dist;
+                if delta > r && bad.is_none() {
+                    bad = Some((i, j, delta / r));
+                }
+                let n = d / dist.max(1e-300);
+                let vn = -(v[li] - vj).dot(&n);
+                let fij = (kk * delta + gamma * vn) * n;
+                fb[i - plo] += fij;
+                if j < phi {
+                    fb[j - plo] -= fij;
+                } else if local {
+                    inbox[j / BLOCK - b0].push((j as u32, -fij));
+                } else {
+                    outbox.push((j as u32, -fij));
+                }
+                contacts += 1.0;
+                maxo = maxo.max(delta / r);
+            }
+        }
+        BlockResult {
+            contacts,
+            max_overlap: maxo,
+            bad,
+            drift: None,
+        }
+    }
+
+    /// Completes block `b` (its rows `xb`, `vb`, `fb`) once every pair
+    /// reaching it is done: the contributions of other blocks (in owner
+    /// order), gravity and the walls, then (fused pass) the kick and drift.
+    #[inline(always)]
+    fn finish<const GUARD: bool>(
+        &self,
+        b: usize,
+        (xb, vb, fb): (&mut [Vect<D>], &mut [Vect<D>], &mut [Vect<D>]),
+        inbox: &mut Vec<Contribution<D>>,
+        res: &mut BlockResult<D>,
+    ) {
+        let (plo, phi) = self.rows(b);
+        for (j, c) in inbox.drain(..) {
+            fb[j as usize - plo] += c;
+        }
+        let (r, kk, gamma) = (self.r, self.k, self.gamma);
+        let mut maxo = res.max_overlap;
+        for (li, fi) in fb.iter_mut().enumerate() {
+            *fi += self.mg;
+            let i = plo + li;
+            if GUARD && (self.species[i] == RESERVOIR || !self.alive[i]) {
+                continue;
+            }
+            let (xi, vi) = (&xb[li], &vb[li]);
+            for k in 0..D {
+                if self.walls[k][0] && xi[k] < r {
+                    let delta = r - xi[k];
+                    fi[k] += kk * delta - gamma * vi[k];
+                    maxo = maxo.max(delta / r);
+                }
+                if self.walls[k][1] && xi[k] > self.lengths[k] - r {
+                    let delta = xi[k] - (self.lengths[k] - r);
+                    fi[k] -= kk * delta + gamma * vi[k];
+                    maxo = maxo.max(delta / r);
+                }
+            }
+        }
+        res.max_overlap = maxo;
+        if let Some(dk) = self.drift {
+            let rows = DriftRows {
+                xs: xb,
+                vs: vb,
+                fs: fb,
+                ss: &self.species[plo..phi],
+                al: &self.alive[plo..phi],
+                ts: &self.tracer[plo..phi],
+            };
+            // The fused pass runs only where every row is a live box
+            // particle without drag: the flat kick and drift.
+            res.drift = Some(dk.chunk::<false, true>(plo, rows));
+        }
+    }
+
+    /// One share, block by block; returns the per-block results and the
+    /// contributions to other shares. In the fused pass the forces of a
+    /// block finished here live only in a block-sized scratch (in the
+    /// fastest cache): the world's `f` is rewritten by the closing force
+    /// pass of `advance`.
+    fn share<const GUARD: bool>(
+        &self,
+        s: ShareRows<'_, D>,
+    ) -> (Vec<BlockResult<D>>, Vec<Contribution<D>>) {
+        let ShareRows {
+            b0,
+            b1,
+            lo,
+            x,
+            v,
+            f,
+            inbox,
+        } = s;
+        let mut out = Vec::with_capacity(b1 - b0);
+        let mut outbox = Vec::new();
+        let mut scratch = vec![Vect::<D>::zeros(); if self.drift.is_some() { BLOCK } else { 0 }];
+        for b in b0..b1 {
+            let (plo, phi) = self.rows(b);
+            let (ro, rs) = (plo - lo..phi - lo, 0..phi - plo);
+            let done_here = !self.deferred[b];
+            let fb = if done_here && self.drift.is_some() {
+                &mut scratch[rs]
+            } else {
+                &mut f[ro.clone()]
+            };
+            let mut res = self.pairs::<GUARD>(b, (lo, x, v), fb, (b0, inbox), &mut outbox);
+            if done_here {
+                let rows = (&mut x[ro.clone()], &mut v[ro], fb);
+                self.finish::<GUARD>(b, rows, &mut inbox[b - b0], &mut res);
+            }
+            out.push(res);
+        }
+        (out, outbox)
+    }
+}
+
+impl<const D: usize> World<D> {
+    /// The forces at the current positions (`fused == false`), or the forces
+    /// followed by the closing half kick of this step and the opening half
+    /// kick and drift of the next, block by block (`fused == true`, only
+    /// where every row is a live box particle and there is no drag).
+    pub(super) fn block_pass(&mut self, fused: bool) -> Result<(), NumericalFailure> {
+        let Some(c) = self.cfg.contact else {
+            let g: Vect<D> = match &self.cfg.gravity {
+                Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
+                None => Vect::zeros(),
+            };
+            let mg = self.cfg.mass * g;
+            self.p.f.par_iter_mut().for_each(|f| *f = mg);
+            if fused {
+                return self.drift(true);
+            }
+            return Ok(());
+        };
+        let n = self.p.len();
+        if self.nbr.owner.len() != self.nbr.index.len() {
+            self.nbr.fill_owner();
+        }
+        let nb = n.div_ceil(BLOCK);
+        if self.nbr.first_reader.len() != nb {
+            self.nbr.fill_readers(n);
+        }
+        // The shares: thread t takes blocks b_t..b_{t+1} (as in
+        // `stable_chunk_map`, one item per thread).
+        let ns = rayon::current_num_threads().min(nb).max(1);
+        let bounds: Vec<usize> = (0..=ns).map(|s| s * nb / ns).collect();
+        let mut share_of = vec![0usize; nb];
+        for s in 0..ns {
+            share_of[bounds[s]..bounds[s + 1]].fill(s);
+        }
+        let deferred: Vec<bool> = (0..nb)
+            .map(|b| share_of[self.nbr.first_reader[b] as usize] != share_of[b])
+            .collect();
+        // Ghost copies of the deferred blocks for their readers.
+        let mut ghost_at = vec![usize::MAX; nb];
+        let mut gx = Vec::new();
+        let mut gv = Vec::new();
+        for b in (0..nb).filter(|&b| deferred[b]) {
+            let (plo, phi) = (b * BLOCK, ((b + 1) * BLOCK).min(n));
+            ghost_at[b] = gx.len();
+            gx.extend_from_slice(&self.p.x[plo..phi]);
+            gv.extend_from_slice(&self.p.v[plo..phi]);
+        }
+        let guard = self.reservoir.is_some() || self.dead > 0;
+        debug_assert!(!(fused && guard), "the fused pass needs every row live");
+        let r = self.cfg.radius;
+        let mut walls = [[false; 2]; D];
+        for k in 0..D {
+            walls[k] = [
+                self.cfg.faces[k][0] == FaceKind::Wall,
+                self.cfg.faces[k][1] == FaceKind::Wall,
+            ];
+        }
+        let g: Vect<D> = match &self.cfg.gravity {
+            Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
+            None => Vect::zeros(),
+        };
+        // The mutable rows leave the world for the pass (moves, not copies).
+        let mut x = std::mem::take(&mut self.p.x);
+        let mut v = std::mem::take(&mut self.p.v);
+        let mut f = std::mem::take(&mut self.p.f);
+        let mut inbox = std::mem::take(&mut self.inbox);
+        inbox.resize_with(nb, Vec::new);
+        let results: Vec<BlockResult<D>> = {
+            let dk = fused.then(|| self.drift_kernel(true));
+            let kernel = BlockKernel {
+                n,
+                start: &self.nbr.start,
+                index: &self.nbr.index,
+                owner: &self.nbr.owner,
+                species: &self.p.species,
+                alive: &self.p.alive,
+                tracer: &self.p.tracer,
+                deferred: &deferred,
+                gx: &gx,
+                gv: &gv,
+                ghost_at: &ghost_at,
+                mg: self.cfg.mass * g,
+                r,
+                d2: 4.0 * r * r,
+                k: c.stiffness,
+                gamma: c.damping,
+                lengths: self.cfg.lengths,
+                periodic: self.periodic(),
+                walls,
+                drift: dk.as_ref(),
+            };
+            let mut items = Vec::with_capacity(ns);
+            {
+                let (mut xr, mut vr, mut fr) = (&mut x[..], &mut v[..], &mut f[..]);
+                let mut ir = &mut inbox[..];
+                for s in 0..ns {
+                    let (b0, b1) = (bounds[s], bounds[s + 1]);
+                    let rows = (b1 * BLOCK).min(n) - b0 * BLOCK;
+                    let (xs, xt) = std::mem::take(&mut xr).split_at_mut(rows);
+                    let (vs, vt) = std::mem::take(&mut vr).split_at_mut(rows);
+                    let (fs, ft) = std::mem::take(&mut fr).split_at_mut(rows);
+                    let (is, it) = std::mem::take(&mut ir).split_at_mut(b1 - b0);
+                    (xr, vr, fr, ir) = (xt, vt, ft, it);
+                    items.push(ShareRows {
+                        b0,
+                        b1,
+                        lo: b0 * BLOCK,
+                        x: xs,
+                        v: vs,
+                        f: fs,
+                        inbox: is,
+                    });
+                }
+            }
+            let shares = stable_chunk_map(items, |_, s| {
+                if guard {
+                    kernel.share::<true>(s)
+                } else {
+                    kernel.share::<false>(s)
+                }
+            });
+            // After the region: the contributions across shares (in share
+            // order, which is owner order), then the deferred blocks.
+            let mut results = Vec::with_capacity(nb);
+            let mut outboxes = Vec::with_capacity(ns);
+            for (res, out) in shares {
+                results.extend(res);
+                outboxes.push(out);
+            }
+            for (j, cj) in outboxes.into_iter().flatten() {
+                f[j as usize] += cj;
+            }
+            for b in (0..nb).filter(|&b| deferred[b]) {
+                let (plo, phi) = (b * BLOCK, ((b + 1) * BLOCK).min(n));
+                let rows = (&mut x[plo..phi], &mut v[plo..phi], &mut f[plo..phi]);
+                let (ib, res) = (&mut inbox[b], &mut results[b]);
+                if guard {
+                    kernel.finish::<true>(b, rows, ib, res);
+                } else {
+                    kernel.finish::<false>(b, rows, ib, res);
+                }
+            }
+            results
+        };
+        self.p.x = x;
+        self.p.v = v;
+        self.p.f = f;
+        self.inbox = inbox;
+        let mut contacts = 0.0;
+        let mut drift = Vec::with_capacity(if fused { nb } else { 0 });
+        let mut first_bad = None;
+        for res in results {
+            contacts += res.contacts;
+            self.contacts.max_overlap_ratio = self.contacts.max_overlap_ratio.max(res.max_overlap);
+            if first_bad.is_none() {
+                first_bad = res.bad;
+            }
+            drift.extend(res.drift);
+        }
+        self.contacts.contact_sum += contacts;
+        self.contacts.particle_sum += n as f64;
+        if let Some((i, j, o)) = first_bad {
+            return Err(NumericalFailure {
+                step: self.step,
+                time: self.time,
+                entity: format!("particles {} and {}", self.p.id[i], self.p.id[j]),
+                quantity: format!("overlap δ/r = {o:.3}: centres closer than one radius"),
+                cause: format!(
+                    "the particles pass through each other: the contact is too soft for their relative speed (δ_max = v_n √(m_eff/k)); raise effects.collisions.stiffness (now {} N/m) and lower time.step accordingly",
+                    c.stiffness
+                ),
+            });
+        }
+        if fused {
+            return self.finish_drift(drift);
+        }
+        Ok(())
+    }
+}
