@@ -718,7 +718,13 @@ impl<const D: usize> DriftKernel<'_, D> {
             let xf = flat_mut(xs);
             let vf = flat_mut(vs);
             let ff = flat(fs);
-            if close {
+            if close && track {
+                // Non-finite states are found below: a velocity by the sum
+                // of the velocities, a position by the interior test.
+                for (v, f) in vf.iter_mut().zip(ff) {
+                    *v += h * f;
+                }
+            } else if close {
                 // An OR of flags (not a sum, which would chain the loop).
                 let mut bad = false;
                 for ((v, x), f) in vf.iter_mut().zip(xf.iter()).zip(ff) {
@@ -741,12 +747,17 @@ impl<const D: usize> DriftKernel<'_, D> {
                 .zip(vf.chunks_exact_mut(D))
                 .enumerate()
             {
-                let mut outside = false;
+                // Not inside (NaN is never inside).
+                let mut inside = true;
                 for k in 0..D {
-                    outside |= xc[k] < self.inside_lo[k] || xc[k] >= self.inside_hi[k];
+                    inside &= (xc[k] >= self.inside_lo[k]) & (xc[k] < self.inside_hi[k]);
                 }
                 let (mut ev, mut axis, mut mirrored) = (0u8, 0u8, false);
-                if outside {
+                if !inside {
+                    if !xc.iter().all(|c| c.is_finite()) {
+                        poison = f64::NAN;
+                        continue;
+                    }
                     let mut x = [0.0; D];
                     let mut v = [0.0; D];
                     x.copy_from_slice(xc);
@@ -761,6 +772,9 @@ impl<const D: usize> DriftKernel<'_, D> {
                 if ev != 0 {
                     events.push(((base + li) as u32, ev, axis));
                 }
+            }
+            if track && !velocity_sum.iter().all(|c| c.is_finite()) {
+                poison = f64::NAN;
             }
         }
         // The general row loop (the flat path above has done every row).
@@ -867,6 +881,36 @@ fn min_image<const D: usize>(d: &mut Vect<D>, lengths: &[f64; D], periodic: &[bo
             } else if d[k] < -0.5 * l {
                 d[k] += l;
             }
+        }
+    }
+}
+
+/// The minimum image on the periodic axes, as selects rather than branches
+/// (a pair straddling a periodic face of a thin box is common enough for
+/// a branch to miss): the half-lengths are +∞ on the other axes.
+#[derive(Clone, Copy)]
+struct Images<const D: usize> {
+    lengths: [f64; D],
+    half: [f64; D],
+}
+
+impl<const D: usize> Images<D> {
+    fn new(lengths: [f64; D], periodic: [bool; D]) -> Self {
+        let mut half = [f64::INFINITY; D];
+        for k in 0..D {
+            if periodic[k] {
+                half[k] = 0.5 * lengths[k];
+            }
+        }
+        Self { lengths, half }
+    }
+    #[inline(always)]
+    fn apply(&self, d: &mut Vect<D>) {
+        for k in 0..D {
+            let l = self.lengths[k];
+            let up = if d[k] > self.half[k] { l } else { 0.0 };
+            let down = if d[k] < -self.half[k] { l } else { 0.0 };
+            d[k] = d[k] - up + down;
         }
     }
 }
@@ -1367,6 +1411,7 @@ impl<const D: usize> World<D> {
         // concatenated lists are in particle order. The neighbour cells are
         // found once per cell, not once per particle.
         const CELLS_PER_BLOCK: usize = 1024;
+        let images = Images::new(lengths, periodic);
         let vel = &self.p.v;
         // The stencil rows (offsets along the slow axes, the fastest axis
         // last) that can hold j > i: the own row and those after it.
@@ -1497,7 +1542,7 @@ impl<const D: usize> World<D> {
                             for j in a.max(i + 1)..b {
                                 let mut d = xi - x[j];
                                 if wraps {
-                                    min_image(&mut d, &lengths, &periodic);
+                                    images.apply(&mut d);
                                 }
                                 let rr = d.norm_squared();
                                 if rr < rc2 {

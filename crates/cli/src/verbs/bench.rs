@@ -337,7 +337,15 @@ fn dem_rate<const D: usize>(
             })
         })
         .collect();
-    (median(rates), n, builds)
+    // DUCTMIX_BENCH_BEST=1: the best of the repeats instead of the median
+    // (comparing two builds on a shared, noisy machine: interference only
+    // ever slows a run down).
+    let rate = if std::env::var_os("DUCTMIX_BENCH_BEST").is_some() {
+        rates.iter().cloned().fold(0.0, f64::max)
+    } else {
+        median(rates)
+    };
+    (rate, n, builds)
 }
 
 /// Kinetic energies after 100 steps from the gen.py U = 0.01 starts on which

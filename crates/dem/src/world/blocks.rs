@@ -93,9 +93,11 @@ struct BlockKernel<'a, const D: usize> {
     d2: f64,
     k: f64,
     gamma: f64,
-    lengths: [f64; D],
-    periodic: [bool; D],
-    walls: [[bool; 2]; D],
+    images: Images<D>,
+    /// Per axis, the centre positions beyond which a contact wall pushes
+    /// (r and L − r; ∓∞ without a wall) [m].
+    wall_lo: [f64; D],
+    wall_hi: [f64; D],
     /// The kick and drift that follow the forces (fused pass), if any.
     drift: Option<&'a DriftKernel<'a, D>>,
 }
@@ -126,8 +128,10 @@ impl<const D: usize> BlockKernel<'_, D> {
         let mut contacts = 0.0;
         let mut maxo: f64 = 0.0;
         let mut bad = None;
+        // Gravity first (the order of every sum is fixed: gravity, the
+        // block's pairs, the other blocks' pairs, the walls).
         for f in fb.iter_mut() {
-            *f = Vect::zeros();
+            *f = self.mg;
         }
         let (e0, e1) = (self.start[plo] as usize, self.start[phi] as usize);
         for (&i, &j) in self.owner[e0..e1].iter().zip(&self.index[e0..e1]) {
@@ -145,7 +149,7 @@ impl<const D: usize> BlockKernel<'_, D> {
             let ghost = |a: &[Vect<D>]| a[self.ghost_at[j / BLOCK] + j % BLOCK];
             let xj = if local { x[lj] } else { ghost(self.gx) };
             let mut d = x[li] - xj;
-            min_image(&mut d, &self.lengths, &self.periodic);
+            self.images.apply(&mut d);
             let rr = d.norm_squared();
             if rr < d2 {
                 let vj = if local { v[lj] } else { ghost(self.gv) };
@@ -195,20 +199,26 @@ impl<const D: usize> BlockKernel<'_, D> {
         let (r, kk, gamma) = (self.r, self.k, self.gamma);
         let mut maxo = res.max_overlap;
         for (li, fi) in fb.iter_mut().enumerate() {
-            *fi += self.mg;
             let i = plo + li;
             if GUARD && (self.species[i] == RESERVOIR || !self.alive[i]) {
                 continue;
             }
             let (xi, vi) = (&xb[li], &vb[li]);
+            let mut near = false;
             for k in 0..D {
-                if self.walls[k][0] && xi[k] < r {
+                near |= (xi[k] < self.wall_lo[k]) | (xi[k] > self.wall_hi[k]);
+            }
+            if !near {
+                continue;
+            }
+            for k in 0..D {
+                if xi[k] < self.wall_lo[k] {
                     let delta = r - xi[k];
                     fi[k] += kk * delta - gamma * vi[k];
                     maxo = maxo.max(delta / r);
                 }
-                if self.walls[k][1] && xi[k] > self.lengths[k] - r {
-                    let delta = xi[k] - (self.lengths[k] - r);
+                if xi[k] > self.wall_hi[k] {
+                    let delta = xi[k] - self.wall_hi[k];
                     fi[k] -= kk * delta + gamma * vi[k];
                     maxo = maxo.max(delta / r);
                 }
@@ -321,12 +331,15 @@ impl<const D: usize> World<D> {
         let guard = self.reservoir.is_some() || self.dead > 0;
         debug_assert!(!(fused && guard), "the fused pass needs every row live");
         let r = self.cfg.radius;
-        let mut walls = [[false; 2]; D];
+        let mut wall_lo = [f64::NEG_INFINITY; D];
+        let mut wall_hi = [f64::INFINITY; D];
         for k in 0..D {
-            walls[k] = [
-                self.cfg.faces[k][0] == FaceKind::Wall,
-                self.cfg.faces[k][1] == FaceKind::Wall,
-            ];
+            if self.cfg.faces[k][0] == FaceKind::Wall {
+                wall_lo[k] = r;
+            }
+            if self.cfg.faces[k][1] == FaceKind::Wall {
+                wall_hi[k] = self.cfg.lengths[k] - r;
+            }
         }
         let g: Vect<D> = match &self.cfg.gravity {
             Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
@@ -357,9 +370,9 @@ impl<const D: usize> World<D> {
                 d2: 4.0 * r * r,
                 k: c.stiffness,
                 gamma: c.damping,
-                lengths: self.cfg.lengths,
-                periodic: self.periodic(),
-                walls,
+                images: Images::new(self.cfg.lengths, self.periodic()),
+                wall_lo,
+                wall_hi,
                 drift: dk.as_ref(),
             };
             let mut items = Vec::with_capacity(ns);
