@@ -1547,10 +1547,11 @@ impl<const D: usize> World<D> {
                                 let rr = d.norm_squared();
                                 if rr < rc2 {
                                     index.push(j as u32);
-                                    let approach =
-                                        -(vel[i] - vel[j]).dot(&d) / rr.sqrt().max(1e-300);
-                                    if approach > fastest.0 {
-                                        fastest = (approach, i, j);
+                                    // Approach speed s/|d| > fastest, without a
+                                    // root or a division unless it is.
+                                    let s = -(vel[i] - vel[j]).dot(&d);
+                                    if s > 0.0 && s * s > fastest.0 * fastest.0 * rr {
+                                        fastest = (s / rr.sqrt().max(1e-300), i, j);
                                     }
                                 }
                             }

@@ -98,6 +98,9 @@ struct BlockKernel<'a, const D: usize> {
     /// (r and L − r; ∓∞ without a wall) [m].
     wall_lo: [f64; D],
     wall_hi: [f64; D],
+    /// The axes with a contact wall (the first `n_wall_axes`).
+    wall_axes: [usize; D],
+    n_wall_axes: usize,
     /// The kick and drift that follow the forces (fused pass), if any.
     drift: Option<&'a DriftKernel<'a, D>>,
 }
@@ -205,7 +208,7 @@ impl<const D: usize> BlockKernel<'_, D> {
             }
             let (xi, vi) = (&xb[li], &vb[li]);
             let mut near = false;
-            for k in 0..D {
+            for &k in &self.wall_axes[..self.n_wall_axes] {
                 near |= (xi[k] < self.wall_lo[k]) | (xi[k] > self.wall_hi[k]);
             }
             if !near {
@@ -333,12 +336,19 @@ impl<const D: usize> World<D> {
         let r = self.cfg.radius;
         let mut wall_lo = [f64::NEG_INFINITY; D];
         let mut wall_hi = [f64::INFINITY; D];
+        let mut wall_axes = [0usize; D];
+        let mut n_wall_axes = 0;
         for k in 0..D {
-            if self.cfg.faces[k][0] == FaceKind::Wall {
+            let [lo, hi] = self.cfg.faces[k].map(|f| f == FaceKind::Wall);
+            if lo {
                 wall_lo[k] = r;
             }
-            if self.cfg.faces[k][1] == FaceKind::Wall {
+            if hi {
                 wall_hi[k] = self.cfg.lengths[k] - r;
+            }
+            if lo || hi {
+                wall_axes[n_wall_axes] = k;
+                n_wall_axes += 1;
             }
         }
         let g: Vect<D> = match &self.cfg.gravity {
@@ -373,6 +383,8 @@ impl<const D: usize> World<D> {
                 images: Images::new(self.cfg.lengths, self.periodic()),
                 wall_lo,
                 wall_hi,
+                wall_axes,
+                n_wall_axes,
                 drift: dk.as_ref(),
             };
             let mut items = Vec::with_capacity(ns);
