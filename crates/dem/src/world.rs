@@ -10,6 +10,11 @@
 //! 5. v += dt/2 F/m;
 //! 6. drag: exact update towards the fluid velocity seen at the new time.
 //!
+//! Steps 4-5 of one step and 1-2 of the next run as one sweep over fixed
+//! blocks of particles where every particle is a live box particle without
+//! drag (the `blocks` module); elsewhere as separate passes, with the same
+//! operations in the same order, so the results are bit for bit the same.
+//!
 //! Each effect is selected once from the configuration (an `Option`), outside
 //! the loops; an effect that is off builds nothing (no neighbour list without
 //! collisions, no tracers without turbulence, no fluid without drag).

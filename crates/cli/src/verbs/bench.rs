@@ -29,6 +29,13 @@ pub struct BenchArgs {
     /// ratios (default: the figures of the peers README).
     #[arg(long)]
     pub lammps: Option<std::path::PathBuf>,
+    /// Run LAMMPS itself (`lmp`, and `mpirun` for 2 ranks, with the peers'
+    /// decks and skins) alternately with ductmix, this many rounds per case
+    /// and thread count, and compare the best round of each: on a shared
+    /// machine interference only ever slows a run down, and alternating
+    /// exposes both codes to the same conditions.
+    #[arg(long)]
+    pub lammps_rounds: Option<usize>,
 }
 
 /// One row per component for the closing table of `bench all`:
@@ -192,6 +199,8 @@ struct Workload {
     steps: usize,
     /// LAMMPS particle-steps/s on 1 and 2 ranks (peers README, idle machine).
     lammps: (f64, f64),
+    /// The neighbour skin `run-peers.sh` gives LAMMPS [m].
+    lammps_skin: f64,
 }
 
 const WORKLOADS: [Workload; 4] = [
@@ -202,6 +211,7 @@ const WORKLOADS: [Workload; 4] = [
         u: 0.01,
         steps: 10_000,
         lammps: (4.3e7, 9.3e7),
+        lammps_skin: 5e-6,
     },
     Workload {
         tag: "2d-phi0.2-U4",
@@ -210,6 +220,7 @@ const WORKLOADS: [Workload; 4] = [
         u: 4.0,
         steps: 10_000,
         lammps: (2.5e7, 4.95e7),
+        lammps_skin: 1e-5,
     },
     Workload {
         tag: "3d-phi0.2-U0.01",
@@ -218,6 +229,7 @@ const WORKLOADS: [Workload; 4] = [
         u: 0.01,
         steps: 2_000,
         lammps: (3.25e7, 6.25e7),
+        lammps_skin: 5e-6,
     },
     Workload {
         tag: "3d-phi0.2-U4",
@@ -226,6 +238,7 @@ const WORKLOADS: [Workload; 4] = [
         u: 4.0,
         steps: 2_000,
         lammps: (9.1e6, 1.7e7),
+        lammps_skin: 1e-5,
     },
 ];
 
@@ -378,6 +391,9 @@ fn lammps_measured(path: &std::path::Path) -> Result<Vec<(String, usize, f64)>, 
 }
 
 fn bench_dem(a: &BenchArgs) -> Result<(), CliError> {
+    if let Some(rounds) = a.lammps_rounds {
+        return bench_dem_side_by_side(a, rounds.max(1));
+    }
     let (smoke, rep) = (a.smoke, a.repeat.max(1));
     let peers = a
         .peers
@@ -473,6 +489,121 @@ fn bench_dem(a: &BenchArgs) -> Result<(), CliError> {
             "the figures of bench/peers/README.md"
         }
     );
+    Ok(())
+}
+
+/// LAMMPS on a workload: particle-steps per second of the timed loop
+/// (`Loop time of T on P procs for S steps with N atoms`).
+fn lammps_rate(w: &Workload, peers: &std::path::Path, ranks: usize) -> Result<f64, CliError> {
+    let data = std::env::temp_dir().join("ductmix-peer-data").join(format!("{}.data", w.tag));
+    let log = std::env::temp_dir().join(format!("ductmix-lmp-{}-np{ranks}.log", w.tag));
+    let deck = peers.join(format!("in.lammps.{}d", w.dim));
+    let mut cmd = if ranks == 1 {
+        std::process::Command::new("lmp")
+    } else {
+        let mut c = std::process::Command::new("mpirun");
+        c.args(["--allow-run-as-root", "-np", &ranks.to_string(), "--bind-to", "core", "lmp"]);
+        c
+    };
+    cmd.arg("-in")
+        .arg(&deck)
+        .arg("-var")
+        .arg("data")
+        .arg(&data)
+        .args(["-var", "skin", &w.lammps_skin.to_string()])
+        .args(["-var", "nsteps", &w.steps.to_string(), "-var", "nequil", "0"])
+        .arg("-log")
+        .arg(&log)
+        .args(["-screen", "none"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    let fail = |why: String| {
+        CliError::Input(format!(
+            "invalid value for `--lammps-rounds`: LAMMPS on {} ({ranks} ranks) {why} (needs `lmp` and `mpirun`: apt-get install lammps)",
+            w.tag
+        ))
+    };
+    let status = cmd.status().map_err(|e| fail(format!("did not start: {e}")))?;
+    if !status.success() {
+        return Err(fail(format!("failed: {status}")));
+    }
+    let text = std::fs::read_to_string(&log).map_err(|e| fail(format!("left no log: {e}")))?;
+    let timed = format!(" for {} steps ", w.steps);
+    let line = text
+        .lines()
+        .rfind(|l| l.starts_with("Loop time of") && l.contains(&timed))
+        .ok_or_else(|| fail("printed no loop time".into()))?;
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let (secs, steps, atoms) = (
+        words.get(3).and_then(|x| x.parse::<f64>().ok()),
+        words.get(8).and_then(|x| x.parse::<f64>().ok()),
+        words.get(11).and_then(|x| x.parse::<f64>().ok()),
+    );
+    match (secs, steps, atoms) {
+        (Some(t), Some(s), Some(n)) if t > 0.0 => Ok(n * s / t),
+        _ => Err(fail(format!("printed an unreadable loop line: {line}"))),
+    }
+}
+
+/// `bench dem --lammps-rounds N`: LAMMPS and ductmix alternately, N rounds
+/// per case and thread count, the best round of each and their ratio.
+fn bench_dem_side_by_side(a: &BenchArgs, rounds: usize) -> Result<(), CliError> {
+    let peers = a
+        .peers
+        .clone()
+        .unwrap_or_else(|| std::path::PathBuf::from("../shared/bench/peers"));
+    println!(
+        "dem side by side with LAMMPS (collision only; {rounds} alternating rounds, the best round of each code)"
+    );
+    println!(
+        "{:>16} {:>9} {:>8} {:>14} {:>14} {:>7} {:>14} {:>14} {:>7}",
+        "case", "particles", "", "LAMMPS 1 [/s]", "ductmix 1t", "ratio", "LAMMPS 2 [/s]", "ductmix 2t", "ratio"
+    );
+    let only = std::env::var("DUCTMIX_BENCH_CASE").ok();
+    for w in WORKLOADS
+        .iter()
+        .filter(|w| only.as_deref().is_none_or(|o| o == w.tag))
+    {
+        let start = peer_start(w, &peers).ok_or_else(|| {
+            CliError::Input(format!(
+                "invalid value for `--peers` = {}: gen.py did not give the {} start",
+                peers.display(),
+                w.tag
+            ))
+        })?;
+        let mut best = [[0.0f64; 2]; 2];
+        let mut n = 0;
+        for _ in 0..rounds {
+            for (ti, threads) in [1usize, 2].into_iter().enumerate() {
+                best[ti][0] = best[ti][0].max(lammps_rate(w, &peers, threads)?);
+                let (r, np, _) = if w.dim == 2 {
+                    dem_rate::<2>(w, 1.0, w.steps, threads, 1, Some(&start))
+                } else {
+                    dem_rate::<3>(w, 1.0, w.steps, threads, 1, Some(&start))
+                };
+                n = np;
+                best[ti][1] = best[ti][1].max(r);
+            }
+        }
+        println!(
+            "{:>16} {:>9} {:>8} {:>14.4e} {:>14.4e} {:>7.2} {:>14.4e} {:>14.4e} {:>7.2}",
+            w.tag,
+            n,
+            "",
+            best[0][0],
+            best[0][1],
+            best[0][1] / best[0][0],
+            best[1][0],
+            best[1][1],
+            best[1][1] / best[1][0]
+        );
+        summary_row(
+            &format!("dem {}", w.tag),
+            format!("{:.3e} p-steps/s (2t)", best[1][1]),
+            format!("{:.2}", best[1][1] / best[1][0]),
+            "ductmix / LAMMPS, 2 threads vs 2 ranks, best of alternating rounds",
+        );
+    }
     Ok(())
 }
 
