@@ -500,6 +500,24 @@ static REGION_EPOCH: AtomicU64 = AtomicU64::new(0);
 /// the spin if a run stops.
 const KEEP_AWAKE_MICROS: u64 = 200;
 
+/// Spins while `cond` holds, at most `KEEP_AWAKE_MICROS`; the clock is
+/// read once per 64 spins (a read costs more than the spin it bounds).
+fn spin_while(cond: impl Fn() -> bool) {
+    let t = std::time::Instant::now();
+    let limit = std::time::Duration::from_micros(KEEP_AWAKE_MICROS);
+    loop {
+        for _ in 0..64 {
+            if !cond() {
+                return;
+            }
+            std::hint::spin_loop();
+        }
+        if t.elapsed() >= limit {
+            return;
+        }
+    }
+}
+
 fn stable_chunk_map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(usize, T) -> R + Sync) -> Vec<R> {
     let n = items.len();
     if rayon::current_num_threads() <= 1 || n <= 1 {
@@ -532,25 +550,15 @@ fn stable_chunk_map<T: Send, R: Send>(items: Vec<T>, f: impl Fn(usize, T) -> R +
         // a worker may be in another world's region, and rayon's own wait
         // (which runs other jobs meanwhile) must take over.
         done.fetch_add(1, Ordering::AcqRel);
-        let t = std::time::Instant::now();
-        while done.load(Ordering::Acquire) < nt
-            && t.elapsed() < std::time::Duration::from_micros(KEEP_AWAKE_MICROS)
-        {
-            std::hint::spin_loop();
-        }
+        spin_while(|| done.load(Ordering::Acquire) < nt);
         r
     });
     let epoch = REGION_EPOCH.load(Ordering::Acquire);
     for _ in 1..rayon::current_num_threads() {
         rayon::spawn(move || {
-            let t = std::time::Instant::now();
             // A job that spins keeps its worker awake; it ends as soon as the
             // next region is posted, and the worker takes that at once.
-            while REGION_EPOCH.load(Ordering::Acquire) == epoch
-                && t.elapsed() < std::time::Duration::from_micros(KEEP_AWAKE_MICROS)
-            {
-                std::hint::spin_loop();
-            }
+            spin_while(|| REGION_EPOCH.load(Ordering::Acquire) == epoch);
         });
     }
     shares.into_iter().flatten().collect()
