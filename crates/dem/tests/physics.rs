@@ -477,3 +477,38 @@ fn fused_sweep_matches_separate_passes_at_any_thread_count() {
     check::<3>([60.0 * R, 40.0 * R, 12.0 * R]);
     check::<2>([600.0 * R, 40.0 * R]);
 }
+
+/// A head-on pair too fast for the soft contact (relative 8 m/s: δ_max =
+/// v √(m_eff/k) = 2 r, while each step closes only 0.32 r, so the rebuild's
+/// approach check lets it through) is stopped inside the fused sweep with
+/// the pair and the overlap, and the world it leaves is the consistent end
+/// of the step that found it (every block drifted, the clock advanced).
+#[test]
+fn interpenetration_stops_the_fused_sweep_with_the_pair() {
+    fn run<const D: usize>() {
+        let cfg = periodic_cfg::<D>(40.0 * R, 4e-7, 1.0, 0.0);
+        let mut w = World::<D>::new(cfg).unwrap();
+        let mut xa = Vect::<D>::repeat(20.0 * R);
+        let mut xb = xa;
+        xa[0] -= 2.5 * R;
+        xb[0] += 2.5 * R;
+        let mut v = Vect::<D>::zeros();
+        v[0] = 4.0;
+        let a = w.add_particle(xa, v, Some(1));
+        let b = w.add_particle(xb, -v, Some(2));
+        let (ida, idb) = (w.p.id[a], w.p.id[b]);
+        let e = w.advance(100).expect_err("the pair must be stopped");
+        assert!(
+            e.entity.contains(&ida.to_string()) && e.entity.contains(&idb.to_string()),
+            "{D}D: {}",
+            e.entity
+        );
+        assert!(e.quantity.contains("overlap δ/r"), "{D}D: {}", e.quantity);
+        assert_eq!(w.step, e.step + 1, "{D}D: the step that found it is complete");
+        assert!(w.p.x.iter().all(|x| x.iter().all(|c| c.is_finite())));
+        // Stopped within the contact: approach from 0.5 r apart at 8 m/s.
+        assert!(e.step < 20, "{D}D: stopped at step {}", e.step);
+    }
+    run::<2>();
+    run::<3>();
+}

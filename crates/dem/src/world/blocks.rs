@@ -457,10 +457,14 @@ impl<const D: usize> World<D> {
         }
         self.contacts.contact_sum += contacts;
         self.contacts.particle_sum += n as f64;
+        let (step, time) = (self.step, self.time);
+        // The fused pass has drifted every block: its bookkeeping is done
+        // first, so that the world a failed run keeps is consistent.
+        let drifted = if fused { self.finish_drift(drift) } else { Ok(()) };
         if let Some((i, j, o)) = first_bad {
             return Err(NumericalFailure {
-                step: self.step,
-                time: self.time,
+                step,
+                time,
                 entity: format!("particles {} and {}", self.p.id[i], self.p.id[j]),
                 quantity: format!("overlap δ/r = {o:.3}: centres closer than one radius"),
                 cause: format!(
@@ -469,9 +473,7 @@ impl<const D: usize> World<D> {
                 ),
             });
         }
-        if fused {
-            return self.finish_drift(drift);
-        }
+        drifted?;
         Ok(())
     }
 }
