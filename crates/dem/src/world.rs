@@ -1596,7 +1596,8 @@ impl<const D: usize> World<D> {
         nbr.owner.resize(entries, 0);
         {
             let mut jobs = Vec::with_capacity(parts.len());
-            let (mut sr, mut ir, mut or) = (&mut nbr.start[1..], &mut nbr.index[..], &mut nbr.owner[..]);
+            let (mut sr, mut ir, mut or) =
+                (&mut nbr.start[1..], &mut nbr.index[..], &mut nbr.owner[..]);
             let (mut p0, mut e0) = (0usize, 0usize);
             for part in &parts {
                 let (np, ne) = (part.0.len(), part.1.len());
@@ -1608,15 +1609,16 @@ impl<const D: usize> World<D> {
                 p0 += np;
                 e0 += ne;
             }
-            jobs.into_par_iter().for_each(|(s, ix, ow, p0, e0, (counts, index, _))| {
-                ix.copy_from_slice(index);
-                let mut acc = 0usize;
-                for (k, &c) in counts.iter().enumerate() {
-                    ow[acc..acc + c as usize].fill((p0 + k) as u32);
-                    acc += c as usize;
-                    s[k] = (e0 + acc) as u32;
-                }
-            });
+            jobs.into_par_iter()
+                .for_each(|(s, ix, ow, p0, e0, (counts, index, _))| {
+                    ix.copy_from_slice(index);
+                    let mut acc = 0usize;
+                    for (k, &c) in counts.iter().enumerate() {
+                        ow[acc..acc + c as usize].fill((p0 + k) as u32);
+                        acc += c as usize;
+                        s[k] = (e0 + acc) as u32;
+                    }
+                });
         }
         self.nbr.fill_readers(n);
         self.fastest_approach =

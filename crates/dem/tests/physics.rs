@@ -413,10 +413,17 @@ fn neighbour_list_matches_all_pairs() {
         let mut got = Vec::new();
         for i in 0..n {
             let row = &w.nbr.index[w.nbr.start[i] as usize..w.nbr.start[i + 1] as usize];
-            assert!(row.windows(2).all(|p| p[0] < p[1]), "{D}D: list of {i} not sorted: {row:?}");
+            assert!(
+                row.windows(2).all(|p| p[0] < p[1]),
+                "{D}D: list of {i} not sorted: {row:?}"
+            );
             got.extend(row.iter().map(|&j| (i as u32, j)));
         }
-        assert!(want.len() > n / 4, "{D}D: the test needs pairs ({} for {n})", want.len());
+        assert!(
+            want.len() > n / 4,
+            "{D}D: the test needs pairs ({} for {n})",
+            want.len()
+        );
         assert_eq!(got, want, "{D}D {lengths:?}: list differs from all pairs");
     }
     check::<3>([60.0 * R, 40.0 * R, 5.0 * R], 11); // 1 cell along z
@@ -447,7 +454,11 @@ fn fused_sweep_matches_separate_passes_at_any_thread_count() {
         v.sort();
         v
     }
-    fn run<const D: usize>(lengths: [f64; D], threads: usize, fused: bool) -> (Vec<(u64, Vec<u64>)>, f64, u64) {
+    fn run<const D: usize>(
+        lengths: [f64; D],
+        threads: usize,
+        fused: bool,
+    ) -> (Vec<(u64, Vec<u64>)>, f64, u64) {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
@@ -466,12 +477,22 @@ fn fused_sweep_matches_separate_passes_at_any_thread_count() {
     }
     fn check<const D: usize>(lengths: [f64; D]) {
         let (reference, contacts, builds) = run::<D>(lengths, 1, false);
-        assert!(reference.len() > 4 * 512, "{D}D: {} particles, want several blocks", reference.len());
-        assert!(contacts > 0.02, "{D}D: the test needs contacts ({contacts})");
+        assert!(
+            reference.len() > 4 * 512,
+            "{D}D: {} particles, want several blocks",
+            reference.len()
+        );
+        assert!(
+            contacts > 0.02,
+            "{D}D: the test needs contacts ({contacts})"
+        );
         assert!(builds > 2, "{D}D: the test needs rebuilds ({builds})");
         for (threads, fused) in [(1, true), (2, true), (3, true), (2, false)] {
             let (s, _, _) = run::<D>(lengths, threads, fused);
-            assert!(s == reference, "{D}D: {threads} threads, fused {fused}: state differs");
+            assert!(
+                s == reference,
+                "{D}D: {threads} threads, fused {fused}: state differs"
+            );
         }
     }
     check::<3>([60.0 * R, 40.0 * R, 12.0 * R]);
@@ -504,7 +525,11 @@ fn interpenetration_stops_the_fused_sweep_with_the_pair() {
             e.entity
         );
         assert!(e.quantity.contains("overlap δ/r"), "{D}D: {}", e.quantity);
-        assert_eq!(w.step, e.step + 1, "{D}D: the step that found it is complete");
+        assert_eq!(
+            w.step,
+            e.step + 1,
+            "{D}D: the step that found it is complete"
+        );
         assert!(w.p.x.iter().all(|x| x.iter().all(|c| c.is_finite())));
         // Stopped within the contact: approach from 0.5 r apart at 8 m/s.
         assert!(e.step < 20, "{D}D: stopped at step {}", e.step);

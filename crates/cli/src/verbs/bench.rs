@@ -495,14 +495,23 @@ fn bench_dem(a: &BenchArgs) -> Result<(), CliError> {
 /// LAMMPS on a workload: particle-steps per second of the timed loop
 /// (`Loop time of T on P procs for S steps with N atoms`).
 fn lammps_rate(w: &Workload, peers: &std::path::Path, ranks: usize) -> Result<f64, CliError> {
-    let data = std::env::temp_dir().join("ductmix-peer-data").join(format!("{}.data", w.tag));
+    let data = std::env::temp_dir()
+        .join("ductmix-peer-data")
+        .join(format!("{}.data", w.tag));
     let log = std::env::temp_dir().join(format!("ductmix-lmp-{}-np{ranks}.log", w.tag));
     let deck = peers.join(format!("in.lammps.{}d", w.dim));
     let mut cmd = if ranks == 1 {
         std::process::Command::new("lmp")
     } else {
         let mut c = std::process::Command::new("mpirun");
-        c.args(["--allow-run-as-root", "-np", &ranks.to_string(), "--bind-to", "core", "lmp"]);
+        c.args([
+            "--allow-run-as-root",
+            "-np",
+            &ranks.to_string(),
+            "--bind-to",
+            "core",
+            "lmp",
+        ]);
         c
     };
     cmd.arg("-in")
@@ -511,7 +520,14 @@ fn lammps_rate(w: &Workload, peers: &std::path::Path, ranks: usize) -> Result<f6
         .arg("data")
         .arg(&data)
         .args(["-var", "skin", &w.lammps_skin.to_string()])
-        .args(["-var", "nsteps", &w.steps.to_string(), "-var", "nequil", "0"])
+        .args([
+            "-var",
+            "nsteps",
+            &w.steps.to_string(),
+            "-var",
+            "nequil",
+            "0",
+        ])
         .arg("-log")
         .arg(&log)
         .args(["-screen", "none"])
@@ -523,7 +539,9 @@ fn lammps_rate(w: &Workload, peers: &std::path::Path, ranks: usize) -> Result<f6
             w.tag
         ))
     };
-    let status = cmd.status().map_err(|e| fail(format!("did not start: {e}")))?;
+    let status = cmd
+        .status()
+        .map_err(|e| fail(format!("did not start: {e}")))?;
     if !status.success() {
         return Err(fail(format!("failed: {status}")));
     }
@@ -557,7 +575,15 @@ fn bench_dem_side_by_side(a: &BenchArgs, rounds: usize) -> Result<(), CliError> 
     );
     println!(
         "{:>16} {:>9} {:>8} {:>14} {:>14} {:>7} {:>14} {:>14} {:>7}",
-        "case", "particles", "", "LAMMPS 1 [/s]", "ductmix 1t", "ratio", "LAMMPS 2 [/s]", "ductmix 2t", "ratio"
+        "case",
+        "particles",
+        "",
+        "LAMMPS 1 [/s]",
+        "ductmix 1t",
+        "ratio",
+        "LAMMPS 2 [/s]",
+        "ductmix 2t",
+        "ratio"
     );
     let only = std::env::var("DUCTMIX_BENCH_CASE").ok();
     for w in WORKLOADS

@@ -460,7 +460,11 @@ impl<const D: usize> World<D> {
         let (step, time) = (self.step, self.time);
         // The fused pass has drifted every block: its bookkeeping is done
         // first, so that the world a failed run keeps is consistent.
-        let drifted = if fused { self.finish_drift(drift) } else { Ok(()) };
+        let drifted = if fused {
+            self.finish_drift(drift)
+        } else {
+            Ok(())
+        };
         if let Some((i, j, o)) = first_bad {
             return Err(NumericalFailure {
                 step,
