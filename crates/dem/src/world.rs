@@ -273,7 +273,7 @@ impl<const D: usize> Particles<D> {
 }
 
 /// A half Verlet neighbour list (j > i) in CSR form, in cell order; forces
-/// are summed in a fixed order (see `compute_forces`), so results do not
+/// are summed in a fixed order (see the `blocks` module), so results do not
 /// depend on the thread count.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct NeighborList {
@@ -885,19 +885,6 @@ impl<const D: usize> DriftKernel<'_, D> {
     }
 }
 
-fn min_image<const D: usize>(d: &mut Vect<D>, lengths: &[f64; D], periodic: &[bool; D]) {
-    for k in 0..D {
-        if periodic[k] {
-            let l = lengths[k];
-            if d[k] > 0.5 * l {
-                d[k] -= l;
-            } else if d[k] < -0.5 * l {
-                d[k] += l;
-            }
-        }
-    }
-}
-
 /// The minimum image on the periodic axes, as selects rather than branches
 /// (a pair straddling a periodic face of a thin box is common enough for
 /// a branch to miss): the half-lengths are +∞ on the other axes.
@@ -1291,6 +1278,7 @@ impl<const D: usize> World<D> {
             .collect();
         let lengths = self.cfg.lengths;
         let periodic = self.periodic();
+        let images = Images::new(lengths, periodic);
         for _ in 0..n {
             let mut placed = false;
             'tries: for _ in 0..50 {
@@ -1309,7 +1297,7 @@ impl<const D: usize> World<D> {
                 x[0] = u * dt * rng.uniform();
                 for q in &near {
                     let mut d = x - q;
-                    min_image(&mut d, &lengths, &periodic);
+                    images.apply(&mut d);
                     if d.norm_squared() < clear2 {
                         continue 'tries;
                     }
@@ -1485,7 +1473,6 @@ impl<const D: usize> World<D> {
                     let mut nn = 0;
                     let slow_interior = (0..D - 1).all(|k| ci[k] >= 1 && ci[k] + 2 <= nc[k]);
                     let mut wraps = false;
-                    let interior = slow_interior;
                     if slow_interior {
                         let kf = D - 1;
                         let (z, nz) = (ci[kf], nc[kf]);
@@ -1569,7 +1556,7 @@ impl<const D: usize> World<D> {
                                 }
                             }
                         }
-                        if !interior {
+                        if !slow_interior {
                             index[before..].sort_unstable();
                         }
                         counts.push((index.len() - before) as u32);
@@ -1992,8 +1979,7 @@ impl<const D: usize> World<D> {
             self.rebuild();
         }
         let r = self.cfg.radius;
-        let periodic = self.periodic();
-        let lengths = self.cfg.lengths;
+        let images = Images::new(self.cfg.lengths, self.periodic());
         for i in 0..self.p.len() {
             if !self.p.alive[i] || self.p.species[i] == RESERVOIR {
                 continue;
@@ -2004,7 +1990,7 @@ impl<const D: usize> World<D> {
                     continue;
                 }
                 let mut d = self.p.x[i] - self.p.x[j];
-                min_image(&mut d, &lengths, &periodic);
+                images.apply(&mut d);
                 let dist = d.norm();
                 if dist < 2.0 * r {
                     let o = ((2.0 * r - dist) / r).min(0.9999);
@@ -2041,8 +2027,8 @@ impl<const D: usize> World<D> {
             return 0.0;
         };
         let r = self.cfg.radius;
-        let periodic = self.periodic();
         let lengths = self.cfg.lengths;
+        let images = Images::new(lengths, self.periodic());
         let mut e = 0.0;
         for i in 0..self.p.len() {
             if !self.p.alive[i] || self.p.species[i] == RESERVOIR {
@@ -2054,7 +2040,7 @@ impl<const D: usize> World<D> {
                     continue;
                 }
                 let mut d = self.p.x[i] - self.p.x[j];
-                min_image(&mut d, &lengths, &periodic);
+                images.apply(&mut d);
                 let delta = 2.0 * r - d.norm();
                 if delta > 0.0 {
                     e += 0.5 * c.stiffness * delta * delta;

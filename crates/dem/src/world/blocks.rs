@@ -290,12 +290,12 @@ impl<const D: usize> World<D> {
     /// kick and drift of the next, block by block (`fused == true`, only
     /// where every row is a live box particle and there is no drag).
     pub(super) fn block_pass(&mut self, fused: bool) -> Result<(), NumericalFailure> {
+        let g: Vect<D> = match &self.cfg.gravity {
+            Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
+            None => Vect::zeros(),
+        };
+        let mg = self.cfg.mass * g;
         let Some(c) = self.cfg.contact else {
-            let g: Vect<D> = match &self.cfg.gravity {
-                Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
-                None => Vect::zeros(),
-            };
-            let mg = self.cfg.mass * g;
             self.p.f.par_iter_mut().for_each(|f| *f = mg);
             if fused {
                 return self.drift(true);
@@ -351,10 +351,6 @@ impl<const D: usize> World<D> {
                 n_wall_axes += 1;
             }
         }
-        let g: Vect<D> = match &self.cfg.gravity {
-            Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
-            None => Vect::zeros(),
-        };
         // The mutable rows leave the world for the pass (moves, not copies).
         let mut x = std::mem::take(&mut self.p.x);
         let mut v = std::mem::take(&mut self.p.v);
@@ -375,7 +371,7 @@ impl<const D: usize> World<D> {
                 gx: &gx,
                 gv: &gv,
                 ghost_at: &ghost_at,
-                mg: self.cfg.mass * g,
+                mg,
                 r,
                 d2: 4.0 * r * r,
                 k: c.stiffness,
