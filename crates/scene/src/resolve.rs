@@ -15,6 +15,9 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone, Serialize)]
 pub struct Resolved {
     pub scene: Scene,
+    /// Sampling interval of the analysis [DEM steps] (`analysis.sample_every`
+    /// or its default).
+    pub sample_every: u64,
     /// Parameters from Rλ (or the explicit σ_u, ⟨ε⟩).
     pub params: FlowParameters,
     /// Particle mass m [kg] (2D by the scene's convention).
@@ -107,6 +110,14 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
     let (tau_i, contact, dt, duration, steps) = stepping(s, mass, transit_time)?;
     let (mut pool_size, tracer_step) = tracers(s, d, &params, mean_particles, &mut warnings)?;
     check_analysis(s, d, inflow_velocity)?;
+    let sample_every = s.analysis.sample_every.unwrap_or_else(|| {
+        let per_transit = transit_time / dt;
+        if per_transit.is_finite() {
+            ((per_transit / 2000.0).round() as u64).max(50)
+        } else {
+            50
+        }
+    });
     let initial_data = initial_data(s, base_dir)?;
     let effects_on = effects_on(
         s,
@@ -127,6 +138,7 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
         dt,
         duration,
         steps,
+        sample_every,
         mean_velocity,
         inflow_velocity,
         transit_time,
@@ -602,6 +614,29 @@ fn stepping(
             ),
         ));
     }
+    if s.time.scheme == SteppingScheme::MultiRate && contact.is_none() {
+        return Err(InputError::new(
+            "time.scheme",
+            "multi-rate",
+            "multi-rate stepping resolves contacts at the contact step and free flight in larger steps: without [effects.collisions] the fixed step is already the flow's own step; remove time.scheme",
+        ));
+    }
+    if let Some(k) = s.time.max_step_ratio {
+        if !(1..=1_000_000).contains(&k) {
+            return Err(InputError::new(
+                "time.max_step_ratio",
+                k,
+                "must be in 1..=1000000 (macro steps of up to that many contact steps)",
+            ));
+        }
+        if s.time.scheme != SteppingScheme::MultiRate {
+            return Err(InputError::new(
+                "time.max_step_ratio",
+                k,
+                "applies to time.scheme = \"multi-rate\" only",
+            ));
+        }
+    }
     let duration = match (s.time.duration, s.time.transits) {
         (Some(_), Some(_)) => {
             return Err(InputError::new(
@@ -770,7 +805,7 @@ fn check_analysis(s: &Scene, d: usize, inflow_velocity: f64) -> Result<(), Input
             ));
         }
     }
-    if a.sample_every == 0 {
+    if a.sample_every == Some(0) {
         return Err(InputError::new(
             "analysis.sample_every",
             0,

@@ -382,6 +382,39 @@ pub struct Time {
     /// one to measure).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub transits: Option<f64>,
+    /// How the particles are stepped: "fixed" (every particle at `step`) or
+    /// "multi-rate" (contacts at `step`, free flight in macro steps of up to
+    /// `max_step_ratio` steps; docs/MODEL.md §1.1). Default fixed.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub scheme: SteppingScheme,
+    /// Largest macro step of the multi-rate scheme in steps [-]. Default
+    /// 1000 (the list skin and the tracer step bound it first at low Rλ).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_step_ratio: Option<u64>,
+}
+
+/// The stepping scheme of the particles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum SteppingScheme {
+    /// Every particle at the contact step.
+    #[default]
+    Fixed,
+    /// Contacts at the contact step, free flight at the flow's own step.
+    MultiRate,
+}
+
+impl SteppingScheme {
+    pub fn name(&self) -> &'static str {
+        match self {
+            SteppingScheme::Fixed => "fixed",
+            SteppingScheme::MultiRate => "multi-rate",
+        }
+    }
+}
+
+fn is_default<T: Default + PartialEq>(v: &T) -> bool {
+    *v == T::default()
 }
 
 /// The physical effects. A missing table is an effect that is off.
@@ -718,9 +751,12 @@ pub struct Analysis {
     /// Boxes n_s,z across z (3D; eqs. 35-36); default 1.
     #[serde(default = "Analysis::d_boxes_z")]
     pub boxes_z: usize,
-    /// Sampling interval [DEM steps]; default 50.
-    #[serde(default = "Analysis::d_every")]
-    pub sample_every: u64,
+    /// Sampling interval [DEM steps]; default the larger of 50 and 1/2000
+    /// of a transit (50 above Rλ ≈ 300 in the paper's boxes; at low Rλ a
+    /// transit is millions of steps and samples 50 steps apart are the same
+    /// picture, while they would cap the multi-rate scheme's macro step).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sample_every: Option<u64>,
     /// Warm-up before counting, in transits; default 1 (the box is refilled
     /// by the inflow once).
     #[serde(default = "Analysis::d_warm")]
@@ -740,9 +776,6 @@ impl Analysis {
     fn d_boxes_z() -> usize {
         1
     }
-    fn d_every() -> u64 {
-        50
-    }
     fn d_warm() -> f64 {
         1.0
     }
@@ -759,7 +792,7 @@ impl Default for Analysis {
             slice_width: None,
             boxes: Self::d_boxes(),
             boxes_z: Self::d_boxes_z(),
-            sample_every: Self::d_every(),
+            sample_every: None,
             warmup_transits: Self::d_warm(),
             batches: Self::d_batches(),
         }
@@ -844,6 +877,8 @@ impl Scene {
                 step: Some(1.0),
                 duration: Some(1.0),
                 transits: Some(1.0),
+                scheme: SteppingScheme::MultiRate,
+                max_step_ratio: Some(1),
             },
             effects: Effects {
                 collisions: Some(Collisions {
@@ -866,6 +901,7 @@ impl Scene {
             },
             analysis: Analysis {
                 slice_positions: Some(vec![0.0]),
+                sample_every: Some(1),
                 slice_width: Some(1.0),
                 ..Analysis::default()
             },

@@ -7,7 +7,7 @@ use crate::control::RunControl;
 use crate::error::StudyError;
 use ductmix_analysis::SliceGeometry;
 use ductmix_dem::lammps;
-use ductmix_dem::world::{DuctCoupling, TurbulenceConfig};
+use ductmix_dem::world::{DuctCoupling, MultiRate, TurbulenceConfig};
 use ductmix_dem::{ContactLaw, DragLaw, FaceKind, World, WorldConfig};
 use ductmix_flow::{
     Controls, Duct, FlowError, FlowModel, FlowSolution, GridSpec, LaunderSharma, MixingLength,
@@ -152,6 +152,13 @@ pub fn config_with_duct<const D: usize>(r: &Resolved, duct: Option<&DuctInput>) 
         inflow_velocity: r.inflow_velocity,
         volume_fraction: p.volume_fraction,
         seed: s.seed,
+        multirate: (s.time.scheme == ductmix_scene::SteppingScheme::MultiRate).then(|| {
+            let mut m = MultiRate::default();
+            if let Some(k) = s.time.max_step_ratio {
+                m.max_ratio = k;
+            }
+            m
+        }),
     }
 }
 

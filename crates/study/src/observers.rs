@@ -50,7 +50,7 @@ impl Schedule {
             } else {
                 u64::MAX
             },
-            sample_every: an.sample_every,
+            sample_every: r.sample_every,
             batches: an.batches,
             steps: r.steps,
         }

@@ -35,6 +35,15 @@ pub fn check(path: &Path, set: &[String]) -> Result<(), CliError> {
     } else {
         println!("step {:.4e} s", r.dt);
     }
+    match r.scene.time.scheme {
+        ductmix_scene::SteppingScheme::Fixed => {
+            println!("stepping: fixed (every particle at the step)")
+        }
+        ductmix_scene::SteppingScheme::MultiRate => println!(
+            "stepping: multi-rate (contacts at the step, free flight in macro steps of up to {} steps)",
+            r.scene.time.max_step_ratio.unwrap_or(1000)
+        ),
+    }
     println!(
         "duration {:.4e} s = {} steps ({:.3} transits)",
         r.duration,

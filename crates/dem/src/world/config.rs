@@ -56,6 +56,40 @@ impl std::fmt::Debug for FieldHandle {
     }
 }
 
+/// Multi-rate stepping (docs/MODEL.md §1.1): a particle that cannot touch
+/// anything within a macro step H = k dt moves in one step of H; the
+/// particles that may touch something (closed groups) and those near a face
+/// are resolved at dt. With `max_ratio` = 1 it is the fixed step bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MultiRate {
+    /// Largest H/dt [-]. Default 1000: at the paper's Rλ = 50 the list skin
+    /// and the tracer step allow H of a few thousand dt, and beyond 1000 the
+    /// classification pass is no longer the cost.
+    pub max_ratio: u64,
+    /// Largest H as a fraction of the drag relaxation time τ(s) at the
+    /// largest slip bound [-]. Default 0.1: the free flight's position error
+    /// ½H²|a| stays below 5 % of the distance the slip relaxes over H.
+    pub drag_fraction: f64,
+    /// Share of the particles in groups above which a macro step saves
+    /// nothing and k fixed steps are taken instead [-]. Default 0.5.
+    pub fallback_fraction: f64,
+    /// Tests only: a bound that ignores the relative velocity, so that the
+    /// missed-contact check can be seen to fire.
+    #[doc(hidden)]
+    pub weak_bound: bool,
+}
+
+impl Default for MultiRate {
+    fn default() -> Self {
+        Self {
+            max_ratio: 1000,
+            drag_fraction: 0.1,
+            fallback_fraction: 0.5,
+            weak_bound: false,
+        }
+    }
+}
+
 /// Everything the world needs, resolved from a scene.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WorldConfig<const D: usize> {
@@ -81,6 +115,8 @@ pub struct WorldConfig<const D: usize> {
     /// Target volume fraction ρv of the inflow.
     pub volume_fraction: f64,
     pub seed: u64,
+    /// Multi-rate stepping; `None`: every particle at dt (the fixed step).
+    pub multirate: Option<MultiRate>,
 }
 
 impl<const D: usize> WorldConfig<D> {
@@ -109,6 +145,7 @@ impl<const D: usize> WorldConfig<D> {
             inflow_velocity: 0.0,
             volume_fraction: 0.0,
             seed: 1,
+            multirate: None,
         }
     }
 }

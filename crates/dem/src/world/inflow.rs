@@ -104,6 +104,12 @@ impl<const D: usize> World<D> {
     /// in by the distance u covers in a random part of the step, without
     /// overlapping the particles near the inflow face.
     pub(crate) fn insert_duct(&mut self) {
+        self.insert_duct_over(1);
+    }
+
+    /// The same for the entries of `span` steps at once (a macro step of
+    /// multi-rate stepping; `span` = 1 is one step).
+    pub(crate) fn insert_duct_over(&mut self, span: u64) {
         let Some(duct) = self.cfg.duct else {
             return;
         };
@@ -113,7 +119,7 @@ impl<const D: usize> World<D> {
         let Some(field) = self.field.0.clone() else {
             return;
         };
-        let dt = self.cfg.dt;
+        let dt = self.cfg.dt * span as f64;
         let r = self.cfg.radius;
         let mut rng = CounterRng::new(self.cfg.seed, StreamKind::DuctInsertion, self.step);
         // Poisson count with mean rate·dt (inversion; the mean is small).

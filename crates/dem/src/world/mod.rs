@@ -43,12 +43,14 @@ mod drift;
 mod fluid;
 mod images;
 mod inflow;
+mod multirate;
 mod neighbors;
 mod particles;
 mod threads;
 
 pub use config::*;
 pub use contact::ContactLaw;
+pub use multirate::MultiRateStats;
 use drift::*;
 use fluid::*;
 use images::*;
@@ -133,6 +135,8 @@ pub struct World<const D: usize> {
     /// Fastest approach of a neighbour pair at the last build: (speed [m/s],
     /// ids); a pair closing more than r/2 in one step can pass through.
     pub fastest_approach: Option<(f64, u64, u64)>,
+    /// Counters of the multi-rate scheme.
+    pub multirate: MultiRateStats,
     /// Wall time per phase, when profiling is on (`Some`); not serialised.
     #[serde(skip)]
     pub profile: Option<PhaseTimes>,
@@ -175,6 +179,7 @@ impl<const D: usize> World<D> {
             mean_velocity: Vect::zeros(),
             drift_bound: 0.0,
             fastest_approach: None,
+            multirate: MultiRateStats::default(),
             profile: None,
             inbox: Vec::new(),
         };
@@ -219,11 +224,30 @@ impl<const D: usize> World<D> {
         self.advance(1)
     }
 
-    /// `n` DEM steps. Within the run the closing half kick and drag of one
+    /// `n` DEM steps, with the scheme the configuration selects: the fixed
+    /// step, or multi-rate stepping (the `multirate` module) where there
+    /// are contacts to resolve.
+    pub fn advance(&mut self, n: u64) -> Result<(), NumericalFailure> {
+        match self.cfg.multirate {
+            Some(mr) if self.cfg.contact.is_some() && mr.max_ratio > 1 => {
+                // The many short passes of a macro step run on the pool's
+                // own threads: called from outside the pool, each parallel
+                // pass would be a round trip through the pool's queue.
+                if rayon::current_thread_index().is_none() {
+                    rayon::scope(|_| self.advance_multirate(n, mr))
+                } else {
+                    self.advance_multirate(n, mr)
+                }
+            }
+            _ => self.advance_fixed(n),
+        }
+    }
+
+    /// `n` fixed DEM steps. Within the run the closing half kick and drag of one
     /// step are done in the same pass over the particles as the opening half
     /// kick and drift of the next (the same operations in the same order, so
     /// the results are those of `n` separate steps, with one pass fewer each).
-    pub fn advance(&mut self, n: u64) -> Result<(), NumericalFailure> {
+    pub fn advance_fixed(&mut self, n: u64) -> Result<(), NumericalFailure> {
         if n == 0 {
             return Ok(());
         }
