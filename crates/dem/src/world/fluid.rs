@@ -49,6 +49,24 @@ impl<'a, const D: usize> FluidAt<'a, D> {
         }
     }
 
+    /// The fluid velocity seen by particle `i` at `x` bound to pool tracer
+    /// `tracer`: the mean flow plus its tracer's fluctuation [m/s].
+    #[inline(always)]
+    pub(crate) fn seen_velocity(&self, x: &Vect<D>, i: usize, tracer: u32) -> Vect<D> {
+        let mut us = Vect::<D>::zeros();
+        us[0] = match self.field {
+            Some(fl) => fl.mean_velocity(x.as_slice()),
+            None => self.u_mean,
+        };
+        if let Some(pool) = self.pool {
+            us += World::<D>::tracer_velocity(pool, self.prev, self.frac, tracer);
+        }
+        if let Some(b) = self.local {
+            us += b.seen(i, self.local_frac);
+        }
+        us
+    }
+
     /// Second half kick, then the exact drag update (box particles only).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
@@ -69,17 +87,7 @@ impl<'a, const D: usize> FluidAt<'a, D> {
         }
         *v += half_dt_over_m * f;
         if let (Some(law), true) = (self.drag, alive) {
-            let mut us = Vect::<D>::zeros();
-            us[0] = match self.field {
-                Some(fl) => fl.mean_velocity(x.as_slice()),
-                None => self.u_mean,
-            };
-            if let Some(pool) = self.pool {
-                us += World::<D>::tracer_velocity(pool, self.prev, self.frac, tracer);
-            }
-            if let Some(b) = self.local {
-                us += b.seen(i, self.local_frac);
-            }
+            let us = self.seen_velocity(x, i, tracer);
             let slip = us - *v;
             let k = law.slip_factor(slip.norm(), dt);
             *v = us - k * slip;

@@ -327,7 +327,10 @@ impl<const D: usize> World<D> {
                         // 1 + 1e-9: the round-off of the sums above.
                         (v, 0.5 * h * (h + dt) * a * (1.0 + 1e-9))
                     };
-                    md = md.max((v - vbar).norm() * h + ei);
+                    // A removed particle does not move.
+                    if self.p.alive[i] {
+                        md = md.max((v - vbar).norm() * h + ei);
+                    }
                     vb.push(v);
                     e.push(ei);
                     sl.push(slip);
@@ -357,7 +360,7 @@ impl<const D: usize> World<D> {
     fn plan(&self, left: u64, mr: MultiRate, half_skin: f64, depth: u32, why: &mut Option<usize>) -> Plan {
         let dt = self.cfg.dt;
         let mut k = left.min(mr.max_ratio.max(1));
-        if left < mr.max_ratio {
+        if left < mr.max_ratio && depth == 0 {
             *why = Some(0);
         }
         // H never straddles a tracer time (the seen velocity is then linear
@@ -453,11 +456,11 @@ impl<const D: usize> World<D> {
                 // (reflection, a contact wall); bit D + 1: the outflow.
                 let mut bits = 0u8;
                 for ax in 0..D {
-                    let d = v[ax].abs() * h + e;
-                    if x[ax] - d < lo[ax] {
+                    // The reach towards each face along the ballistic line.
+                    if x[ax] + v[ax].min(0.0) * h - e < lo[ax] {
                         bits |= 1 << ax;
                     }
-                    if x[ax] + d >= hi[ax] {
+                    if x[ax] + v[ax].max(0.0) * h + e >= hi[ax] {
                         bits |= if self.cfg.faces[ax][1] == FaceKind::Outflow {
                             1 << (D + 1)
                         } else {
@@ -754,6 +757,17 @@ impl<const D: usize> World<D> {
                 self.p.bound.as_ref(),
                 self.local_time,
             );
+            // The seen velocity at mid-step, for the free flight's path.
+            let fluid_mid = FluidAt::new(
+                &self.cfg,
+                self.pool.as_ref(),
+                &self.pool_prev,
+                self.pool_time,
+                t0 + 0.5 * h,
+                self.field.0.as_deref(),
+                self.p.bound.as_ref(),
+                self.local_time,
+            );
             let (xs, vs) = (&mut xs_all, &mut vs_all);
             let (fs, ss, al, ts) = (&self.p.f, &self.p.species, &self.p.alive, &self.p.tracer);
             xs.par_chunks_mut(KICK_CHUNK)
@@ -776,8 +790,28 @@ impl<const D: usize> World<D> {
                             continue;
                         }
                         if al[i] {
+                            // The path under drag towards a constant seen
+                            // velocity u: x(H) = x₀ + u H − Δ₀ Φ(H) with
+                            // Δ₀ = u − v₀ and Φ = ∫₀^H φ, φ the law's slip
+                            // factor (Simpson; H ≤ 0.1 τ), plus gravity's
+                            // parabola: the kick-drift below with the
+                            // correction Δ₀ (H − Φ). Without it the free
+                            // flight's position error ½ H² a is first order
+                            // in H over a run and biases slow approaches
+                            // (pairs pressed together by drag).
+                            let correction = match fluid_mid.drag {
+                                Some(law) => {
+                                    let u = fluid_mid.seen_velocity(&xc[li], i, ts[i]);
+                                    let d0 = u - vc[li];
+                                    let s0 = d0.norm();
+                                    let phi = h / 6.0
+                                        * (1.0 + 4.0 * law.slip_factor(s0, 0.5 * h) + law.slip_factor(s0, h));
+                                    (h - phi) * d0
+                                }
+                                None => Vect::<D>::zeros(),
+                            };
                             vc[li] += hk * fs[i];
-                            xc[li] += h * vc[li];
+                            xc[li] += h * vc[li] + correction;
                             let mut outside = false;
                             for ax in 0..D {
                                 outside |= xc[li][ax] < kernel.inside_lo[ax] || xc[li][ax] >= kernel.inside_hi[ax];
