@@ -191,6 +191,7 @@ impl MixingAccumulator {
             mixing_fit_r2: fit.r2,
             mixing_fit_points: pts.len(),
             mixing_length_90: x90,
+            lambda_limit: lim,
             samples: self.samples,
         }
     }
@@ -335,10 +336,24 @@ pub struct MixingResult {
     pub mixing_fit_r2: f64,
     pub mixing_fit_points: usize,
     pub mixing_length_90: f64,
+    /// The level 0.9 n_s that defines x_90 [-].
+    pub lambda_limit: f64,
     pub samples: u64,
 }
 
 impl MixingResult {
+    /// x_90 where Λ reaches 0.9 n_s inside the box, else where the linear
+    /// fit of Λ(x) reaches it (an extrapolation beyond the box) [m].
+    pub fn mixing_length_90_extrapolated(&self) -> f64 {
+        if self.mixing_length_90.is_finite() {
+            self.mixing_length_90
+        } else if self.mixing_slope > 0.0 {
+            (self.lambda_limit - self.mixing_intercept) / self.mixing_slope
+        } else {
+            f64::NAN
+        }
+    }
+
     /// D at the slice nearest to x_ref.
     pub fn dispersion_at(&self, x_ref: f64) -> f64 {
         self.slices

@@ -9,6 +9,7 @@ use ductmix_core::space::Vect;
 use ductmix_dem::lammps::load_data;
 use ductmix_dem::lammps::{self, DataFile};
 use ductmix_dem::world::{ContactLaw, FaceKind, World, WorldConfig};
+mod multirate;
 pub mod openfoam;
 pub mod start;
 
@@ -25,6 +26,8 @@ pub enum BenchTarget {
     Pde,
     Flow,
     Memory,
+    /// Multi-rate stepping against the fixed step.
+    Multirate,
     /// Every benchmark, then one summary table.
     All,
 }
@@ -108,12 +111,14 @@ pub fn bench(a: &BenchOptions) -> Result<(), CliError> {
         BenchTarget::Effects => bench_effects(a.smoke, rep),
         BenchTarget::Pde => bench_pde(a.smoke, rep),
         BenchTarget::Flow => bench_flow(a.smoke, rep),
+        BenchTarget::Multirate => multirate::bench_multirate(a.smoke, rep),
         BenchTarget::All => {
             bench_tracers(a.smoke, rep)?;
             bench_dem(&a)?;
             bench_effects(a.smoke, rep)?;
             bench_pde(a.smoke, rep)?;
             bench_flow(a.smoke, rep)?;
+            multirate::bench_multirate(a.smoke, rep)?;
             bench_memory(a.smoke)?;
             println!();
             println!(

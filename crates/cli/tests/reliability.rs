@@ -367,3 +367,65 @@ fn tracers_interrupt_and_resume_is_bit_identical() {
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }
+
+/// The multi-rate scheme at Rλ = 100, where most steps are macro steps:
+/// interrupted at two points and resumed at the other thread count, every
+/// output equals the uninterrupted run's.
+#[test]
+fn multirate_interrupt_and_resume_is_bit_identical() {
+    let sets = [
+        "--set",
+        "domain.length=[0.005, 0.001]",
+        "--set",
+        "flow.r_lambda=100",
+        "--set",
+        "time.transits=1.2",
+        "--set",
+        "analysis.warmup_transits=0.4",
+        "--set",
+        "time.scheme=multi-rate",
+    ];
+    let t0 = std::time::Instant::now();
+    let a = reference("multirate", &sets);
+    let wall = t0.elapsed().as_millis() as u64;
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        s["multirate_macro_steps"].as_u64().unwrap() > 100,
+        "the run must take macro steps: {}",
+        s["multirate_macro_steps"]
+    );
+    for (i, frac) in [0.35f64, 0.7].into_iter().enumerate() {
+        let b = tmp(&format!("mr{i}"));
+        let (t1, t2) = if i % 2 == 0 { ("2", "1") } else { ("1", "2") };
+        let mut child = ductmix()
+            .args(["--threads", t1, "run"])
+            .arg(scene())
+            .args(sets)
+            .arg("--out")
+            .arg(&b)
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis((wall as f64 * frac) as u64));
+        let _ = Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status();
+        let status = child.wait().unwrap();
+        if status.code() == Some(130) {
+            let out = ductmix()
+                .args(["--threads", t2, "run", "--resume"])
+                .arg(&b)
+                .output()
+                .unwrap();
+            assert!(out.status.success(), "resume: {}", String::from_utf8_lossy(&out.stderr));
+        } else {
+            assert!(status.success(), "run ended with {status:?}");
+        }
+        let n = compare_dirs(&a, &b);
+        assert!(n >= 20, "compared {n} files");
+        eprintln!("multi-rate: interrupt at {frac} of the run ({status:?}): {n} files identical");
+        let _ = std::fs::remove_dir_all(&b);
+    }
+    let _ = std::fs::remove_dir_all(&a);
+}

@@ -642,6 +642,9 @@ fn pde(smoke: bool) -> Vec<Point> {
 /// N/m, step t_c(k)/20) on the scene at each Rλ; the mixing slope and x_90
 /// against the finest (smallest step, stiffest contact) with its batch-means
 /// uncertainty.
+/// The work-precision family of the multi-rate scheme's macro step.
+const MACRO_FAMILY: &str = "multi-rate macro step (dt = t_c/20)";
+
 fn particles(
     a: &AccuracyOptions,
     dir: &std::path::Path,
@@ -688,6 +691,19 @@ fn particles(
                 ],
             ));
         }
+        // The multi-rate macro step, from the largest H down to H = dt (the
+        // fixed step bit for bit, the reference); the rank is dt/H.
+        let ratios: &[u64] = if a.smoke { &[64, 1] } else { &[1000, 256, 64, 16, 1] };
+        for &h in ratios {
+            sets.push((
+                MACRO_FAMILY.to_string(),
+                1.0 / h as f64,
+                vec![
+                    "time.scheme=multi-rate".to_string(),
+                    format!("time.max_step_ratio={h}"),
+                ],
+            ));
+        }
         sets
     };
     for &rl in &a.r_lambda {
@@ -705,6 +721,8 @@ fn particles(
                 "particles-rl{rl}-{}-{param}",
                 if family.starts_with("time") {
                     "dt"
+                } else if family == MACRO_FAMILY {
+                    "h"
                 } else {
                     "k"
                 }
@@ -750,13 +768,15 @@ fn particles(
                 wall,
             ));
         }
-        for family in ["time step (k = 1 N/m)", "contact stiffness (step t_c/20)"] {
+        for family in ["time step (k = 1 N/m)", "contact stiffness (step t_c/20)", MACRO_FAMILY] {
             let rows: Vec<_> = results.iter().filter(|r| r.0 == family).collect();
             // The finest: the smallest step, the stiffest contact (last rung).
             let Some(fine) = rows.last() else { continue };
             for r in &rows {
                 let setting = if family.starts_with("time") {
                     format!("dt = t_c/{}", r.1)
+                } else if family == MACRO_FAMILY {
+                    format!("H ≤ {} dt", (1.0 / r.1).round())
                 } else {
                     format!("k = {} N/m", r.1)
                 };

@@ -25,6 +25,7 @@
 pub mod accuracy;
 pub mod build;
 pub mod checkpoint;
+pub mod compare;
 pub mod control;
 pub mod error;
 pub mod flow;

@@ -134,6 +134,7 @@ pub(crate) fn report<const D: usize>(
         "mixing_fit_r2": res.mixing_fit_r2,
         "mixing_fit_points": res.mixing_fit_points,
         "mixing_length_90": res.mixing_length_90,
+        "mixing_length_90_extrapolated": res.mixing_length_90_extrapolated(),
         "dispersion_coefficient": res.dispersion_at(0.8 * lx),
         "taylor_diffusivity": r.params.taylor_diffusivity,
         "msd_exponent": obs.msd.exponent(),

@@ -200,6 +200,21 @@ pub enum SweepAction {
         /// The sweep's folder.
         dir: PathBuf,
     },
+    /// Compare two values of one axis over paired seeds (equivalence with
+    /// Holm's correction): writes DIR/equivalence.md and .json, prints the table.
+    Compare {
+        /// The sweep's folder.
+        dir: PathBuf,
+        /// The axis whose values are compared.
+        #[arg(long, default_value = "time.scheme")]
+        axis: String,
+        /// The reference value of the axis.
+        #[arg(long, default_value = "fixed")]
+        base: String,
+        /// The value compared with it.
+        #[arg(long, default_value = "multi-rate")]
+        other: String,
+    },
 }
 
 pub fn sweep(a: SweepArgs, ctl: &RunControl) -> Result<(), CliError> {
@@ -222,6 +237,26 @@ pub fn sweep(a: SweepArgs, ctl: &RunControl) -> Result<(), CliError> {
             sweep::run_shard(&file, &out, shard, ctl)?;
         }
         SweepAction::Merge { dir } => println!("{}", sweep::merge(&dir)?),
+        SweepAction::Compare {
+            dir,
+            axis,
+            base,
+            other,
+        } => {
+            let c = ductmix_study::compare::compare(&dir, &axis, &base, &other)?;
+            let md = c.markdown();
+            ductmix_core::output::write_atomic(&dir.join("equivalence.md"), md.as_bytes())
+                .map_err(|e| CliError::Io(e.to_string()))?;
+            let js = serde_json::to_string_pretty(&c.to_json()).map_err(|e| CliError::Io(e.to_string()))?;
+            ductmix_core::output::write_atomic(&dir.join("equivalence.json"), js.as_bytes())
+                .map_err(|e| CliError::Io(e.to_string()))?;
+            print!("{md}");
+            println!(
+                "{} comparisons: {}",
+                c.rows.len(),
+                if c.all_equivalent() { "all equivalent (Holm, family-wise α = 0.05)" } else { "SOME DIFFER (Holm, family-wise α = 0.05)" }
+            );
+        }
     }
     Ok(())
 }
@@ -317,6 +352,7 @@ pub enum BenchArg {
     Pde,
     Flow,
     Memory,
+    Multirate,
     All,
 }
 
@@ -368,6 +404,7 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
             BenchArg::Pde => T::Pde,
             BenchArg::Flow => T::Flow,
             BenchArg::Memory => T::Memory,
+            BenchArg::Multirate => T::Multirate,
             BenchArg::All => T::All,
         },
         smoke: a.smoke,
