@@ -71,7 +71,9 @@ pub struct MultiRate {
     /// ½H²|a| stays below 5 % of the distance the slip relaxes over H.
     pub drag_fraction: f64,
     /// Share of the particles in groups above which a macro step saves
-    /// nothing and k fixed steps are taken instead [-]. Default 0.5.
+    /// nothing and k fixed steps are taken instead [-]. Default 0.25: a
+    /// member's step at dt costs about three fixed particle-steps (its group
+    /// is stepped on its own, outside the fused block pass).
     pub fallback_fraction: f64,
     /// Tests only: a bound that ignores the relative velocity, so that the
     /// missed-contact check can be seen to fire.
@@ -84,7 +86,7 @@ impl Default for MultiRate {
         Self {
             max_ratio: 1000,
             drag_fraction: 0.1,
-            fallback_fraction: 0.5,
+            fallback_fraction: 0.25,
             weak_bound: false,
         }
     }

@@ -482,6 +482,7 @@ impl<const D: usize> World<D> {
             self.mean_velocity = sum / self.p.len() as f64;
         }
         self.drift_bound += dev * dt;
+        self.last_deviation = dev;
         let t = self.time;
         for c in chunks {
             for (i, ev, axis) in c.events {

@@ -132,6 +132,9 @@ pub struct World<const D: usize> {
     /// (|d_i − c| ≤ S by the triangle inequality, so the list is safe while
     /// S ≤ skin/2; uniform streaming adds nothing to S).
     drift_bound: f64,
+    /// Largest |v_i − v̄| of the latest pass [m/s] (the multi-rate plan's
+    /// first estimate of how far the skin lets H reach).
+    last_deviation: f64,
     /// Fastest approach of a neighbour pair at the last build: (speed [m/s],
     /// ids); a pair closing more than r/2 in one step can pass through.
     pub fastest_approach: Option<(f64, u64, u64)>,
@@ -178,6 +181,7 @@ impl<const D: usize> World<D> {
             dead: 0,
             mean_velocity: Vect::zeros(),
             drift_bound: 0.0,
+            last_deviation: 0.0,
             fastest_approach: None,
             multirate: MultiRateStats::default(),
             profile: None,

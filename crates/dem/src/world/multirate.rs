@@ -380,6 +380,29 @@ impl<const D: usize> World<D> {
         if k < MIN_RATIO {
             return Plan::Fixed(k.max(1).min(MIN_RATIO.min(left)));
         }
+        // A first estimate from the latest pass's largest deviation from the
+        // common motion (no pass over the particles): the skin left, and
+        // the skin of a fresh list.
+        let per_step = self.last_deviation * dt;
+        if per_step > 0.0 {
+            let room = half_skin - self.drift_bound;
+            let k_room = (room / per_step).floor().max(0.0) as u64;
+            let k_fresh = (half_skin / per_step).floor() as u64;
+            if k_fresh < 2 * MIN_RATIO {
+                *why = Some(2);
+                // Nothing to gain for a while: fixed steps.
+                return Plan::Fixed((4 * MIN_RATIO).min(left));
+            }
+            if k_room < MIN_RATIO.min(k) {
+                *why = Some(2);
+                return if k_fresh >= 2 * k_room.max(1) && self.drift_bound > 0.0 {
+                    Plan::Rebuild
+                } else {
+                    Plan::Fixed(MIN_RATIO.min(left))
+                };
+            }
+            k = k.min(k_room.max(MIN_RATIO));
+        }
         // The skin and the drag limit H; a few trials, as E grows with H.
         let k_asked = k;
         let mut reach = self.reach(k);
@@ -407,7 +430,7 @@ impl<const D: usize> World<D> {
             reach = self.reach(k);
         }
         // A fresh list would allow about twice the H: rebuild first.
-        if skin_bound && self.drift_bound > 0.25 * half_skin && k < k_asked {
+        if skin_bound && self.drift_bound > 0.5 * half_skin && k < k_asked && k_asked >= 2 * MIN_RATIO {
             return Plan::Rebuild;
         }
         let h = k as f64 * dt;
@@ -902,6 +925,7 @@ impl<const D: usize> World<D> {
         }
         let before = self.drift_bound;
         self.drift_bound += (free_dev * h).max(member_disp);
+        self.last_deviation = free_dev.max(member_disp / h);
         self.contacts.contact_sum += contacts;
         self.contacts.particle_sum += k as f64 * self.p.len() as f64;
         self.contacts.max_overlap_ratio = self.contacts.max_overlap_ratio.max(max_overlap);
