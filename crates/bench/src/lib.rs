@@ -111,14 +111,14 @@ pub fn bench(a: &BenchOptions) -> Result<(), CliError> {
         BenchTarget::Effects => bench_effects(a.smoke, rep),
         BenchTarget::Pde => bench_pde(a.smoke, rep),
         BenchTarget::Flow => bench_flow(a.smoke, rep),
-        BenchTarget::Multirate => multirate::bench_multirate(a.smoke, rep),
+        BenchTarget::Multirate => multirate::bench_multirate(a.smoke, rep, a.case.as_deref()),
         BenchTarget::All => {
             bench_tracers(a.smoke, rep)?;
             bench_dem(&a)?;
             bench_effects(a.smoke, rep)?;
             bench_pde(a.smoke, rep)?;
             bench_flow(a.smoke, rep)?;
-            multirate::bench_multirate(a.smoke, rep)?;
+            multirate::bench_multirate(a.smoke, rep, None)?;
             bench_memory(a.smoke)?;
             println!();
             println!(

@@ -23,7 +23,7 @@ fn advance_chunked(w: &mut World<2>, n: u64) -> Result<(), CliError> {
     Ok(())
 }
 
-pub(crate) fn bench_multirate(smoke: bool, rep: usize) -> Result<(), CliError> {
+pub(crate) fn bench_multirate(smoke: bool, rep: usize, only: Option<&str>) -> Result<(), CliError> {
     let path = std::path::Path::new("configs/paper-2d.toml");
     let cases: &[f64] = if smoke { &[100.0, 1000.0] } else { &[50.0, 100.0, 300.0, 1000.0] };
     println!(
@@ -36,6 +36,10 @@ pub(crate) fn bench_multirate(smoke: bool, rep: usize) -> Result<(), CliError> {
     );
     let mut per_transit = Vec::new();
     for &rl in cases {
+        // `--case rl300` times Rλ = 300 only.
+        if only.is_some_and(|c| c != format!("rl{rl}")) {
+            continue;
+        }
         let mut overrides = vec![format!("flow.r_lambda={rl}")];
         if smoke {
             overrides.push("domain.length=[0.004, 0.001]".into());
@@ -54,22 +58,27 @@ pub(crate) fn bench_multirate(smoke: bool, rep: usize) -> Result<(), CliError> {
         let n_fixed = if smoke { 100 } else { ((transit_steps / 4.0) as u64).clamp(1000, 10_000) };
         let n_multi = if smoke { 400 } else { (n_fixed * 10).min((transit_steps / 2.0) as u64).max(n_fixed) };
         let (mut tf, mut tm, mut fine, mut ratio) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for _ in 0..rep {
-            let mut f = w.clone();
-            f.cfg.multirate = None;
-            let t = Instant::now();
-            advance_chunked(&mut f, n_fixed)?;
-            tf.push(t.elapsed().as_secs_f64() / n_fixed as f64 * transit_steps);
-            let mut m = w.clone();
-            let before = m.multirate.clone();
-            let t = Instant::now();
-            advance_chunked(&mut m, n_multi)?;
-            tm.push(t.elapsed().as_secs_f64() / n_multi as f64 * transit_steps);
-            let after = &m.multirate;
-            let ps = after.particle_steps - before.particle_steps;
-            fine.push((after.fine_particle_steps - before.fine_particle_steps) / ps);
-            let macros = (after.macro_steps - before.macro_steps) as f64;
-            ratio.push((after.macro_dt_steps - before.macro_dt_steps) as f64 / macros.max(1.0));
+        for round in 0..rep {
+            // Alternate which scheme runs first (no order bias).
+            for which in [round % 2, 1 - round % 2] {
+                let mut c = w.clone();
+                if which == 0 {
+                    c.cfg.multirate = None;
+                    let t = Instant::now();
+                    advance_chunked(&mut c, n_fixed)?;
+                    tf.push(t.elapsed().as_secs_f64() / n_fixed as f64 * transit_steps);
+                } else {
+                    let before = c.multirate.clone();
+                    let t = Instant::now();
+                    advance_chunked(&mut c, n_multi)?;
+                    tm.push(t.elapsed().as_secs_f64() / n_multi as f64 * transit_steps);
+                    let after = &c.multirate;
+                    let ps = after.particle_steps - before.particle_steps;
+                    fine.push((after.fine_particle_steps - before.fine_particle_steps) / ps);
+                    let macros = (after.macro_steps - before.macro_steps) as f64;
+                    ratio.push((after.macro_dt_steps - before.macro_dt_steps) as f64 / macros.max(1.0));
+                }
+            }
         }
         let (tf, tm, fine, ratio) = (median(tf), median(tm), median(fine), median(ratio));
         println!(

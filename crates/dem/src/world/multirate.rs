@@ -390,8 +390,9 @@ impl<const D: usize> World<D> {
             let k_fresh = (half_skin / per_step).floor() as u64;
             if k_fresh < 2 * MIN_RATIO {
                 *why = Some(2);
-                // Nothing to gain for a while: fixed steps.
-                return Plan::Fixed((4 * MIN_RATIO).min(left));
+                // Nothing to gain here: the rest of this call at the fixed
+                // step, in one fused run of it.
+                return Plan::Fixed(left);
             }
             if k_room < MIN_RATIO.min(k) {
                 *why = Some(2);
