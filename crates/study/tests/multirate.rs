@@ -1,0 +1,93 @@
+//! Multi-rate stepping through the study library, on the scenes where it is
+//! hardest: a dense 2D packing (ρv = 0.6, where groups percolate and the
+//! scheme must fall back to the fixed step) and a duct scene with a contact
+//! wall, the duct inflow and the solved mean flow.
+
+use ductmix_study::{RunControl, RunOptions, run_scene};
+use serde_json::Value;
+use std::path::PathBuf;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ductmix-study-mr-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn run(scene: PathBuf, out: PathBuf, set: &[&str]) -> Value {
+    let o = RunOptions {
+        scene: Some(scene),
+        out: Some(out),
+        set: set.iter().map(|s| s.to_string()).collect(),
+        ..Default::default()
+    };
+    run_scene(&o, &RunControl::unattended())
+        .unwrap_or_else(|e| panic!("{e}"))
+        .summary
+}
+
+fn f(s: &Value, k: &str) -> f64 {
+    s[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {}", s[k]))
+}
+
+/// ρv = 0.6 in 2D (reservoir-fed inflow): the multi-rate run holds the
+/// volume fraction and the contact statistics of the fixed step, and takes
+/// most of its steps at the fixed step (the groups would span the box).
+#[test]
+fn a_dense_packing_stays_correct_and_falls_back() {
+    let dir = tmp("dense");
+    let set = |scheme: &'static str| {
+        vec![
+            "domain.length=[0.003, 0.001]",
+            "flow.r_lambda=300",
+            "particles.volume_fraction=0.6",
+            "time.transits=0.6",
+            "analysis.warmup_transits=0.3",
+            "analysis.slices=6",
+            "analysis.boxes=10",
+            scheme,
+        ]
+    };
+    let scene = root().join("configs/paper-2d.toml");
+    let a = run(scene.clone(), dir.join("fixed"), &set("time.scheme=fixed"));
+    let b = run(scene, dir.join("multi"), &set("time.scheme=multi-rate"));
+    assert_eq!(b["stepping_scheme"], "multi-rate");
+    let (pa, pb) = (f(&a, "volume_fraction_measured"), f(&b, "volume_fraction_measured"));
+    assert!((pa - 0.6).abs() < 0.01 && (pb - pa).abs() < 0.005, "ρv {pa} against {pb}");
+    let (ca, cb) = (f(&a, "contacts_per_particle"), f(&b, "contacts_per_particle"));
+    assert!((cb / ca - 1.0).abs() < 0.05, "contacts per particle {ca} against {cb}");
+    let (oa, ob) = (f(&a, "overlap_ratio_mean"), f(&b, "overlap_ratio_mean"));
+    assert!((ob / oa - 1.0).abs() < 0.05, "mean overlap {oa} against {ob}");
+    assert!(f(&b, "multirate_fine_fraction") > 0.3, "fine fraction {}", b["multirate_fine_fraction"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A duct scene (mixing-length mean flow, a contact wall at y = 0, entries
+/// at the local rate ρv u(y)/V_p): under the multi-rate scheme most
+/// particle-steps are macro steps, and the box holds the target count.
+#[test]
+fn a_duct_scene_with_walls_runs_in_macro_steps() {
+    let dir = tmp("duct");
+    let text = "version = 1\nname = \"duct-mr\"\ndimension = 2\nseed = 1\n\
+[domain]\nlength = [0.004, 0.002]\n\
+[domain.faces]\nx_min = \"inflow\"\nx_max = \"outflow\"\ny_min = \"wall\"\ny_max = \"reflecting\"\n\
+[particles]\nradius = 1e-5\ndensity = 3000.0\nvolume_fraction = 0.1\ninitial = \"random\"\n\
+[flow]\nr_lambda = 200.0\n[time]\ntransits = 0.6\nscheme = \"multi-rate\"\n\
+[effects.collisions]\nstiffness = 1.0\ndamping = 1e-6\n\
+[effects.drag]\nlaw = \"quadratic\"\ndrag_coefficient = 0.45\n\
+[effects.mean_flow]\nmodel = \"mixing-length\"\ncells_y = 50\ncells_z = 80\n\
+[analysis]\nslices = 4\nboxes = 10\nwarmup_transits = 0.3\n";
+    let scene = dir.join("scene.toml");
+    std::fs::write(&scene, text).unwrap();
+    let s = run(scene, dir.join("out"), &[]);
+    assert!(f(&s, "multirate_fine_fraction") < 0.2, "fine fraction {}", s["multirate_fine_fraction"]);
+    assert!(f(&s, "multirate_mean_ratio") > 16.0);
+    let (n, target) = (f(&s, "particles_mean"), f(&s, "particles_target"));
+    assert!((n / target - 1.0).abs() < 0.03, "{n} particles against {target}");
+    assert!(f(&s, "max_overlap_ratio") < 0.01);
+    let _ = std::fs::remove_dir_all(&dir);
+}
