@@ -143,8 +143,9 @@ struct FreeChunk<const D: usize> {
 
 /// The per-particle quantities of the plan at a trial H.
 struct Reach<const D: usize> {
-    /// Ballistic velocity (box particles: v after the opening half kick of
-    /// a free step; reservoir: the inflow velocity; removed: zero) [m/s].
+    /// Ballistic velocity (box particles: v after gravity's half kick over
+    /// H, the opening half kick of a free step; reservoir: the inflow
+    /// velocity; removed: zero) [m/s].
     vb: Vec<Vect<D>>,
     /// Deviation bound E from the ballistic line over H [m].
     e: Vec<f64>,
@@ -248,7 +249,6 @@ impl<const D: usize> World<D> {
     fn reach(&self, k: u64) -> Reach<D> {
         let dt = self.cfg.dt;
         let h = k as f64 * dt;
-        let m = self.cfg.mass;
         let uin = self.cfg.inflow_velocity;
         let g: f64 = self
             .cfg
@@ -256,6 +256,10 @@ impl<const D: usize> World<D> {
             .as_ref()
             .map(|g| g.iter().map(|c| c * c).sum::<f64>().sqrt())
             .unwrap_or(0.0);
+        let gvec: Vect<D> = match &self.cfg.gravity {
+            Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
+            None => Vect::zeros(),
+        };
         let fluid = FluidAt::new(
             &self.cfg,
             self.pool.as_ref(),
@@ -294,7 +298,10 @@ impl<const D: usize> World<D> {
                     } else if !self.p.alive[i] {
                         (Vect::<D>::zeros(), 0.0)
                     } else {
-                        let v = self.p.v[i] + (0.5 * h / m) * self.p.f[i];
+                        // Gravity's half kick only: a member's contact force
+                        // does not hold over H (its reach is bounded below by
+                        // the energy of its group instead).
+                        let v = self.p.v[i] + (0.5 * h) * gvec;
                         let mut a = g;
                         if let Some(law) = fluid.drag {
                             let x = &self.p.x[i];
@@ -734,6 +741,28 @@ impl<const D: usize> World<D> {
                     if group_of[j as usize] == group_of[i] {
                         g.pairs.push((li as u32, local[j as usize]));
                     }
+                }
+            }
+        }
+        if let Ok(ids) = std::env::var("DUCTMIX_MR_DEBUG") {
+            let ids: Vec<u64> = ids.split(',').filter_map(|t| t.parse().ok()).collect();
+            for &id in &ids {
+                if let Some(i) = (0..n).find(|&i| self.p.id[i] == id) {
+                    eprintln!(
+                        "step {} k {k} id {id} i {i} sp {} alive {} x {:?} v {:?} vb {:?} f {:?} e {:e} ereach {:e} face {} member {} group {}",
+                        self.step, self.p.species[i], self.p.alive[i], self.p.x[i].as_slice(), self.p.v[i].as_slice(),
+                        reach.vb[i].as_slice(), self.p.f[i].as_slice(), reach.e[i], ereach[i], face[i], member[i], group_of[i]
+                    );
+                }
+            }
+            if ids.len() == 2 {
+                let a = (0..n).find(|&i| self.p.id[i] == ids[0]);
+                let b = (0..n).find(|&i| self.p.id[i] == ids[1]);
+                if let (Some(a), Some(b)) = (a, b) {
+                    let (i, j) = (a.min(b), a.max(b));
+                    let listed = self.nbr.index[self.nbr.start[i] as usize..self.nbr.start[i + 1] as usize].contains(&(j as u32));
+                    let d = (self.p.x[i] - self.p.x[j]).norm();
+                    eprintln!("  pair listed {listed} dist/r {:.6} at_risk(e) {} at_risk(ereach) {}", d / r, at_risk(i, j, reach.e[i], reach.e[j]), at_risk(i, j, ereach[i], ereach[j]));
                 }
             }
         }
