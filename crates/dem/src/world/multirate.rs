@@ -744,28 +744,6 @@ impl<const D: usize> World<D> {
                 }
             }
         }
-        if let Ok(ids) = std::env::var("DUCTMIX_MR_DEBUG") {
-            let ids: Vec<u64> = ids.split(',').filter_map(|t| t.parse().ok()).collect();
-            for &id in &ids {
-                if let Some(i) = (0..n).find(|&i| self.p.id[i] == id) {
-                    eprintln!(
-                        "step {} k {k} id {id} i {i} sp {} alive {} x {:?} v {:?} vb {:?} f {:?} e {:e} ereach {:e} face {} member {} group {}",
-                        self.step, self.p.species[i], self.p.alive[i], self.p.x[i].as_slice(), self.p.v[i].as_slice(),
-                        reach.vb[i].as_slice(), self.p.f[i].as_slice(), reach.e[i], ereach[i], face[i], member[i], group_of[i]
-                    );
-                }
-            }
-            if ids.len() == 2 {
-                let a = (0..n).find(|&i| self.p.id[i] == ids[0]);
-                let b = (0..n).find(|&i| self.p.id[i] == ids[1]);
-                if let (Some(a), Some(b)) = (a, b) {
-                    let (i, j) = (a.min(b), a.max(b));
-                    let listed = self.nbr.index[self.nbr.start[i] as usize..self.nbr.start[i + 1] as usize].contains(&(j as u32));
-                    let d = (self.p.x[i] - self.p.x[j]).norm();
-                    eprintln!("  pair listed {listed} dist/r {:.6} at_risk(e) {} at_risk(ereach) {}", d / r, at_risk(i, j, reach.e[i], reach.e[j]), at_risk(i, j, ereach[i], ereach[j]));
-                }
-            }
-        }
         Plan::Macro {
             k,
             groups,
