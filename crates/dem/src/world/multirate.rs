@@ -246,7 +246,7 @@ impl<const D: usize> World<D> {
     }
 
     /// The per-particle reach at H = k dt (see the module text).
-    fn reach(&self, k: u64) -> Reach<D> {
+    fn reach(&self, k: u64, entry_slip: f64) -> Reach<D> {
         let dt = self.cfg.dt;
         let h = k as f64 * dt;
         let uin = self.cfg.inflow_velocity;
@@ -294,7 +294,18 @@ impl<const D: usize> World<D> {
                     let (v, ei) = if self.p.species[i] == RESERVOIR {
                         let mut v = Vect::<D>::zeros();
                         v[0] = uin;
-                        (v, 0.0)
+                        // Rigid until it enters; one that enters within H
+                        // then feels the drag of a tracer not yet drawn.
+                        if self.p.x[i][0] + uin * h >= 0.0 {
+                            let mut a = g;
+                            if let Some(law) = fluid.drag {
+                                a += entry_slip / law.relaxation_time(entry_slip);
+                            }
+                            slip = entry_slip;
+                            (v, 0.5 * h * (h + dt) * a * (1.0 + 1e-9))
+                        } else {
+                            (v, 0.0)
+                        }
                     } else if !self.p.alive[i] {
                         (Vect::<D>::zeros(), 0.0)
                     } else {
@@ -411,9 +422,28 @@ impl<const D: usize> World<D> {
             }
             k = k.min(k_room.max(MIN_RATIO));
         }
+        // The largest slip of a particle entering from the reservoir: the
+        // inflow velocity against the mean flow and the fastest tracer.
+        let entry_slip = match (&self.reservoir, &self.pool) {
+            (Some(_), pool) => {
+                let mut umax2: f64 = 0.0;
+                if let Some(pool) = pool {
+                    for (a, b) in pool.u.chunks_exact(D).zip(self.pool_prev.chunks_exact(D)) {
+                        let (mut na, mut nb) = (0.0, 0.0);
+                        for c in 0..D {
+                            na += a[c] * a[c];
+                            nb += b[c] * b[c];
+                        }
+                        umax2 = umax2.max(na).max(nb);
+                    }
+                }
+                (self.cfg.mean_velocity - self.cfg.inflow_velocity).abs() + umax2.sqrt()
+            }
+            (None, _) => 0.0,
+        };
         // The skin and the drag limit H; a few trials, as E grows with H.
         let k_asked = k;
-        let mut reach = self.reach(k);
+        let mut reach = self.reach(k, entry_slip);
         let mut skin_bound = false;
         for _ in 0..4 {
             let room = half_skin - self.drift_bound;
@@ -435,7 +465,7 @@ impl<const D: usize> World<D> {
             if k < 2 {
                 break;
             }
-            reach = self.reach(k);
+            reach = self.reach(k, entry_slip);
         }
         // A fresh list would allow about twice the H: rebuild first.
         if skin_bound && self.drift_bound > 0.5 * half_skin && k < k_asked && k_asked >= 2 * MIN_RATIO {
@@ -526,8 +556,15 @@ impl<const D: usize> World<D> {
             // 1e-12 r: round-off of the distance.
             closest - margin < 2.0 * r + 1e-12 * r
         };
+        // Two reservoir particles move rigidly together, unless one enters
+        // the box within H.
+        let entering = |i: usize| face[i] & (1 << D) != 0;
         let skip = |i: usize, j: usize| {
-            !self.p.alive[j] || (self.p.species[i] == RESERVOIR && self.p.species[j] == RESERVOIR)
+            !self.p.alive[j]
+                || (self.p.species[i] == RESERVOIR
+                    && self.p.species[j] == RESERVOIR
+                    && !entering(i)
+                    && !entering(j))
         };
         // Pair risk over the listed pairs, free flight assumed.
         let risky: Vec<Vec<(u32, u32)>> = (0..n)
@@ -643,10 +680,17 @@ impl<const D: usize> World<D> {
                 }
                 let spread = (2.0 * energy / m).sqrt();
                 for &i in idx {
-                    if self.p.species[i] == RESERVOIR || !self.p.alive[i] {
+                    if !self.p.alive[i] || (self.p.species[i] == RESERVOIR && !entering(i)) {
                         continue;
                     }
-                    let w = 1.5 * (spread + (reach.vb[i] - frame).norm());
+                    // An entering reservoir particle is at rest in the
+                    // reservoir's frame until it enters.
+                    let own = if self.p.species[i] == RESERVOIR {
+                        0.0
+                    } else {
+                        (reach.vb[i] - frame).norm()
+                    };
+                    let w = 1.5 * (spread + own);
                     let mut a = reach.g;
                     if let Some(dl) = self.cfg.drag {
                         let s = reach.slip[i] + w;
