@@ -8,14 +8,15 @@
 //! **The test.** Quantity q of scene s has a relative margin r_q (a few per
 //! cent, stated in [`QUANTITIES`]). The difference Δ of the means is
 //! equivalent when the part of |Δ| beyond r_q |mean| is explained by chance:
-//! e = max(0, |Δ| − r_q |m_base|) / SE with SE = √(SE_a² + SE_b²) the
-//! combined standard error of the two means (seed scatter, n − 1 degrees of
-//! freedom each), p = P(|T| ≥ e) with T a Student t of 2(n − 1) degrees of
-//! freedom. Holm's step-down procedure over every (scene, quantity) at
+//! e = max(0, |Δ| − r_q |m_base|) / SE with SE the standard error of the
+//! mean paired difference (the pairs share a seed: tracers and inflow), p =
+//! P(|T| ≥ e) with T a Student t of n − 1 degrees of freedom. The table also
+//! gives Δ in combined standard errors √(SE_a² + SE_b²) of the two means. Holm's step-down procedure over every (scene, quantity) at
 //! family-wise level α = 0.05 then rejects equivalence only where the excess
 //! is significant: identical schemes fail with probability ≤ 5 % whatever
-//! the number of comparisons, and the effective margin is r_q |m| plus at
-//! least 2.5 combined standard errors (t_{8} at 0.05/m for m ≥ 2).
+//! the number of comparisons; the effective margin is r_q |m| plus t SE
+//! with t from Holm's step (about 6 at the first of 21, 2.8 at the last
+//! for five pairs), and never less than 2.5 SE.
 
 use crate::error::StudyError;
 use crate::outdir::{RunStatus, run_status};
@@ -48,8 +49,10 @@ pub struct ComparisonRow {
     pub other_se: f64,
     /// Mean of the paired differences other − base.
     pub diff: f64,
-    /// Δ in combined standard errors.
+    /// Δ in combined standard errors √(SE_a² + SE_b²).
     pub diff_in_se: f64,
+    /// Standard error of the mean paired difference.
+    pub paired_se: f64,
     pub relative_margin: f64,
     pub p_value: f64,
     pub equivalent: bool,
@@ -190,12 +193,18 @@ pub fn compare(dir: &Path, axis: &str, base: &str, other: &str) -> Result<Compar
             }
             let a: Vec<f64> = good.iter().map(|g| g.0).collect();
             let b: Vec<f64> = good.iter().map(|g| g.1).collect();
+            let d: Vec<f64> = good.iter().map(|g| g.1 - g.0).collect();
             let (ma, sa) = mean_se(&a);
             let (mb, sb) = mean_se(&b);
-            let diff = mb - ma;
-            let se = (sa * sa + sb * sb).sqrt();
+            let (diff, sd) = mean_se(&d);
+            let se_comb = (sa * sa + sb * sb).sqrt();
+            // The verdict uses the paired standard error: the same seeds
+            // share the tracers and the inflow, so the per-seed differences
+            // scatter less than the seeds themselves, and a real difference
+            // is found with fewer pairs than the combined error would need.
+            let se = sd;
             let excess = (diff.abs() - rel * ma.abs()).max(0.0);
-            let dof = 2.0 * (good.len() as f64 - 1.0);
+            let dof = good.len() as f64 - 1.0;
             let p_value = if excess == 0.0 {
                 1.0
             } else if se > 0.0 {
@@ -213,7 +222,8 @@ pub fn compare(dir: &Path, axis: &str, base: &str, other: &str) -> Result<Compar
                 other_mean: mb,
                 other_se: sb,
                 diff,
-                diff_in_se: if se > 0.0 { diff / se } else { 0.0 },
+                diff_in_se: if se_comb > 0.0 { diff / se_comb } else { 0.0 },
+                paired_se: sd,
                 relative_margin: rel,
                 p_value,
                 equivalent: true,
@@ -230,6 +240,14 @@ pub fn compare(dir: &Path, axis: &str, base: &str, other: &str) -> Result<Compar
             rows[i].equivalent = false;
         } else {
             break;
+        }
+    }
+    // The margin is never below 2.5 combined standard errors (Holm's last
+    // steps alone would allow t_{2(n-1)} at α = 0.05, 2.3 for five pairs).
+    for r in &mut rows {
+        let excess = (r.diff.abs() - r.relative_margin * r.base_mean.abs()).max(0.0);
+        if !r.equivalent && excess <= 2.5 * r.paired_se {
+            r.equivalent = true;
         }
     }
     Ok(Comparison {
@@ -249,12 +267,12 @@ impl Comparison {
     /// The table as Markdown (for the README and the note).
     pub fn markdown(&self) -> String {
         let mut s = format!(
-            "| scene | quantity | pairs | {} | {} | difference | in combined SE | margin | Holm verdict |\n|---|---|---|---|---|---|---|---|---|\n",
+            "| scene | quantity | pairs | {} | {} | difference | in combined SE | in paired SE | margin | Holm verdict |\n|---|---|---|---|---|---|---|---|---|---|\n",
             self.base, self.other
         );
         for r in &self.rows {
             s += &format!(
-                "| {} | {} | {} | {:.4e} ± {:.1e} | {:.4e} ± {:.1e} | {:+.2} % | {:+.2} | {:.0} % | {} |\n",
+                "| {} | {} | {} | {:.4e} ± {:.1e} | {:.4e} ± {:.1e} | {:+.2} % | {:+.2} | {:+.2} | {:.0} % | {} |\n",
                 r.scene,
                 r.quantity,
                 r.pairs,
@@ -264,6 +282,7 @@ impl Comparison {
                 r.other_se,
                 100.0 * r.diff / r.base_mean.abs(),
                 r.diff_in_se,
+                if r.paired_se > 0.0 { r.diff / r.paired_se } else { 0.0 },
                 100.0 * r.relative_margin,
                 if r.equivalent { "equivalent" } else { "differs" }
             );
@@ -281,7 +300,7 @@ impl Comparison {
                     "scene": r.scene, "quantity": r.quantity, "pairs": r.pairs,
                     "base_mean": r.base_mean, "base_se": r.base_se,
                     "other_mean": r.other_mean, "other_se": r.other_se,
-                    "diff": r.diff, "diff_in_combined_se": r.diff_in_se,
+                    "diff": r.diff, "diff_in_combined_se": r.diff_in_se, "paired_se": r.paired_se,
                     "relative_margin": r.relative_margin, "p_value": r.p_value,
                     "equivalent": r.equivalent,
                 })
@@ -291,5 +310,68 @@ impl Comparison {
             "axis": self.axis, "base": self.base, "other": self.other,
             "family_wise_alpha": 0.05, "all_equivalent": self.all_equivalent(), "rows": rows,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sweep::Case;
+    use serde_json::json;
+
+    /// A sweep folder of `pairs` seeds × two schemes whose dΛ/dx is drawn
+    /// around 250 with seed scatter 8 (a fixed LCG), the other scheme's
+    /// shifted by `shift` (relative); the other quantities identical.
+    fn folder(name: &str, pairs: usize, shift: f64) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("ductmix-compare-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut cases = Vec::new();
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for seed in 1..=pairs {
+            let base = 250.0 + 8.0 * (next() - 0.5) * 3.46;
+            for (k, scheme) in ["fixed", "multi-rate"].iter().enumerate() {
+                let id = format!("{seed}{k}");
+                let c = Case {
+                    index: cases.len(),
+                    id: id.clone(),
+                    axes: vec![("time.scheme".into(), format!("\"{scheme}\"")), ("seed".into(), seed.to_string())],
+                    overrides: vec![],
+                };
+                let cd = case_dir(&dir, &c);
+                std::fs::create_dir_all(&cd).unwrap();
+                let slope = if k == 0 { base } else { base * (1.0 + shift) + 1.0 * (next() - 0.5) };
+                let s = json!({
+                    "mixing_slope": slope, "mixing_length_90": 0.07, "dispersion_coefficient": 4e-7,
+                    "msd_exponent": 2.9, "overlap_ratio_mean": 5e-4, "overlap_ratio_p99": 1e-3,
+                    "volume_fraction_measured": 0.2,
+                });
+                std::fs::write(cd.join("summary.json"), s.to_string()).unwrap();
+                std::fs::write(cd.join("manifest.json"), json!({"status": "ok", "config": {"analysis": {"boxes": 20}}}).to_string()).unwrap();
+                cases.push(c);
+            }
+        }
+        let plan = Plan { base: "x.toml".into(), axes: vec!["time.scheme".into(), "seed".into()], cases };
+        std::fs::write(dir.join("sweep.json"), serde_json::to_string(&plan).unwrap()).unwrap();
+        dir
+    }
+
+    /// The same numbers in both schemes pass; a 10 % shift of dΛ/dx (three
+    /// times its 3 % margin, many standard errors) fails, and only there.
+    #[test]
+    fn identical_schemes_pass_and_a_real_shift_fails() {
+        let same = folder("same", 5, 0.0);
+        let c = compare(&same, "time.scheme", "fixed", "multi-rate").unwrap();
+        assert_eq!(c.rows.len(), QUANTITIES.len());
+        assert!(c.all_equivalent(), "{}", c.markdown());
+        let shifted = folder("shifted", 5, 0.10);
+        let c = compare(&shifted, "time.scheme", "fixed", "multi-rate").unwrap();
+        let bad: Vec<&str> = c.rows.iter().filter(|r| !r.equivalent).map(|r| r.quantity).collect();
+        assert_eq!(bad, vec!["dΛ/dx"], "{}", c.markdown());
+        let _ = std::fs::remove_dir_all(&same);
+        let _ = std::fs::remove_dir_all(&shifted);
     }
 }
