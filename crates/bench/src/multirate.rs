@@ -25,14 +25,30 @@ fn advance_chunked(w: &mut World<2>, n: u64) -> Result<(), CliError> {
 
 pub(crate) fn bench_multirate(smoke: bool, rep: usize, only: Option<&str>) -> Result<(), CliError> {
     let path = std::path::Path::new("configs/paper-2d.toml");
-    let cases: &[f64] = if smoke { &[100.0, 1000.0] } else { &[50.0, 100.0, 300.0, 1000.0] };
+    let cases: &[f64] = if smoke {
+        &[100.0, 1000.0]
+    } else {
+        &[50.0, 100.0, 300.0, 1000.0]
+    };
     println!(
         "multi-rate stepping (configs/paper-2d.toml{}: ρv = 0.2, all effects on, all threads; median of {rep} windows from one warmed-up state, scaled to one transit):",
-        if smoke { " at smoke size 4 × 1 mm" } else { ", the paper's 25 × 2 mm box" }
+        if smoke {
+            " at smoke size 4 × 1 mm"
+        } else {
+            ", the paper's 25 × 2 mm box"
+        }
     );
     println!(
         "  {:>6} {:>12} {:>10} {:>14} {:>14} {:>8} {:>10} {:>9} {:>9}",
-        "Rλ", "transit", "particles", "fixed s/tr", "multi s/tr", "gain", "fine frac", "allows", "mean H/dt"
+        "Rλ",
+        "transit",
+        "particles",
+        "fixed s/tr",
+        "multi s/tr",
+        "gain",
+        "fine frac",
+        "allows",
+        "mean H/dt"
     );
     let mut per_transit = Vec::new();
     for &rl in cases {
@@ -53,11 +69,26 @@ pub(crate) fn bench_multirate(smoke: bool, rep: usize, only: Option<&str>) -> Re
         w.fill_random().map_err(CliError::Input)?;
         // Warm-up with the multi-rate scheme: the inflow and the drag settle
         // the velocities, contacts form.
-        let warm = if smoke { 200 } else { ((0.02 * transit_steps) as u64).clamp(2000, 120_000) };
+        let warm = if smoke {
+            200
+        } else {
+            ((0.02 * transit_steps) as u64).clamp(2000, 120_000)
+        };
         advance_chunked(&mut w, warm)?;
-        let n_fixed = if smoke { 100 } else { ((transit_steps / 4.0) as u64).clamp(1000, 10_000) };
-        let n_multi = if smoke { 400 } else { (n_fixed * 10).min((transit_steps / 2.0) as u64).max(n_fixed) };
-        let (mut tf, mut tm, mut fine, mut ratio) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let n_fixed = if smoke {
+            100
+        } else {
+            ((transit_steps / 4.0) as u64).clamp(1000, 10_000)
+        };
+        let n_multi = if smoke {
+            400
+        } else {
+            (n_fixed * 10)
+                .min((transit_steps / 2.0) as u64)
+                .max(n_fixed)
+        };
+        let (mut tf, mut tm, mut fine, mut ratio) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for round in 0..rep {
             // Alternate which scheme runs first (no order bias).
             for which in [round % 2, 1 - round % 2] {
@@ -76,7 +107,9 @@ pub(crate) fn bench_multirate(smoke: bool, rep: usize, only: Option<&str>) -> Re
                     let ps = after.particle_steps - before.particle_steps;
                     fine.push((after.fine_particle_steps - before.fine_particle_steps) / ps);
                     let macros = (after.macro_steps - before.macro_steps) as f64;
-                    ratio.push((after.macro_dt_steps - before.macro_dt_steps) as f64 / macros.max(1.0));
+                    ratio.push(
+                        (after.macro_dt_steps - before.macro_dt_steps) as f64 / macros.max(1.0),
+                    );
                 }
             }
         }

@@ -418,7 +418,11 @@ fn multirate_interrupt_and_resume_is_bit_identical() {
                 .arg(&b)
                 .output()
                 .unwrap();
-            assert!(out.status.success(), "resume: {}", String::from_utf8_lossy(&out.stderr));
+            assert!(
+                out.status.success(),
+                "resume: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
         } else {
             assert!(status.success(), "run ended with {status:?}");
         }

@@ -32,7 +32,8 @@ fn law() -> ContactLaw {
 fn cfg<const D: usize>(l: f64, multirate: Option<MultiRate>) -> WorldConfig<D> {
     let mut faces = vec![[FaceKind::Reflecting; 2]; D];
     faces[0] = [FaceKind::Periodic; 2];
-    let mut c = WorldConfig::collisions_only([l; D], faces, R, mass(), contact_time() / 20.0, Some(law()));
+    let mut c =
+        WorldConfig::collisions_only([l; D], faces, R, mass(), contact_time() / 20.0, Some(law()));
     c.multirate = multirate;
     c
 }
@@ -51,7 +52,12 @@ impl Lcg {
 
 /// A dilute gas on a jittered lattice (spacing 6r) with a common stream
 /// along x and random relative velocities of `spread` [m/s].
-fn gas<const D: usize>(multirate: Option<MultiRate>, cells: usize, spread: f64, seed: u64) -> World<D> {
+fn gas<const D: usize>(
+    multirate: Option<MultiRate>,
+    cells: usize,
+    spread: f64,
+    seed: u64,
+) -> World<D> {
     let a = 6.0 * R;
     let l = cells as f64 * a;
     let mut w = World::<D>::new(cfg::<D>(l, multirate)).unwrap();
@@ -76,7 +82,9 @@ fn gas<const D: usize>(multirate: Option<MultiRate>, cells: usize, spread: f64, 
 
 /// Velocities in id order.
 fn by_id<const D: usize>(w: &World<D>) -> Vec<(u64, Vect<D>, Vect<D>)> {
-    let mut out: Vec<_> = (0..w.p.len()).map(|i| (w.p.id[i], w.p.x[i], w.p.v[i])).collect();
+    let mut out: Vec<_> = (0..w.p.len())
+        .map(|i| (w.p.id[i], w.p.x[i], w.p.v[i]))
+        .collect();
     out.sort_by_key(|e| e.0);
     out
 }
@@ -91,13 +99,22 @@ fn same_collisions<const D: usize>(steps: u64, spread: f64) {
     let mut multi = gas::<D>(Some(MultiRate::default()), 8, spread, 7);
     fixed.advance(steps).unwrap();
     multi.advance(steps).unwrap();
-    assert!(fixed.contacts.contact_sum > 50.0, "the gas must collide: {}", fixed.contacts.contact_sum);
+    assert!(
+        fixed.contacts.contact_sum > 50.0,
+        "the gas must collide: {}",
+        fixed.contacts.contact_sum
+    );
     assert_eq!(
         fixed.contacts.contact_sum, multi.contacts.contact_sum,
         "{D}D: contact evaluations differ (a contact entered at another step)"
     );
     let st = &multi.multirate;
-    assert!(st.macro_steps > 0 && st.fine_fraction() < 0.5, "{D}D: macro steps {} fine fraction {}", st.macro_steps, st.fine_fraction());
+    assert!(
+        st.macro_steps > 0 && st.fine_fraction() < 0.5,
+        "{D}D: macro steps {} fine fraction {}",
+        st.macro_steps,
+        st.fine_fraction()
+    );
     let (a, b) = (by_id(&fixed), by_id(&multi));
     let vmax = a.iter().map(|e| e.2.norm()).fold(0.0, f64::max);
     for (ea, eb) in a.iter().zip(&b) {
@@ -105,12 +122,21 @@ fn same_collisions<const D: usize>(steps: u64, spread: f64) {
         let dv = (ea.2 - eb.2).norm();
         // Round-off (1e-16 of x) grows through each collision by about
         // v_n dt / δ: 1e-8 of the largest speed after a few collisions.
-        assert!(dv <= 1e-8 * vmax, "{D}D particle {}: velocity differs by {dv:e} m/s", ea.0);
+        assert!(
+            dv <= 1e-8 * vmax,
+            "{D}D particle {}: velocity differs by {dv:e} m/s",
+            ea.0
+        );
         let mut dx = ea.1 - eb.1;
         // The periodic axis: the minimum image.
         let l = fixed.cfg.lengths[0];
         dx[0] -= l * (dx[0] / l).round();
-        assert!(dx.norm() <= 1e-7 * R, "{D}D particle {}: position differs by {:e} m", ea.0, dx.norm());
+        assert!(
+            dx.norm() <= 1e-7 * R,
+            "{D}D particle {}: position differs by {:e} m",
+            ea.0,
+            dx.norm()
+        );
     }
 }
 
@@ -143,7 +169,10 @@ fn ratio_one_is_the_fixed_step_bit_for_bit() {
 #[test]
 fn multirate_is_thread_independent() {
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         pool.install(|| {
             let mut w = gas::<3>(Some(MultiRate::default()), 7, 0.4, 11);
             w.advance(3000).unwrap();
@@ -159,8 +188,16 @@ fn multirate_is_thread_independent() {
 fn binary_collision_keeps_the_restitution() {
     let e = |multirate: Option<MultiRate>| {
         let mut w = World::<2>::new(cfg::<2>(60.0 * R, multirate)).unwrap();
-        w.add_particle(Vect::<2>::new(20.0 * R, 30.0 * R), Vect::<2>::new(0.05, 0.0), Some(1));
-        w.add_particle(Vect::<2>::new(40.0 * R, 30.0 * R), Vect::<2>::new(-0.05, 0.0), Some(2));
+        w.add_particle(
+            Vect::<2>::new(20.0 * R, 30.0 * R),
+            Vect::<2>::new(0.05, 0.0),
+            Some(1),
+        );
+        w.add_particle(
+            Vect::<2>::new(40.0 * R, 30.0 * R),
+            Vect::<2>::new(-0.05, 0.0),
+            Some(2),
+        );
         w.advance(8_000).unwrap();
         let (a, b) = if w.p.id[0] == 0 { (0, 1) } else { (1, 0) };
         ((w.p.v[b][0] - w.p.v[a][0]) / 0.1, w.multirate.macro_steps)
@@ -168,9 +205,15 @@ fn binary_collision_keeps_the_restitution() {
     let (ef, _) = e(None);
     let (em, macros) = e(Some(MultiRate::default()));
     assert!(macros > 0);
-    assert!((ef - em).abs() < 1e-9 * ef.abs(), "fixed {ef} against multi-rate {em}");
+    assert!(
+        (ef - em).abs() < 1e-9 * ef.abs(),
+        "fixed {ef} against multi-rate {em}"
+    );
     let analytic = restitution(mass() / 2.0, 1.0, 1e-6);
-    assert!((em - analytic).abs() < 0.02, "{em} against the analytic {analytic}");
+    assert!(
+        (em - analytic).abs() < 0.02,
+        "{em} against the analytic {analytic}"
+    );
 }
 
 /// With drag and gravity on, a free particle's macro step leaves the fixed
@@ -185,7 +228,10 @@ fn free_flight_with_drag_stays_within_the_bound() {
     let setup = |multirate: Option<MultiRate>| {
         let mut c = cfg::<2>(2000.0 * R, multirate);
         // A wide skin, so that the list does not bound H here.
-        c.contact = Some(ContactLaw { skin: 100.0 * R, ..law_() });
+        c.contact = Some(ContactLaw {
+            skin: 100.0 * R,
+            ..law_()
+        });
         c.drag = Some(law);
         c.mean_velocity = 0.3;
         c.gravity = Some(g.to_vec());
@@ -211,14 +257,20 @@ fn free_flight_with_drag_stays_within_the_bound() {
     assert_eq!(multi.multirate.macro_steps, 1, "one macro step of {k} dt");
     let dt = fixed.cfg.dt;
     let h = k as f64 * dt;
-    let DragLaw::Stokes { tau } = law else { unreachable!() };
+    let DragLaw::Stokes { tau } = law else {
+        unreachable!()
+    };
     let gn = 9.81;
     let mut worst: f64 = 0.0;
     for ((s, a), b) in start.iter().zip(by_id(&fixed)).zip(by_id(&multi)) {
         let slip = (Vect::<2>::new(0.3, 0.0) - s.2).norm() + gn * h;
         let bound = 0.5 * h * (h + dt) * (slip / tau + gn);
         let dx = (a.1 - b.1).norm();
-        assert!(dx <= bound, "particle {}: {dx:e} m off the fixed path, bound {bound:e} m", s.0);
+        assert!(
+            dx <= bound,
+            "particle {}: {dx:e} m off the fixed path, bound {bound:e} m",
+            s.0
+        );
         worst = worst.max(dx / bound);
     }
     // The bound is not vacuous: the free flight does leave the fixed path.
@@ -238,16 +290,33 @@ fn missed_contact_check_fires_on_a_weak_bound() {
         };
         let mut w = World::<2>::new(cfg::<2>(400.0 * R, Some(mr))).unwrap();
         // Gap 0.3 r, closing at 0.1 m/s: touching after 3e-5 s ≈ 76 dt.
-        w.add_particle(Vect::<2>::new(100.0 * R, 200.0 * R), Vect::<2>::new(0.05, 0.0), Some(1));
-        w.add_particle(Vect::<2>::new(102.3 * R, 200.0 * R), Vect::<2>::new(-0.05, 0.0), Some(2));
+        w.add_particle(
+            Vect::<2>::new(100.0 * R, 200.0 * R),
+            Vect::<2>::new(0.05, 0.0),
+            Some(1),
+        );
+        w.add_particle(
+            Vect::<2>::new(102.3 * R, 200.0 * R),
+            Vect::<2>::new(-0.05, 0.0),
+            Some(2),
+        );
         w
     };
     let mut weak = setup(true);
-    let err = weak.advance(1000).expect_err("the weak bound must be caught");
+    let err = weak
+        .advance(1000)
+        .expect_err("the weak bound must be caught");
     let text = err.to_string();
-    assert!(text.contains("particles 0 and 1") && text.contains("multi-rate"), "{text}");
+    assert!(
+        text.contains("particles 0 and 1") && text.contains("multi-rate"),
+        "{text}"
+    );
     let mut sound = setup(false);
-    sound.advance(1000).expect("the real bound resolves the collision");
+    sound
+        .advance(1000)
+        .expect("the real bound resolves the collision");
     assert!(sound.contacts.contact_sum > 10.0);
-    assert!(sound.p.v[0][0] * sound.p.v[1][0] < 0.0 || sound.p.v[0][0] < 0.0 || sound.p.v[1][0] > 0.0);
+    assert!(
+        sound.p.v[0][0] * sound.p.v[1][0] < 0.0 || sound.p.v[0][0] < 0.0 || sound.p.v[1][0] > 0.0
+    );
 }

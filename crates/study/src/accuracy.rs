@@ -693,7 +693,11 @@ fn particles(
         }
         // The multi-rate macro step, from the largest H down to H = dt (the
         // fixed step bit for bit, the reference); the rank is dt/H.
-        let ratios: &[u64] = if a.smoke { &[64, 1] } else { &[1000, 256, 64, 16, 1] };
+        let ratios: &[u64] = if a.smoke {
+            &[64, 1]
+        } else {
+            &[1000, 256, 64, 16, 1]
+        };
         for &h in ratios {
             sets.push((
                 MACRO_FAMILY.to_string(),
@@ -768,7 +772,11 @@ fn particles(
                 wall,
             ));
         }
-        for family in ["time step (k = 1 N/m)", "contact stiffness (step t_c/20)", MACRO_FAMILY] {
+        for family in [
+            "time step (k = 1 N/m)",
+            "contact stiffness (step t_c/20)",
+            MACRO_FAMILY,
+        ] {
             let rows: Vec<_> = results.iter().filter(|r| r.0 == family).collect();
             // The finest: the smallest step, the stiffest contact (last rung).
             let Some(fine) = rows.last() else { continue };

@@ -28,13 +28,48 @@ use std::path::Path;
 
 /// The compared quantities: (name, summary key, relative margin r_q, why).
 pub const QUANTITIES: [(&str, &str, f64, &str); 7] = [
-    ("dΛ/dx", "mixing_slope", 0.03, "the paper's headline; below the 3-4 % seed scatter of one case"),
-    ("x_90 (extrapolated)", "x90", 0.03, "as dΛ/dx, of which it is the inverse"),
-    ("D(0.8 Lx)", "dispersion_coefficient", 0.05, "an erf fit at one slice: noisier than the slope"),
-    ("MSD exponent", "msd_exponent", 0.03, "the ballistic-to-diffusive exponent, of order 1-2"),
-    ("overlap mean δ/r", "overlap_ratio_mean", 0.05, "histogram bins of 0.001 r: coarse at δ ≈ 0.0005 r"),
-    ("overlap p99 δ/r", "overlap_ratio_p99", 0.05, "one histogram bin wide at the dilute scenes"),
-    ("ρv", "volume_fraction_measured", 0.01, "set by the inflow: any bias would be a leak"),
+    (
+        "dΛ/dx",
+        "mixing_slope",
+        0.03,
+        "the paper's headline; below the 3-4 % seed scatter of one case",
+    ),
+    (
+        "x_90 (extrapolated)",
+        "x90",
+        0.03,
+        "as dΛ/dx, of which it is the inverse",
+    ),
+    (
+        "D(0.8 Lx)",
+        "dispersion_coefficient",
+        0.05,
+        "an erf fit at one slice: noisier than the slope",
+    ),
+    (
+        "MSD exponent",
+        "msd_exponent",
+        0.03,
+        "the ballistic-to-diffusive exponent, of order 1-2",
+    ),
+    (
+        "overlap mean δ/r",
+        "overlap_ratio_mean",
+        0.05,
+        "histogram bins of 0.001 r: coarse at δ ≈ 0.0005 r",
+    ),
+    (
+        "overlap p99 δ/r",
+        "overlap_ratio_p99",
+        0.05,
+        "one histogram bin wide at the dilute scenes",
+    ),
+    (
+        "ρv",
+        "volume_fraction_measured",
+        0.01,
+        "set by the inflow: any bias would be a leak",
+    ),
 ];
 
 /// One row of the comparison.
@@ -123,7 +158,8 @@ pub fn compare(dir: &Path, axis: &str, base: &str, other: &str) -> Result<Compar
             dir.display()
         ))
     })?;
-    let p: Plan = serde_json::from_str(&text).map_err(|e| StudyError::Input(format!("sweep.json: {e}")))?;
+    let p: Plan =
+        serde_json::from_str(&text).map_err(|e| StudyError::Input(format!("sweep.json: {e}")))?;
     let strip = |v: &str| v.trim_matches('"').to_string();
     if !p.axes.iter().any(|a| a == axis) {
         return Err(StudyError::Input(format!(
@@ -135,7 +171,12 @@ pub fn compare(dir: &Path, axis: &str, base: &str, other: &str) -> Result<Compar
     type Values = BTreeMap<&'static str, f64>;
     let mut scenes: BTreeMap<String, BTreeMap<String, [Option<Values>; 2]>> = BTreeMap::new();
     for c in &p.cases {
-        let Some(v) = c.axes.iter().find(|(k, _)| k == axis).map(|(_, v)| strip(v)) else {
+        let Some(v) = c
+            .axes
+            .iter()
+            .find(|(k, _)| k == axis)
+            .map(|(_, v)| strip(v))
+        else {
             continue;
         };
         let side = if v == base {
@@ -151,12 +192,19 @@ pub fn compare(dir: &Path, axis: &str, base: &str, other: &str) -> Result<Compar
         }
         let s: Value = serde_json::from_str(&std::fs::read_to_string(cd.join("summary.json"))?)
             .map_err(|e| StudyError::Io(e.to_string()))?;
-        let manifest: Value = serde_json::from_str(&std::fs::read_to_string(cd.join("manifest.json"))?)
-            .map_err(|e| StudyError::Io(e.to_string()))?;
-        let boxes = manifest["config"]["analysis"]["boxes"].as_f64().unwrap_or(20.0);
+        let manifest: Value =
+            serde_json::from_str(&std::fs::read_to_string(cd.join("manifest.json"))?)
+                .map_err(|e| StudyError::Io(e.to_string()))?;
+        let boxes = manifest["config"]["analysis"]["boxes"]
+            .as_f64()
+            .unwrap_or(20.0);
         let mut vals = Values::new();
         for (_, key, _, _) in QUANTITIES {
-            let x = if key == "x90" { x90(&cd, &s, boxes) } else { s[key].as_f64().unwrap_or(f64::NAN) };
+            let x = if key == "x90" {
+                x90(&cd, &s, boxes)
+            } else {
+                s[key].as_f64().unwrap_or(f64::NAN)
+            };
             vals.insert(key, x);
         }
         let scene: Vec<String> = c
@@ -171,7 +219,11 @@ pub fn compare(dir: &Path, axis: &str, base: &str, other: &str) -> Result<Compar
             .find(|(k, _)| k == "seed")
             .map(|(_, v)| v.clone())
             .unwrap_or_else(|| "1".into());
-        scenes.entry(scene.join(", ")).or_default().entry(seed).or_insert([None, None])[side] = Some(vals);
+        scenes
+            .entry(scene.join(", "))
+            .or_default()
+            .entry(seed)
+            .or_insert([None, None])[side] = Some(vals);
     }
     let mut rows = Vec::new();
     for (scene, seeds) in &scenes {
@@ -208,7 +260,8 @@ pub fn compare(dir: &Path, axis: &str, base: &str, other: &str) -> Result<Compar
             let p_value = if excess == 0.0 {
                 1.0
             } else if se > 0.0 {
-                let t = StudentsT::new(0.0, 1.0, dof).map_err(|e| StudyError::Numerical(e.to_string()))?;
+                let t = StudentsT::new(0.0, 1.0, dof)
+                    .map_err(|e| StudyError::Numerical(e.to_string()))?;
                 2.0 * (1.0 - t.cdf(excess / se))
             } else {
                 0.0
@@ -282,9 +335,17 @@ impl Comparison {
                 r.other_se,
                 100.0 * r.diff / r.base_mean.abs(),
                 r.diff_in_se,
-                if r.paired_se > 0.0 { r.diff / r.paired_se } else { 0.0 },
+                if r.paired_se > 0.0 {
+                    r.diff / r.paired_se
+                } else {
+                    0.0
+                },
                 100.0 * r.relative_margin,
-                if r.equivalent { "equivalent" } else { "differs" }
+                if r.equivalent {
+                    "equivalent"
+                } else {
+                    "differs"
+                }
             );
         }
         s
@@ -323,12 +384,15 @@ mod tests {
     /// around 250 with seed scatter 8 (a fixed LCG), the other scheme's
     /// shifted by `shift` (relative); the other quantities identical.
     fn folder(name: &str, pairs: usize, shift: f64) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("ductmix-compare-{name}-{}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("ductmix-compare-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let mut cases = Vec::new();
         let mut state = 12345u64;
         let mut next = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
         for seed in 1..=pairs {
@@ -338,24 +402,43 @@ mod tests {
                 let c = Case {
                     index: cases.len(),
                     id: id.clone(),
-                    axes: vec![("time.scheme".into(), format!("\"{scheme}\"")), ("seed".into(), seed.to_string())],
+                    axes: vec![
+                        ("time.scheme".into(), format!("\"{scheme}\"")),
+                        ("seed".into(), seed.to_string()),
+                    ],
                     overrides: vec![],
                 };
                 let cd = case_dir(&dir, &c);
                 std::fs::create_dir_all(&cd).unwrap();
-                let slope = if k == 0 { base } else { base * (1.0 + shift) + 1.0 * (next() - 0.5) };
+                let slope = if k == 0 {
+                    base
+                } else {
+                    base * (1.0 + shift) + 1.0 * (next() - 0.5)
+                };
                 let s = json!({
                     "mixing_slope": slope, "mixing_length_90": 0.07, "dispersion_coefficient": 4e-7,
                     "msd_exponent": 2.9, "overlap_ratio_mean": 5e-4, "overlap_ratio_p99": 1e-3,
                     "volume_fraction_measured": 0.2,
                 });
                 std::fs::write(cd.join("summary.json"), s.to_string()).unwrap();
-                std::fs::write(cd.join("manifest.json"), json!({"status": "ok", "config": {"analysis": {"boxes": 20}}}).to_string()).unwrap();
+                std::fs::write(
+                    cd.join("manifest.json"),
+                    json!({"status": "ok", "config": {"analysis": {"boxes": 20}}}).to_string(),
+                )
+                .unwrap();
                 cases.push(c);
             }
         }
-        let plan = Plan { base: "x.toml".into(), axes: vec!["time.scheme".into(), "seed".into()], cases };
-        std::fs::write(dir.join("sweep.json"), serde_json::to_string(&plan).unwrap()).unwrap();
+        let plan = Plan {
+            base: "x.toml".into(),
+            axes: vec!["time.scheme".into(), "seed".into()],
+            cases,
+        };
+        std::fs::write(
+            dir.join("sweep.json"),
+            serde_json::to_string(&plan).unwrap(),
+        )
+        .unwrap();
         dir
     }
 
@@ -369,7 +452,12 @@ mod tests {
         assert!(c.all_equivalent(), "{}", c.markdown());
         let shifted = folder("shifted", 5, 0.10);
         let c = compare(&shifted, "time.scheme", "fixed", "multi-rate").unwrap();
-        let bad: Vec<&str> = c.rows.iter().filter(|r| !r.equivalent).map(|r| r.quantity).collect();
+        let bad: Vec<&str> = c
+            .rows
+            .iter()
+            .filter(|r| !r.equivalent)
+            .map(|r| r.quantity)
+            .collect();
         assert_eq!(bad, vec!["dΛ/dx"], "{}", c.markdown());
         let _ = std::fs::remove_dir_all(&same);
         let _ = std::fs::remove_dir_all(&shifted);

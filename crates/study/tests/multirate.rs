@@ -31,7 +31,8 @@ fn run(scene: PathBuf, out: PathBuf, set: &[&str]) -> Value {
 }
 
 fn f(s: &Value, k: &str) -> f64 {
-    s[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {}", s[k]))
+    s[k].as_f64()
+        .unwrap_or_else(|| panic!("{k} missing: {}", s[k]))
 }
 
 /// ρv = 0.6 in 2D (reservoir-fed inflow): the multi-rate run holds the
@@ -56,13 +57,32 @@ fn a_dense_packing_stays_correct_and_falls_back() {
     let a = run(scene.clone(), dir.join("fixed"), &set("time.scheme=fixed"));
     let b = run(scene, dir.join("multi"), &set("time.scheme=multi-rate"));
     assert_eq!(b["stepping_scheme"], "multi-rate");
-    let (pa, pb) = (f(&a, "volume_fraction_measured"), f(&b, "volume_fraction_measured"));
-    assert!((pa - 0.6).abs() < 0.01 && (pb - pa).abs() < 0.005, "ρv {pa} against {pb}");
-    let (ca, cb) = (f(&a, "contacts_per_particle"), f(&b, "contacts_per_particle"));
-    assert!((cb / ca - 1.0).abs() < 0.05, "contacts per particle {ca} against {cb}");
+    let (pa, pb) = (
+        f(&a, "volume_fraction_measured"),
+        f(&b, "volume_fraction_measured"),
+    );
+    assert!(
+        (pa - 0.6).abs() < 0.01 && (pb - pa).abs() < 0.005,
+        "ρv {pa} against {pb}"
+    );
+    let (ca, cb) = (
+        f(&a, "contacts_per_particle"),
+        f(&b, "contacts_per_particle"),
+    );
+    assert!(
+        (cb / ca - 1.0).abs() < 0.05,
+        "contacts per particle {ca} against {cb}"
+    );
     let (oa, ob) = (f(&a, "overlap_ratio_mean"), f(&b, "overlap_ratio_mean"));
-    assert!((ob / oa - 1.0).abs() < 0.05, "mean overlap {oa} against {ob}");
-    assert!(f(&b, "multirate_fine_fraction") > 0.3, "fine fraction {}", b["multirate_fine_fraction"]);
+    assert!(
+        (ob / oa - 1.0).abs() < 0.05,
+        "mean overlap {oa} against {ob}"
+    );
+    assert!(
+        f(&b, "multirate_fine_fraction") > 0.3,
+        "fine fraction {}",
+        b["multirate_fine_fraction"]
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -84,10 +104,17 @@ fn a_duct_scene_with_walls_runs_in_macro_steps() {
     let scene = dir.join("scene.toml");
     std::fs::write(&scene, text).unwrap();
     let s = run(scene, dir.join("out"), &[]);
-    assert!(f(&s, "multirate_fine_fraction") < 0.2, "fine fraction {}", s["multirate_fine_fraction"]);
+    assert!(
+        f(&s, "multirate_fine_fraction") < 0.2,
+        "fine fraction {}",
+        s["multirate_fine_fraction"]
+    );
     assert!(f(&s, "multirate_mean_ratio") > 16.0);
     let (n, target) = (f(&s, "particles_mean"), f(&s, "particles_target"));
-    assert!((n / target - 1.0).abs() < 0.03, "{n} particles against {target}");
+    assert!(
+        (n / target - 1.0).abs() < 0.03,
+        "{n} particles against {target}"
+    );
     assert!(f(&s, "max_overlap_ratio") < 0.01);
     let _ = std::fs::remove_dir_all(&dir);
 }

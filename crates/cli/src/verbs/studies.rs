@@ -247,14 +247,19 @@ pub fn sweep(a: SweepArgs, ctl: &RunControl) -> Result<(), CliError> {
             let md = c.markdown();
             ductmix_core::output::write_atomic(&dir.join("equivalence.md"), md.as_bytes())
                 .map_err(|e| CliError::Io(e.to_string()))?;
-            let js = serde_json::to_string_pretty(&c.to_json()).map_err(|e| CliError::Io(e.to_string()))?;
+            let js = serde_json::to_string_pretty(&c.to_json())
+                .map_err(|e| CliError::Io(e.to_string()))?;
             ductmix_core::output::write_atomic(&dir.join("equivalence.json"), js.as_bytes())
                 .map_err(|e| CliError::Io(e.to_string()))?;
             print!("{md}");
             println!(
                 "{} comparisons: {}",
                 c.rows.len(),
-                if c.all_equivalent() { "all equivalent (Holm, family-wise α = 0.05)" } else { "SOME DIFFER (Holm, family-wise α = 0.05)" }
+                if c.all_equivalent() {
+                    "all equivalent (Holm, family-wise α = 0.05)"
+                } else {
+                    "SOME DIFFER (Holm, family-wise α = 0.05)"
+                }
             );
         }
     }

@@ -50,10 +50,10 @@ mod threads;
 
 pub use config::*;
 pub use contact::ContactLaw;
-pub use multirate::MultiRateStats;
 use drift::*;
 use fluid::*;
 use images::*;
+pub use multirate::MultiRateStats;
 pub use neighbors::NeighborList;
 pub use particles::*;
 use threads::*;

@@ -170,7 +170,11 @@ fn find(parent: &mut [u32], mut i: u32) -> u32 {
 
 impl<const D: usize> World<D> {
     /// `n` steps of dt with multi-rate stepping (see the module text).
-    pub(crate) fn advance_multirate(&mut self, n: u64, mr: MultiRate) -> Result<(), NumericalFailure> {
+    pub(crate) fn advance_multirate(
+        &mut self,
+        n: u64,
+        mr: MultiRate,
+    ) -> Result<(), NumericalFailure> {
         if self.need_rebuild {
             self.rebuild();
             self.check_approach()?;
@@ -324,7 +328,12 @@ impl<const D: usize> World<D> {
                             let mut du = duct_mean;
                             if let (Some(pool), Some(rate)) = (fluid.pool, pool_rate) {
                                 let t = self.p.tracer[i] as usize;
-                                us += World::<D>::tracer_velocity(pool, fluid.prev, fluid.frac, self.p.tracer[i]);
+                                us += World::<D>::tracer_velocity(
+                                    pool,
+                                    fluid.prev,
+                                    fluid.frac,
+                                    self.p.tracer[i],
+                                );
                                 let mut d2 = 0.0;
                                 for c in 0..D {
                                     let dd = pool.u[t * D + c] - fluid.prev[t * D + c];
@@ -375,7 +384,14 @@ impl<const D: usize> World<D> {
     }
 
     /// The next macro step: H and its groups, or fixed steps.
-    fn plan(&self, left: u64, mr: MultiRate, half_skin: f64, depth: u32, why: &mut Option<usize>) -> Plan {
+    fn plan(
+        &self,
+        left: u64,
+        mr: MultiRate,
+        half_skin: f64,
+        depth: u32,
+        why: &mut Option<usize>,
+    ) -> Plan {
         let dt = self.cfg.dt;
         let mut k = left.min(mr.max_ratio.max(1));
         if left < mr.max_ratio && depth == 0 {
@@ -383,7 +399,8 @@ impl<const D: usize> World<D> {
         }
         // H never straddles a tracer time (the seen velocity is then linear
         // in time over H, and group members read one interval).
-        let until = |t_next: f64| ((t_next - self.time) / dt * (1.0 + 1e-12)).floor().max(0.0) as u64;
+        let until =
+            |t_next: f64| ((t_next - self.time) / dt * (1.0 + 1e-12)).floor().max(0.0) as u64;
         if self.pool.is_some() && until(self.pool_time) < k {
             k = until(self.pool_time);
             *why = Some(1);
@@ -468,7 +485,11 @@ impl<const D: usize> World<D> {
             reach = self.reach(k, entry_slip);
         }
         // A fresh list would allow about twice the H: rebuild first.
-        if skin_bound && self.drift_bound > 0.5 * half_skin && k < k_asked && k_asked >= 2 * MIN_RATIO {
+        if skin_bound
+            && self.drift_bound > 0.5 * half_skin
+            && k < k_asked
+            && k_asked >= 2 * MIN_RATIO
+        {
             return Plan::Rebuild;
         }
         let h = k as f64 * dt;
@@ -622,7 +643,10 @@ impl<const D: usize> World<D> {
             let mut root_members: std::collections::BTreeMap<u32, Vec<usize>> = Default::default();
             for i in 0..n {
                 if member[i] {
-                    root_members.entry(find(&mut parent, i as u32)).or_default().push(i);
+                    root_members
+                        .entry(find(&mut parent, i as u32))
+                        .or_default()
+                        .push(i);
                 }
             }
             for idx in root_members.values() {
@@ -799,7 +823,12 @@ impl<const D: usize> World<D> {
     /// One macro step of H = k dt: the free particles in one step of H, the
     /// groups in k steps of dt; then the bookkeeping and the missed-contact
     /// check. Returns whether a member moved farther than the list allows.
-    fn macro_step(&mut self, k: u64, groups: &[Group], group_of: &[u32]) -> Result<bool, NumericalFailure> {
+    fn macro_step(
+        &mut self,
+        k: u64,
+        groups: &[Group],
+        group_of: &[u32],
+    ) -> Result<bool, NumericalFailure> {
         let dt = self.cfg.dt;
         let h = k as f64 * dt;
         let m = self.cfg.mass;
@@ -880,7 +909,9 @@ impl<const D: usize> World<D> {
                                     let d0 = u - vc[li];
                                     let s0 = d0.norm();
                                     let phi = h / 6.0
-                                        * (1.0 + 4.0 * law.slip_factor(s0, 0.5 * h) + law.slip_factor(s0, h));
+                                        * (1.0
+                                            + 4.0 * law.slip_factor(s0, 0.5 * h)
+                                            + law.slip_factor(s0, h));
                                     (h - phi) * d0
                                 }
                                 None => Vect::<D>::zeros(),
@@ -889,7 +920,8 @@ impl<const D: usize> World<D> {
                             xc[li] += h * vc[li] + correction;
                             let mut outside = false;
                             for ax in 0..D {
-                                outside |= xc[li][ax] < kernel.inside_lo[ax] || xc[li][ax] >= kernel.inside_hi[ax];
+                                outside |= xc[li][ax] < kernel.inside_lo[ax]
+                                    || xc[li][ax] >= kernel.inside_hi[ax];
                             }
                             if outside {
                                 // Only a periodic wrap can act on a free
@@ -904,9 +936,20 @@ impl<const D: usize> World<D> {
                         sum += vc[li];
                         dev = dev.max((vc[li] - vbar).norm());
                         // The closing half: f is m g for a free particle.
-                        fluid_end.close_step(&mut vc[li], &fs[i], &xc[li], i, ss[i], ts[i], al[i], hk, h);
+                        fluid_end.close_step(
+                            &mut vc[li],
+                            &fs[i],
+                            &xc[li],
+                            i,
+                            ss[i],
+                            ts[i],
+                            al[i],
+                            hk,
+                            h,
+                        );
                         if nonfinite.is_none()
-                            && !(vc[li].iter().all(|c| c.is_finite()) && xc[li].iter().all(|c| c.is_finite()))
+                            && !(vc[li].iter().all(|c| c.is_finite())
+                                && xc[li].iter().all(|c| c.is_finite()))
                         {
                             nonfinite = Some(i);
                         }
@@ -1002,7 +1045,11 @@ impl<const D: usize> World<D> {
         }
         if let Some(&(_, i, _, axis, _)) = events.iter().find(|e| e.2 == MR_ESCAPE) {
             let i = i as usize;
-            let side = if self.p.x[i][axis as usize] < 0.0 { "min" } else { "max" };
+            let side = if self.p.x[i][axis as usize] < 0.0 {
+                "min"
+            } else {
+                "max"
+            };
             return Err(self.escape(i, axis as usize, side));
         }
         if let Some((i, j, o, s)) = bad {
@@ -1027,7 +1074,13 @@ impl<const D: usize> World<D> {
 
     /// k steps of dt of one group (the fixed scheme's operations in its
     /// order: kick, drift, faces; forces; kick, drag).
-    fn step_group(&self, g: &Group, k: u64, kernel: &DriftKernel<'_, D>, t0: f64) -> GroupResult<D> {
+    fn step_group(
+        &self,
+        g: &Group,
+        k: u64,
+        kernel: &DriftKernel<'_, D>,
+        t0: f64,
+    ) -> GroupResult<D> {
         let dt = self.cfg.dt;
         let m = self.cfg.mass;
         let hk = 0.5 * dt / m;
@@ -1082,7 +1135,11 @@ impl<const D: usize> World<D> {
                         entry_y[li] = y;
                         entered += 1;
                         if let Some(np) = pool_len {
-                            let mut rng = CounterRng::new(self.cfg.seed, StreamKind::TracerBinding, self.p.id[idx[li]]);
+                            let mut rng = CounterRng::new(
+                                self.cfg.seed,
+                                StreamKind::TracerBinding,
+                                self.p.id[idx[li]],
+                            );
                             rng.set_position(binds[li] as u64);
                             tracer[li] = rng.below(np) as u32;
                             binds[li] += 1;
@@ -1093,7 +1150,8 @@ impl<const D: usize> World<D> {
                     x[li] += dt * v[li];
                     let mut outside = false;
                     for ax in 0..D {
-                        outside |= x[li][ax] < kernel.inside_lo[ax] || x[li][ax] >= kernel.inside_hi[ax];
+                        outside |=
+                            x[li][ax] < kernel.inside_lo[ax] || x[li][ax] >= kernel.inside_hi[ax];
                     }
                     if outside {
                         let mut xa: [f64; D] = x[li].into();
@@ -1112,7 +1170,11 @@ impl<const D: usize> World<D> {
                         }
                         if ev & EV_REBIND != 0 {
                             if let Some(np) = pool_len {
-                                let mut rng = CounterRng::new(self.cfg.seed, StreamKind::TracerBinding, self.p.id[idx[li]]);
+                                let mut rng = CounterRng::new(
+                                    self.cfg.seed,
+                                    StreamKind::TracerBinding,
+                                    self.p.id[idx[li]],
+                                );
                                 rng.set_position(binds[li] as u64);
                                 tracer[li] = rng.below(np) as u32;
                                 binds[li] += 1;
@@ -1122,7 +1184,11 @@ impl<const D: usize> World<D> {
                         }
                     }
                 }
-                let vi = if species[li] == RESERVOIR { v_res } else { v[li] };
+                let vi = if species[li] == RESERVOIR {
+                    v_res
+                } else {
+                    v[li]
+                };
                 velocity_sum += vi;
                 let dev = if mirrored {
                     (2.0 * (vi.norm_squared() + vbar2)).sqrt()
@@ -1186,8 +1252,20 @@ impl<const D: usize> World<D> {
                 self.local_time,
             );
             for li in 0..idx.len() {
-                fluid.close_step(&mut v[li], &f[li], &x[li], idx[li], species[li], tracer[li], alive[li], hk, dt);
-                if nonfinite.is_none() && !(v[li].iter().all(|c| c.is_finite()) && x[li].iter().all(|c| c.is_finite())) {
+                fluid.close_step(
+                    &mut v[li],
+                    &f[li],
+                    &x[li],
+                    idx[li],
+                    species[li],
+                    tracer[li],
+                    alive[li],
+                    hk,
+                    dt,
+                );
+                if nonfinite.is_none()
+                    && !(v[li].iter().all(|c| c.is_finite()) && x[li].iter().all(|c| c.is_finite()))
+                {
                     nonfinite = Some(idx[li]);
                 }
             }
