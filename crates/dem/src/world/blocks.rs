@@ -283,11 +283,7 @@ impl<const D: usize> World<D> {
     /// kick and drift of the next, block by block (`fused == true`, only
     /// where every row is a live box particle and there is no drag).
     pub(super) fn block_pass(&mut self, fused: bool) -> Result<(), NumericalFailure> {
-        let g: Vect<D> = match &self.cfg.gravity {
-            Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
-            None => Vect::zeros(),
-        };
-        let mg = self.cfg.mass * g;
+        let mg = self.weight();
         let Some(c) = self.cfg.contact else {
             self.p.f.par_iter_mut().for_each(|f| *f = mg);
             if fused {

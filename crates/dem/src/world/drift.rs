@@ -402,16 +402,7 @@ impl<const D: usize> World<D> {
         let vbar = self.mean_velocity;
         let mut v_res = Vect::<D>::zeros();
         v_res[0] = uin;
-        let fluid = FluidAt::new(
-            &self.cfg,
-            self.pool.as_ref(),
-            &self.pool_prev,
-            self.pool_time,
-            self.time,
-            self.field.0.as_deref(),
-            self.p.bound.as_ref(),
-            self.local_time,
-        );
+        let fluid = self.fluid_at(self.time);
         // What needs a face action (see `DriftKernel::faces`): leaving a
         // periodic axis, passing a reflecting or inflow face by r (by 0 on
         // x), the outflow face, or going through a contact wall.
@@ -524,20 +515,12 @@ impl<const D: usize> World<D> {
     pub(crate) fn kick_and_drag(&mut self) -> Result<(), NumericalFailure> {
         let dt = self.cfg.dt;
         let m = self.cfg.mass;
-        let fluid = FluidAt::new(
-            &self.cfg,
-            self.pool.as_ref(),
-            &self.pool_prev,
-            self.pool_time,
-            self.time,
-            self.field.0.as_deref(),
-            self.p.bound.as_ref(),
-            self.local_time,
-        );
+        // The velocities leave the world for the pass (a move), so that the
+        // fluid can borrow the rest of it.
+        let mut vel = std::mem::take(&mut self.p.v);
+        let fluid = self.fluid_at(self.time);
         const CH: usize = KICK_CHUNK;
-        let bad = self
-            .p
-            .v
+        let bad = vel
             .par_chunks_mut(CH)
             .zip(self.p.f.par_chunks(CH))
             .zip(self.p.x.par_chunks(CH))
@@ -571,6 +554,7 @@ impl<const D: usize> World<D> {
             })
             .find_first(|b| b.is_some())
             .flatten();
+        self.p.v = vel;
         match bad {
             Some(i) => Err(self.nonfinite(i)),
             None => Ok(()),

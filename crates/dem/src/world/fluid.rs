@@ -95,7 +95,44 @@ impl<'a, const D: usize> FluidAt<'a, D> {
     }
 }
 
+/// The pool tracer of particle `id`'s binding number `binds`: a uniform
+/// draw from its own binding stream (one position per binding).
+#[inline]
+pub(crate) fn pool_binding(seed: u64, id: u64, binds: u32, pool_len: u64) -> u32 {
+    let mut rng = CounterRng::new(seed, StreamKind::TracerBinding, id);
+    rng.set_position(binds as u64);
+    rng.below(pool_len) as u32
+}
+
 impl<const D: usize> World<D> {
+    /// The fluid the particles see at `time` (within the current tracer
+    /// intervals).
+    pub(crate) fn fluid_at(&self, time: f64) -> FluidAt<'_, D> {
+        FluidAt::new(
+            &self.cfg,
+            self.pool.as_ref(),
+            &self.pool_prev,
+            self.pool_time,
+            time,
+            self.field.0.as_deref(),
+            self.p.bound.as_ref(),
+            self.local_time,
+        )
+    }
+
+    /// Gravity g [m/s²] (zero without gravity).
+    pub(crate) fn gravity(&self) -> Vect<D> {
+        match &self.cfg.gravity {
+            Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
+            None => Vect::zeros(),
+        }
+    }
+
+    /// The gravity force m g on one particle [N].
+    pub(crate) fn weight(&self) -> Vect<D> {
+        self.cfg.mass * self.gravity()
+    }
+
     pub(crate) fn bind_tracer(&mut self, i: usize) {
         if self.p.bound.is_some() {
             // Draw the state from its stationary law: w, β, ζ ~ N(0, 1).
@@ -114,9 +151,8 @@ impl<const D: usize> World<D> {
             return;
         }
         if let Some(pool) = &self.pool {
-            let mut rng = CounterRng::new(self.cfg.seed, StreamKind::TracerBinding, self.p.id[i]);
-            rng.set_position(self.p.binds[i] as u64);
-            self.p.tracer[i] = rng.below(pool.len() as u64) as u32;
+            let (seed, id, binds) = (self.cfg.seed, self.p.id[i], self.p.binds[i]);
+            self.p.tracer[i] = pool_binding(seed, id, binds, pool.len() as u64);
             self.p.binds[i] += 1;
         }
     }

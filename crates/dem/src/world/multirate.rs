@@ -260,20 +260,8 @@ impl<const D: usize> World<D> {
             .as_ref()
             .map(|g| g.iter().map(|c| c * c).sum::<f64>().sqrt())
             .unwrap_or(0.0);
-        let gvec: Vect<D> = match &self.cfg.gravity {
-            Some(gv) => Vect::<D>::from_iterator(gv.iter().copied()),
-            None => Vect::zeros(),
-        };
-        let fluid = FluidAt::new(
-            &self.cfg,
-            self.pool.as_ref(),
-            &self.pool_prev,
-            self.pool_time,
-            self.time,
-            self.field.0.as_deref(),
-            self.p.bound.as_ref(),
-            self.local_time,
-        );
+        let gvec = self.gravity();
+        let fluid = self.fluid_at(self.time);
         // The largest change of the seen velocity over H per particle: the
         // interpolations are linear in time within H (H does not straddle a
         // tracer time); the duct's mean velocity lies in [0, u_max].
@@ -588,26 +576,8 @@ impl<const D: usize> World<D> {
                     && !entering(j))
         };
         // Pair risk over the listed pairs, free flight assumed.
-        let risky: Vec<Vec<(u32, u32)>> = (0..n)
-            .into_par_iter()
-            .chunks(KICK_CHUNK)
-            .map(|ch| {
-                let mut out = Vec::new();
-                for i in ch {
-                    if !self.p.alive[i] {
-                        continue;
-                    }
-                    let (s, e) = (self.nbr.start[i] as usize, self.nbr.start[i + 1] as usize);
-                    for &j in &self.nbr.index[s..e] {
-                        let j = j as usize;
-                        if !skip(i, j) && at_risk(i, j, reach.e[i], reach.e[j]) {
-                            out.push((i as u32, j as u32));
-                        }
-                    }
-                }
-                out
-            })
-            .collect();
+        let risky =
+            self.listed_pairs_where(|i, j| !skip(i, j) && at_risk(i, j, reach.e[i], reach.e[j]));
         let mut parent: Vec<u32> = (0..n as u32).collect();
         let union = |parent: &mut Vec<u32>, i: u32, j: u32| -> bool {
             let (a, b) = (find(parent, i), find(parent, j));
@@ -619,7 +589,7 @@ impl<const D: usize> World<D> {
             parent[hi as usize] = lo;
             true
         };
-        for &(i, j) in risky.iter().flatten() {
+        for &(i, j) in &risky {
             member[i as usize] = true;
             member[j as usize] = true;
             union(&mut parent, i, j);
@@ -724,31 +694,11 @@ impl<const D: usize> World<D> {
                 }
             }
             // Pairs with a member, not in one group, under the grown reach.
-            let grown: Vec<Vec<(u32, u32)>> = (0..n)
-                .into_par_iter()
-                .chunks(KICK_CHUNK)
-                .map(|ch| {
-                    let mut out = Vec::new();
-                    for i in ch {
-                        if !self.p.alive[i] {
-                            continue;
-                        }
-                        let (s, e) = (self.nbr.start[i] as usize, self.nbr.start[i + 1] as usize);
-                        for &j in &self.nbr.index[s..e] {
-                            let j = j as usize;
-                            if !(member[i] || member[j]) || skip(i, j) {
-                                continue;
-                            }
-                            if at_risk(i, j, ereach[i], ereach[j]) {
-                                out.push((i as u32, j as u32));
-                            }
-                        }
-                    }
-                    out
-                })
-                .collect();
+            let grown = self.listed_pairs_where(|i, j| {
+                (member[i] || member[j]) && !skip(i, j) && at_risk(i, j, ereach[i], ereach[j])
+            });
             let mut changed = false;
-            for &(i, j) in grown.iter().flatten() {
+            for &(i, j) in &grown {
                 member[i as usize] = true;
                 member[j as usize] = true;
                 changed |= union(&mut parent, i, j);
@@ -851,27 +801,9 @@ impl<const D: usize> World<D> {
         let mut vs_all = std::mem::take(&mut self.p.v);
         let free: Vec<FreeChunk<D>> = {
             let kernel = self.drift_kernel(false);
-            let fluid_end = FluidAt::new(
-                &self.cfg,
-                self.pool.as_ref(),
-                &self.pool_prev,
-                self.pool_time,
-                t0 + h,
-                self.field.0.as_deref(),
-                self.p.bound.as_ref(),
-                self.local_time,
-            );
+            let fluid_end = self.fluid_at(t0 + h);
             // The seen velocity at mid-step, for the free flight's path.
-            let fluid_mid = FluidAt::new(
-                &self.cfg,
-                self.pool.as_ref(),
-                &self.pool_prev,
-                self.pool_time,
-                t0 + 0.5 * h,
-                self.field.0.as_deref(),
-                self.p.bound.as_ref(),
-                self.local_time,
-            );
+            let fluid_mid = self.fluid_at(t0 + 0.5 * h);
             let (xs, vs) = (&mut xs_all, &mut vs_all);
             let (fs, ss, al, ts) = (&self.p.f, &self.p.species, &self.p.alive, &self.p.tracer);
             xs.par_chunks_mut(KICK_CHUNK)
@@ -1089,10 +1021,7 @@ impl<const D: usize> World<D> {
         let law = self.cfg.contact.expect("groups exist only with contacts");
         let lengths = self.cfg.lengths;
         let images = Images::new(lengths, self.periodic());
-        let mg: Vect<D> = match &self.cfg.gravity {
-            Some(gv) => m * Vect::<D>::from_iterator(gv.iter().copied()),
-            None => Vect::zeros(),
-        };
+        let mg = self.weight();
         let idx: Vec<usize> = g.idx.iter().map(|&i| i as usize).collect();
         let take = |a: &Vec<Vect<D>>| idx.iter().map(|&i| a[i]).collect::<Vec<_>>();
         let mut x = take(&self.p.x);
@@ -1135,13 +1064,8 @@ impl<const D: usize> World<D> {
                         entry_y[li] = y;
                         entered += 1;
                         if let Some(np) = pool_len {
-                            let mut rng = CounterRng::new(
-                                self.cfg.seed,
-                                StreamKind::TracerBinding,
-                                self.p.id[idx[li]],
-                            );
-                            rng.set_position(binds[li] as u64);
-                            tracer[li] = rng.below(np) as u32;
+                            tracer[li] =
+                                pool_binding(self.cfg.seed, self.p.id[idx[li]], binds[li], np);
                             binds[li] += 1;
                         }
                     }
@@ -1170,13 +1094,8 @@ impl<const D: usize> World<D> {
                         }
                         if ev & EV_REBIND != 0 {
                             if let Some(np) = pool_len {
-                                let mut rng = CounterRng::new(
-                                    self.cfg.seed,
-                                    StreamKind::TracerBinding,
-                                    self.p.id[idx[li]],
-                                );
-                                rng.set_position(binds[li] as u64);
-                                tracer[li] = rng.below(np) as u32;
+                                tracer[li] =
+                                    pool_binding(self.cfg.seed, self.p.id[idx[li]], binds[li], np);
                                 binds[li] += 1;
                             } else if self.p.bound.is_some() {
                                 events.push((s, gi, MR_REBIND_BOUND, 0, 0.0));
@@ -1241,16 +1160,7 @@ impl<const D: usize> World<D> {
                 }
             }
             // Closing half kick and drag towards the fluid seen at t.
-            let fluid = FluidAt::new(
-                &self.cfg,
-                self.pool.as_ref(),
-                &self.pool_prev,
-                self.pool_time,
-                t,
-                self.field.0.as_deref(),
-                self.p.bound.as_ref(),
-                self.local_time,
-            );
+            let fluid = self.fluid_at(t);
             for li in 0..idx.len() {
                 fluid.close_step(
                     &mut v[li],
@@ -1289,6 +1199,32 @@ impl<const D: usize> World<D> {
             velocity_sum,
             nonfinite,
         }
+    }
+
+    /// The listed pairs (i, j) of live particles i for which `keep(i, j)`
+    /// holds, in list order (chunks of fixed size: the same at any thread
+    /// count).
+    fn listed_pairs_where(&self, keep: impl Fn(usize, usize) -> bool + Sync) -> Vec<(u32, u32)> {
+        let parts: Vec<Vec<(u32, u32)>> = (0..self.p.len())
+            .into_par_iter()
+            .chunks(KICK_CHUNK)
+            .map(|ch| {
+                let mut out = Vec::new();
+                for i in ch {
+                    if !self.p.alive[i] {
+                        continue;
+                    }
+                    let (s, e) = (self.nbr.start[i] as usize, self.nbr.start[i + 1] as usize);
+                    for &j in &self.nbr.index[s..e] {
+                        if keep(i, j as usize) {
+                            out.push((i as u32, j));
+                        }
+                    }
+                }
+                out
+            })
+            .collect();
+        parts.concat()
     }
 
     /// Every listed pair not resolved in one group (`group_of`: the group of
