@@ -143,7 +143,7 @@ fn x90(dir: &Path, summary: &Value, boxes: f64) -> f64 {
     }
     let ((x0, y0), (x1, y1)) = (pts[0], pts[pts.len() - 1]);
     let slope = (y1 - y0) / (x1 - x0);
-    if !(slope > 0.0) {
+    if slope.is_nan() || slope <= 0.0 {
         return f64::NAN;
     }
     x0 + (0.9 * boxes - y0) / slope

@@ -141,6 +141,10 @@ struct FreeChunk<const D: usize> {
     nonfinite: Option<usize>,
 }
 
+/// One chunk of `reach`: v_b, E, the slip bound, the largest drift, the
+/// smallest drag time.
+type ReachChunk<const D: usize> = (Vec<Vect<D>>, Vec<f64>, Vec<f64>, f64, f64);
+
 /// The per-particle quantities of the plan at a trial H.
 struct Reach<const D: usize> {
     /// Ballistic velocity (box particles: v after gravity's half kick over
@@ -273,7 +277,7 @@ impl<const D: usize> World<D> {
             .map(|d| h / d.tracer_step);
         let duct_mean = self.cfg.duct.map(|d| d.inflow_u_max).unwrap_or(0.0);
         let vbar = self.mean_velocity;
-        let parts: Vec<(Vec<Vect<D>>, Vec<f64>, Vec<f64>, f64, f64)> = (0..self.p.len())
+        let parts: Vec<ReachChunk<D>> = (0..self.p.len())
             .into_par_iter()
             .chunks(KICK_CHUNK)
             .map(|ch| {
@@ -956,7 +960,7 @@ impl<const D: usize> World<D> {
         self.contacts.contact_sum += contacts;
         self.contacts.particle_sum += k as f64 * self.p.len() as f64;
         self.contacts.max_overlap_ratio = self.contacts.max_overlap_ratio.max(max_overlap);
-        events.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+        events.sort_by_key(|e| (e.0, e.1));
         for &(s, i, kind, axis, y) in &events {
             let i = i as usize;
             match kind {
