@@ -169,6 +169,18 @@ pub fn contact_time(m_eff: f64, stiffness: f64, damping: f64) -> f64 {
     std::f64::consts::PI / wd
 }
 
+/// The stability limit of the dashpot in the project's velocity-Verlet
+/// order [-]: with the contact force computed from the positions and the
+/// half-step velocities (docs/MODEL.md §1), the relative coordinate of a
+/// pair in contact follows u' = (1 − c dt) u − ω0² dt x, x' = x + dt u'
+/// (u the half-step velocity, c = γ0/m_eff, ω0² = k/m_eff), a linear map of
+/// determinant 1 − c dt and trace 2 − c dt − (ω0 dt)². Its eigenvalues lie
+/// inside the unit circle (Jury) exactly while c dt < 2 − (ω0 dt)²/2, which
+/// this returns: above it a contact gains energy every step.
+pub fn dashpot_stability_limit(m_eff: f64, stiffness: f64, dt: f64) -> f64 {
+    2.0 - stiffness / m_eff * dt * dt / 2.0
+}
+
 /// Coefficient of normal restitution of the linear spring-dashpot,
 /// e = exp(−πζ/√(1−ζ²)), ζ = γ0/(2√(m_eff k)).
 pub fn restitution(m_eff: f64, stiffness: f64, damping: f64) -> f64 {

@@ -10,5 +10,5 @@ pub mod resolve;
 pub mod schema;
 
 pub use load::{SceneError, apply_override, load_scene_file, parse_scene, valid_paths};
-pub use resolve::{DuctFlowResolved, Resolved, resolve};
+pub use resolve::{AUTO_MIN_RATIO, DuctFlowResolved, Resolved, Stepping, resolve};
 pub use schema::*;

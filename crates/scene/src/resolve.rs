@@ -18,6 +18,8 @@ pub struct Resolved {
     /// Sampling interval of the analysis [DEM steps] (`analysis.sample_every`
     /// or its default).
     pub sample_every: u64,
+    /// The stepping scheme that runs (`time.scheme`, "auto" resolved).
+    pub stepping: Stepping,
     /// Parameters from Rλ (or the explicit σ_u, ⟨ε⟩).
     pub params: FlowParameters,
     /// Particle mass m [kg] (2D by the scene's convention).
@@ -94,6 +96,122 @@ pub const MAX_PARTICLES: f64 = 2.0e7;
 /// Largest number of slices or boxes per axis.
 pub const MAX_BINS: usize = 10_000;
 
+/// The smallest macro step, in contact steps, the scene must allow for
+/// `time.scheme = "auto"` to choose the multi-rate scheme [-]. Measured
+/// (`ductmix bench multirate`, docs/MODEL.md §1.1): on the paper's 2D box the
+/// scheme's realised mean H/dt follows this estimate within a factor 1.3,
+/// and it gains where the estimate is at least about this (18× at an
+/// estimate of 298, Rλ = 100; parity at 33, Rλ = 300).
+pub const AUTO_MIN_RATIO: f64 = 100.0;
+
+/// The stepping scheme a scene runs with, and why.
+#[derive(Debug, Clone, Serialize)]
+pub struct Stepping {
+    /// `Fixed` or `MultiRate` (never `Auto`).
+    pub scheme: SteppingScheme,
+    /// The macro step the scene allows, estimated before the run, in
+    /// contact steps [-] (0 without collisions): the smallest of
+    /// `max_step_ratio`, the tracer step, a tenth of the Stokes time, the
+    /// sampling interval, and the steps in which a particle moving at the
+    /// scene's velocity scale relative to its neighbours (σ_u with
+    /// turbulence, the duct's bulk velocity, the entry slip, the settling
+    /// velocity) crosses half the list skin.
+    pub estimated_ratio: f64,
+    /// Why this scheme, in words (for `check` and the manifest).
+    pub reason: String,
+}
+
+/// `time.scheme` and `time.max_step_ratio`: validated, "auto" resolved.
+fn stepping_scheme(
+    s: &Scene,
+    params: &FlowParameters,
+    dt: f64,
+    collisions: bool,
+    (mean_velocity, inflow_velocity): (f64, f64),
+    duct: Option<&DuctFlowResolved>,
+    (tracer_step, tau_i, sample_every): (f64, f64, u64),
+) -> Result<Stepping, InputError> {
+    let asked = s.time.scheme;
+    if asked == SteppingScheme::MultiRate && !collisions {
+        return Err(InputError::new(
+            "time.scheme",
+            "multi-rate",
+            "multi-rate stepping resolves contacts at the contact step and free flight in larger steps: without [effects.collisions] the fixed step is already the flow's own step; remove time.scheme",
+        ));
+    }
+    if let Some(k) = s.time.max_step_ratio {
+        if !(1..=1_000_000).contains(&k) {
+            return Err(InputError::new(
+                "time.max_step_ratio",
+                k,
+                "must be in 1..=1000000 (macro steps of up to that many contact steps)",
+            ));
+        }
+        if asked == SteppingScheme::Fixed {
+            return Err(InputError::new(
+                "time.max_step_ratio",
+                k,
+                "applies to time.scheme = \"multi-rate\" or \"auto\" only",
+            ));
+        }
+    }
+    if !collisions {
+        return Ok(Stepping {
+            scheme: SteppingScheme::Fixed,
+            estimated_ratio: 0.0,
+            reason: "no collisions: the step is already the flow's own".into(),
+        });
+    }
+    let e = &s.effects;
+    let radius = s.particles.radius;
+    let skin = e.collisions.as_ref().map_or(radius, |c| {
+        c.skin_or_default(radius, e.turbulence.is_some())
+    });
+    // The velocity at which neighbours move apart (or together).
+    let mut u_rel = (mean_velocity - inflow_velocity).abs();
+    if let Some(df) = duct {
+        u_rel += df.bulk_velocity;
+    } else if e.turbulence.is_some() {
+        u_rel += params.velocity_variance.sqrt();
+    }
+    if let Some(g) = &e.gravity {
+        u_rel += g.acceleration.iter().map(|a| a * a).sum::<f64>().sqrt() * tau_i;
+    }
+    let max_ratio = s.time.max_step_ratio.unwrap_or(1000) as f64;
+    let mut k = max_ratio.min(0.1 * tau_i / dt).min(sample_every as f64);
+    if u_rel > 0.0 {
+        k = k.min(0.5 * skin / (u_rel * dt));
+    }
+    if tracer_step > 0.0 {
+        k = k.min(tracer_step / dt);
+    }
+    let k = k.floor().max(1.0);
+    let (scheme, reason) = match asked {
+        SteppingScheme::Fixed => (SteppingScheme::Fixed, "time.scheme = \"fixed\"".to_string()),
+        SteppingScheme::MultiRate => (
+            SteppingScheme::MultiRate,
+            "time.scheme = \"multi-rate\"".to_string(),
+        ),
+        SteppingScheme::Auto if k >= AUTO_MIN_RATIO => (
+            SteppingScheme::MultiRate,
+            format!(
+                "auto: the scene allows macro steps of about {k:.0} steps, at least {AUTO_MIN_RATIO:.0}"
+            ),
+        ),
+        SteppingScheme::Auto => (
+            SteppingScheme::Fixed,
+            format!(
+                "auto: the scene allows macro steps of about {k:.0} steps only, below {AUTO_MIN_RATIO:.0}, where the multi-rate scheme does not pay"
+            ),
+        ),
+    };
+    Ok(Stepping {
+        scheme,
+        estimated_ratio: k,
+        reason,
+    })
+}
+
 /// Validate `scene` and derive its parameters. `base_dir` is the folder of the
 /// scene file (for relative paths). The checks run section by section, in
 /// the order of the scene file.
@@ -118,6 +236,15 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
             50
         }
     });
+    let stepping = stepping_scheme(
+        s,
+        &params,
+        dt,
+        contact.is_some(),
+        (mean_velocity, inflow_velocity),
+        duct_flow.as_ref(),
+        (tracer_step, tau_i, sample_every),
+    )?;
     let initial_data = initial_data(s, base_dir)?;
     let effects_on = effects_on(
         s,
@@ -129,6 +256,7 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
     )?;
     Ok(Resolved {
         scene: s.clone(),
+        stepping,
         params,
         mass,
         particle_volume,
@@ -605,6 +733,23 @@ fn stepping(
             ));
         }
     }
+    if let (Some(c), Some(_)) = (&e.collisions, contact) {
+        // The dashpot's own stability limit for this step (docs/MODEL.md §3),
+        // at half of it: as t_c/5 keeps the spring at a third of its limit.
+        let m_eff = mass / 2.0;
+        let limit = ductmix_core::params::dashpot_stability_limit(m_eff, c.stiffness, dt);
+        let c_dt = c.damping * dt / m_eff;
+        if c_dt > 0.5 * limit {
+            return Err(InputError::new(
+                "effects.collisions.damping",
+                c.damping,
+                format!(
+                    "γ0 dt/m_eff = {c_dt:.4e} with the step {dt:.4e} s and m_eff = m/2 = {m_eff:.4e} kg: above half the dashpot's stability limit 2 − (ω0 dt)²/2 = {limit:.4} (docs/MODEL.md §3); a contact would gain energy every step. Use γ0 ≤ {:.4e} kg/s or a shorter time.step",
+                    0.5 * limit * m_eff / dt
+                ),
+            ));
+        }
+    }
     if f.x_min == Face::Inflow && transit_time < 10.0 * dt {
         return Err(InputError::new(
             "time.step",
@@ -613,29 +758,6 @@ fn stepping(
                 "a particle crosses the box in {transit_time:.3e} s, fewer than 10 steps: the inflow and the analysis cannot be resolved (shorten the step or lower the velocity)"
             ),
         ));
-    }
-    if s.time.scheme == SteppingScheme::MultiRate && contact.is_none() {
-        return Err(InputError::new(
-            "time.scheme",
-            "multi-rate",
-            "multi-rate stepping resolves contacts at the contact step and free flight in larger steps: without [effects.collisions] the fixed step is already the flow's own step; remove time.scheme",
-        ));
-    }
-    if let Some(k) = s.time.max_step_ratio {
-        if !(1..=1_000_000).contains(&k) {
-            return Err(InputError::new(
-                "time.max_step_ratio",
-                k,
-                "must be in 1..=1000000 (macro steps of up to that many contact steps)",
-            ));
-        }
-        if s.time.scheme != SteppingScheme::MultiRate {
-            return Err(InputError::new(
-                "time.max_step_ratio",
-                k,
-                "applies to time.scheme = \"multi-rate\" only",
-            ));
-        }
     }
     let duration = match (s.time.duration, s.time.transits) {
         (Some(_), Some(_)) => {

@@ -382,9 +382,12 @@ pub struct Time {
     /// one to measure).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub transits: Option<f64>,
-    /// How the particles are stepped: "fixed" (every particle at `step`) or
+    /// How the particles are stepped: "fixed" (every particle at `step`),
     /// "multi-rate" (contacts at `step`, free flight in macro steps of up to
-    /// `max_step_ratio` steps; docs/MODEL.md §1.1). Default fixed.
+    /// `max_step_ratio` steps; docs/MODEL.md §1.1) or "auto" (the default:
+    /// multi-rate where the macro step the scene allows is long enough to
+    /// pay, else fixed; the rule and the benchmark behind it are in
+    /// docs/MODEL.md §1.1, and `check` and the manifest say which runs).
     #[serde(default, skip_serializing_if = "is_default")]
     pub scheme: SteppingScheme,
     /// Largest macro step of the multi-rate scheme in steps [-]. Default
@@ -397,8 +400,11 @@ pub struct Time {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum SteppingScheme {
-    /// Every particle at the contact step.
+    /// Multi-rate where the scene's estimated macro step pays, else fixed
+    /// (resolved once, in `resolve`; never reaches the engine).
     #[default]
+    Auto,
+    /// Every particle at the contact step.
     Fixed,
     /// Contacts at the contact step, free flight at the flow's own step.
     MultiRate,
@@ -407,6 +413,7 @@ pub enum SteppingScheme {
 impl SteppingScheme {
     pub fn name(&self) -> &'static str {
         match self {
+            SteppingScheme::Auto => "auto",
             SteppingScheme::Fixed => "fixed",
             SteppingScheme::MultiRate => "multi-rate",
         }
@@ -470,6 +477,12 @@ impl Collisions {
     }
     fn d_g() -> f64 {
         1e-6
+    }
+    /// The list skin [m]: `skin`, else its default for particles of radius
+    /// `radius` [m] with or without turbulence (see `skin`).
+    pub fn skin_or_default(&self, radius: f64, turbulence: bool) -> f64 {
+        self.skin
+            .unwrap_or(if turbulence { radius } else { 0.25 * radius })
     }
 }
 

@@ -714,6 +714,11 @@ fn particles(
         let mut results: Vec<(String, f64, String, f64, f64, f64, f64)> = Vec::new();
         for (family, param, set) in &ladder(rl) {
             let mut set = set.clone();
+            if family != MACRO_FAMILY {
+                // The step and stiffness families measure the fixed step:
+                // "auto" would switch to multi-rate as the step shrinks.
+                set.push("time.scheme=fixed".into());
+            }
             set.push(format!("flow.r_lambda={rl}"));
             set.push("time.transits=2".into());
             if a.smoke {

@@ -98,11 +98,7 @@ pub fn config_with_duct<const D: usize>(r: &Resolved, duct: Option<&DuctInput>) 
     let contact = e.collisions.as_ref().map(|c| ContactLaw {
         stiffness: c.stiffness,
         damping: c.damping,
-        skin: c.skin.unwrap_or(if e.turbulence.is_some() {
-            p.radius
-        } else {
-            0.25 * p.radius
-        }),
+        skin: c.skin_or_default(p.radius, e.turbulence.is_some()),
     });
     let drag = e.drag.as_ref().map(|d| match d {
         Drag::Quadratic { drag_coefficient } => {
@@ -152,7 +148,7 @@ pub fn config_with_duct<const D: usize>(r: &Resolved, duct: Option<&DuctInput>) 
         inflow_velocity: r.inflow_velocity,
         volume_fraction: p.volume_fraction,
         seed: s.seed,
-        multirate: (s.time.scheme == ductmix_scene::SteppingScheme::MultiRate).then(|| {
+        multirate: (r.stepping.scheme == ductmix_scene::SteppingScheme::MultiRate).then(|| {
             let mut m = MultiRate::default();
             if let Some(k) = s.time.max_step_ratio {
                 m.max_ratio = k;

@@ -449,7 +449,9 @@ fn prepare_out(r: &Resolved, dir: &Path, force: bool) -> StudyResult<OutDir> {
     let mut out = OutDir::prepare(dir, "run", &r.scene.name, &config, &r.effects_on, force)?;
     out.annotate("resolved", json!({
         "dt": r.dt, "steps": r.steps, "duration": r.duration, "mass": r.mass,
-        "stepping_scheme": r.scene.time.scheme.name(),
+        "stepping_scheme": r.stepping.scheme.name(),
+        "stepping_reason": r.stepping.reason,
+        "stepping_estimated_ratio": r.stepping.estimated_ratio,
         "max_step_ratio": r.scene.time.max_step_ratio,
         "mass_2d_convention": format!("{:?}", r.scene.particles.mass_2d),
         "mean_particles": r.mean_particles, "pool_size": r.pool_size, "tracer_step": r.tracer_step,

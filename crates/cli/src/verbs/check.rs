@@ -35,13 +35,15 @@ pub fn check(path: &Path, set: &[String]) -> Result<(), CliError> {
     } else {
         println!("step {:.4e} s", r.dt);
     }
-    match r.scene.time.scheme {
-        ductmix_scene::SteppingScheme::Fixed => {
-            println!("stepping: fixed (every particle at the step)")
-        }
+    match r.stepping.scheme {
         ductmix_scene::SteppingScheme::MultiRate => println!(
-            "stepping: multi-rate (contacts at the step, free flight in macro steps of up to {} steps)",
-            r.scene.time.max_step_ratio.unwrap_or(1000)
+            "stepping: multi-rate (contacts at the step, free flight in macro steps of up to {} steps; {})",
+            r.scene.time.max_step_ratio.unwrap_or(1000),
+            r.stepping.reason
+        ),
+        _ => println!(
+            "stepping: fixed (every particle at the step; {})",
+            r.stepping.reason
         ),
     }
     println!(
