@@ -200,7 +200,12 @@ impl MixingAccumulator {
 fn profile(counts: &[[f64; 2]]) -> (Vec<f64>, Vec<f64>, f64) {
     let mut rho = Vec::with_capacity(counts.len());
     let mut mu = Vec::with_capacity(counts.len());
-    let mut lambda = 0.0;
+    // Λ of a slice without a single particle is undefined, not 0.
+    let mut lambda = if counts.iter().any(|c| c[0] + c[1] > 0.0) {
+        0.0
+    } else {
+        f64::NAN
+    };
     for c in counts {
         let n = c[0] + c[1];
         if n > 0.0 {
@@ -217,7 +222,10 @@ fn profile(counts: &[[f64; 2]]) -> (Vec<f64>, Vec<f64>, f64) {
     (rho, mu, lambda)
 }
 
+/// Standard error of the mean of the batch values that have data (NaN with
+/// fewer than two).
 fn batch_error(v: &[f64]) -> f64 {
+    let v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
     let n = v.len() as f64;
     if n < 2.0 {
         return f64::NAN;
@@ -310,7 +318,8 @@ pub fn linear_fit(p: &[(f64, f64)]) -> LinearFit {
         slope,
         intercept,
         slope_stderr: se,
-        r2: if syy > 0.0 { 1.0 - sse / syy } else { 1.0 },
+        // Points without spread explain nothing: R² is undefined there.
+        r2: if syy > 0.0 { 1.0 - sse / syy } else { f64::NAN },
     }
 }
 

@@ -148,10 +148,13 @@ fn time_case<const D: usize>(c: &Case, smoke: bool, rep: usize) -> Result<Row, C
     } else {
         ((transit_steps / 4.0) as u64).clamp(1000, cap)
     };
+    // The multi-rate window covers as much time as its expected gain allows
+    // for the same wall (the auto estimate / 30, 1-10 fixed windows).
     let n_multi = if smoke {
         400
     } else {
-        (n_fixed * 10)
+        let scale = (r.stepping.estimated_ratio / 30.0).clamp(1.0, 10.0);
+        ((n_fixed as f64 * scale) as u64)
             .min((transit_steps / 2.0) as u64)
             .max(n_fixed)
     };

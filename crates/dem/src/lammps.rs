@@ -31,6 +31,8 @@ pub fn parse(text: &str) -> Result<DataFile, String> {
     let mut atoms: Vec<DataAtom> = Vec::new();
     let mut section = "";
     let mut index = std::collections::HashMap::new();
+    let mut lines = std::collections::HashMap::new();
+    let mut boxed = [false; 3];
     for (ln, raw) in text.lines().enumerate().skip(1) {
         let line = raw.split('#').next().unwrap_or("").trim();
         if line.is_empty() {
@@ -38,7 +40,11 @@ pub fn parse(text: &str) -> Result<DataFile, String> {
         }
         let w: Vec<&str> = line.split_whitespace().collect();
         let bad = |what: &str| format!("line {}: {what}: `{raw}`", ln + 1);
-        let num = |s: &str| s.parse::<f64>().map_err(|_| bad("not a number"));
+        let num = |s: &str| match s.parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(v),
+            Ok(_) => Err(bad("not a finite number")),
+            Err(_) => Err(bad("not a number")),
+        };
         match (w.as_slice(), section) {
             ([n, "atoms"], _) => {
                 natoms = Some(n.parse::<usize>().map_err(|_| bad("bad atom count"))?)
@@ -51,20 +57,33 @@ pub fn parse(text: &str) -> Result<DataFile, String> {
                 };
                 lo[k] = num(a)?;
                 hi[k] = num(b)?;
+                if hi[k] <= lo[k] {
+                    return Err(bad("the box's upper bound must be above its lower bound"));
+                }
+                boxed[k] = true;
             }
             (["Atoms", ..], _) => section = "atoms",
             (["Velocities"], _) => section = "velocities",
             (_, "atoms") if w.len() >= 7 => {
                 let id = w[0].parse::<u64>().map_err(|_| bad("bad atom id"))?;
+                if let Some(first) = lines.insert(id, ln + 1) {
+                    return Err(bad(&format!(
+                        "atom id {id} appears twice (first at line {first})"
+                    )));
+                }
                 index.insert(id, atoms.len());
-                atoms.push(DataAtom {
+                let atom = DataAtom {
                     id,
                     kind: w[1].parse().map_err(|_| bad("bad atom type"))?,
                     diameter: num(w[2])?,
                     density: num(w[3])?,
                     x: [num(w[4])?, num(w[5])?, num(w[6])?],
                     v: [0.0; 3],
-                });
+                };
+                if atom.diameter <= 0.0 || atom.density <= 0.0 {
+                    return Err(bad("the diameter and the density must be > 0"));
+                }
+                atoms.push(atom);
             }
             (_, "velocities") if w.len() >= 4 => {
                 let id = w[0].parse::<u64>().map_err(|_| bad("bad atom id"))?;
@@ -76,6 +95,19 @@ pub fn parse(text: &str) -> Result<DataFile, String> {
             (_, "") => {}
             _ => return Err(bad("unexpected line")),
         }
+    }
+    if atoms.is_empty() {
+        return Err(format!(
+            "no atoms: {} (a data file needs an `Atoms` section with one line per atom: id type diameter density x y z)",
+            if section.is_empty() {
+                "no Atoms section"
+            } else {
+                "the Atoms section is empty"
+            }
+        ));
+    }
+    if !(boxed[0] && boxed[1]) {
+        return Err("the header gives no box (`xlo xhi` and `ylo yhi` lines)".into());
     }
     if let Some(n) = natoms {
         if n != atoms.len() {
@@ -117,9 +149,75 @@ pub fn write(f: &DataFile, dimension: usize, comment: &str) -> String {
     s
 }
 
-/// Put the atoms of a LAMMPS data file into the world (species = atom type).
+/// Put the atoms of a LAMMPS data file into the world (species = atom type),
+/// after checking that the file describes this world: the header box has
+/// the world's lengths, every atom lies inside it, and no two atoms are
+/// closer than one radius (coincident or deeply overlapping atoms would be
+/// thrown apart by the contact law and blamed on the step).
 pub fn load_data<const D: usize>(w: &mut crate::World<D>, data: &DataFile) -> Result<(), String> {
     let r = w.cfg.radius;
+    for k in 0..D {
+        let (l, lf) = (w.cfg.lengths[k], data.hi[k] - data.lo[k]);
+        if (lf - l).abs() > 1e-9 * l {
+            return Err(format!(
+                "the header box is {lf:e} m along {} (lo {:e}, hi {:e}), the scene's box {l:e} m: the atoms would not fill the scene's box (set domain.length to the file's box)",
+                ["x", "y", "z"][k],
+                data.lo[k],
+                data.hi[k]
+            ));
+        }
+    }
+    for a in &data.atoms {
+        for k in 0..D {
+            if a.x[k] < data.lo[k] || a.x[k] > data.hi[k] {
+                return Err(format!(
+                    "atom {} is outside the box: {} = {:e} m, the box {:e} .. {:e} m",
+                    a.id,
+                    ["x", "y", "z"][k],
+                    a.x[k],
+                    data.lo[k],
+                    data.hi[k]
+                ));
+            }
+        }
+    }
+    // Pairs closer than r, on a hashed grid of cells 2r wide.
+    let cell = |x: &[f64; 3]| -> [i64; 3] {
+        let mut c = [0i64; 3];
+        for k in 0..D {
+            c[k] = ((x[k] - data.lo[k]) / (2.0 * r)).floor() as i64;
+        }
+        c
+    };
+    let mut grid: std::collections::HashMap<[i64; 3], Vec<usize>> = Default::default();
+    for (i, a) in data.atoms.iter().enumerate() {
+        grid.entry(cell(&a.x)).or_default().push(i);
+    }
+    for (i, a) in data.atoms.iter().enumerate() {
+        let c = cell(&a.x);
+        let span = |k: usize| if k < D { -1..=1 } else { 0..=0 };
+        for dx in span(0) {
+            for dy in span(1) {
+                for dz in span(2) {
+                    let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
+                        continue;
+                    };
+                    for &j in list.iter().filter(|&&j| j > i) {
+                        let b = &data.atoms[j];
+                        let d2: f64 = (0..D).map(|k| (a.x[k] - b.x[k]).powi(2)).sum();
+                        if d2 < r * r {
+                            return Err(format!(
+                                "atoms {} and {} are {:e} m apart, less than one radius ({r:e} m): coincident or deeply overlapping atoms (the contact law would throw them apart)",
+                                a.id,
+                                b.id,
+                                d2.sqrt()
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+    }
     for a in &data.atoms {
         if (0.5 * a.diameter / r - 1.0).abs() > 1e-6 {
             return Err(format!(

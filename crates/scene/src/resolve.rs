@@ -96,6 +96,9 @@ pub const MAX_PARTICLES: f64 = 2.0e7;
 /// Largest number of slices or boxes per axis.
 pub const MAX_BINS: usize = 10_000;
 
+/// Longest scene `name` [characters]: it is copied into every figure.
+pub const MAX_NAME_CHARS: usize = 200;
+
 /// The smallest macro step, in contact steps, the scene must allow for
 /// `time.scheme = "auto"` to choose the multi-rate scheme [-]. Measured
 /// (`ductmix bench multirate`, docs/MODEL.md §1.1): on the paper's 2D box the
@@ -228,6 +231,26 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
     let (tau_i, contact, dt, duration, steps) = stepping(s, mass, transit_time)?;
     let (mut pool_size, tracer_step) = tracers(s, d, &params, mean_particles, &mut warnings)?;
     check_analysis(s, d, inflow_velocity)?;
+    let warmup = s.analysis.warmup_transits * transit_time;
+    if transit_time.is_finite() && warmup / dt > 1e13 {
+        // A step count beyond what one run can do (1e308 spun forever).
+        return Err(InputError::new(
+            "analysis.warmup_transits",
+            s.analysis.warmup_transits,
+            format!(
+                "a warm-up of {:.3e} steps, beyond what one run can do; the analysis starts after it",
+                warmup / dt
+            ),
+        ));
+    }
+    if transit_time.is_finite() && warmup >= duration {
+        // A run for its state or its speed alone may want this; say it.
+        warnings.push(format!(
+            "the warm-up ({warmup:.4e} s, analysis.warmup_transits = {}) is not shorter than the run ({duration:.4e} s = {:.4} transits): no analysis sample will be taken, and Λ(x), dΛ/dx and D will have no data",
+            s.analysis.warmup_transits,
+            duration / transit_time
+        ));
+    }
     let sample_every = s.analysis.sample_every.unwrap_or_else(|| {
         let per_transit = transit_time / dt;
         if per_transit.is_finite() {
@@ -287,6 +310,29 @@ fn check_format(s: &Scene) -> Result<usize, InputError> {
             "version",
             s.version,
             format!("this program reads scene format version {FORMAT_VERSION}"),
+        ));
+    }
+    // The name goes into every manifest, figure caption and SVG: printable
+    // text (XML 1.0 has no control characters, escaped or not) of a bounded
+    // length.
+    if let Some(c) = s.name.chars().find(|c| c.is_control()) {
+        return Err(InputError::new(
+            "name",
+            s.name.escape_debug(),
+            format!(
+                "contains the control character U+{:04X}: a name is printed into every figure (SVG) and manifest; use printable text",
+                c as u32
+            ),
+        ));
+    }
+    if s.name.chars().count() > MAX_NAME_CHARS {
+        return Err(InputError::new(
+            "name",
+            format!("{}…", s.name.chars().take(40).collect::<String>()),
+            format!(
+                "{} characters, more than {MAX_NAME_CHARS}: a name is copied into every figure and manifest",
+                s.name.chars().count()
+            ),
         ));
     }
     let d = s.dimension;
@@ -588,6 +634,18 @@ fn velocities(
                     "the box spans y = {} .. {} m, outside the duct width 0 .. {w} m",
                     origin[0],
                     origin[0] + ly
+                ),
+            ));
+        }
+        if d == 2 && !(origin[1] > 1e-6 * h && origin[1] < h * (1.0 - 1e-6)) {
+            // A 2D box is the plane z = origin[1]: on a wall the fluid is at
+            // rest, and nothing would cross the box.
+            return Err(InputError::new(
+                "effects.mean_flow.box_origin",
+                format!("{origin:?}"),
+                format!(
+                    "a 2D box is the plane z = {} m, which must lie inside the duct height 0 .. {h} m, not on a wall (the fluid is at rest there)",
+                    origin[1]
                 ),
             ));
         }
@@ -1002,6 +1060,9 @@ fn check_analysis(s: &Scene, d: usize, inflow_velocity: f64) -> Result<(), Input
         if let Some(dv) = pde.diffusivity {
             positive("pde.diffusivity", dv)?;
         }
+        // Checked here, before the particle run, although only a duct
+        // scene's PDE reads it: a value that fails late loses the run.
+        positive("pde.turbulent_schmidt", pde.turbulent_schmidt)?;
         if inflow_velocity <= 0.0 {
             return Err(InputError::new(
                 "pde",

@@ -179,6 +179,20 @@ pub fn world_with_duct<const D: usize>(
             let text = std::fs::read_to_string(path)
                 .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
             let data = lammps::parse(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+            // The density column is the scene's: the mass comes from it.
+            let rho = r.scene.particles.density;
+            if let Some(a) = data
+                .atoms
+                .iter()
+                .find(|a| (a.density / rho - 1.0).abs() > 1e-9)
+            {
+                return Err(format!(
+                    "{}: atom {} has density {:e} kg/m³, the scene's particles {rho:e} (particles.density): the masses would differ from the file's",
+                    path.display(),
+                    a.id,
+                    a.density
+                ));
+            }
             lammps::load_data(&mut w, &data).map_err(|e| format!("{}: {e}", path.display()))?;
         }
     }

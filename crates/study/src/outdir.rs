@@ -36,12 +36,85 @@ fn unix_now() -> f64 {
 }
 
 /// The `--out DIR` of one run: the manifest is written at the start (status
-/// "running") and at the end; every file goes through an atomic write.
+/// "running") and at the end; every file goes through an atomic write; the
+/// directory is held exclusively while the run writes into it.
 pub struct OutDir {
     pub dir: PathBuf,
     started: Instant,
     start_unix: f64,
     manifest: Value,
+    _lock: DirLock,
+}
+
+/// The file that marks a directory as taken by a running ductmix.
+pub const LOCK_FILE: &str = ".ductmix.lock";
+
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .or_else(|_| std::env::var("HOSTNAME"))
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+/// An exclusive hold on a run directory: `LOCK_FILE` created with
+/// create-new (atomic, also on NFS v3+), holding the process id and host;
+/// removed when the run ends. A lock left by a process of this host that
+/// no longer exists (killed) is taken over; one of another host is
+/// refused, naming it.
+struct DirLock {
+    path: PathBuf,
+}
+
+impl DirLock {
+    fn take(dir: &Path) -> Result<Self, StudyError> {
+        let path = dir.join(LOCK_FILE);
+        let me = format!("{} {}\n", std::process::id(), host_name());
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    use std::io::Write;
+                    f.write_all(me.as_bytes())?;
+                    return Ok(Self { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let held = std::fs::read_to_string(&path).unwrap_or_default();
+                    let mut it = held.split_whitespace();
+                    let (pid, host) = (it.next().unwrap_or(""), it.next().unwrap_or(""));
+                    let gone = host == host_name()
+                        && pid.parse::<u32>().is_ok()
+                        && !Path::new("/proc").join(pid).exists()
+                        && Path::new("/proc/self").exists();
+                    if gone {
+                        // Killed before it could clean up: take it over.
+                        let _ = std::fs::remove_file(&path);
+                        continue;
+                    }
+                    return Err(StudyError::Input(format!(
+                        "invalid value for `--out` = {}: another ductmix (process {pid} on {host}) is writing into it; wait for it to end or choose another directory (if that process is gone, remove {})",
+                        dir.display(),
+                        path.display()
+                    )));
+                }
+                Err(e) => {
+                    return Err(StudyError::Io(format!(
+                        "cannot create {}: {e}",
+                        path.display()
+                    )));
+                }
+            }
+        }
+        Err(StudyError::Io(format!("cannot take {}", path.display())))
+    }
+}
+
+impl Drop for DirLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
 }
 
 impl OutDir {
@@ -63,6 +136,23 @@ impl OutDir {
             )));
         }
         let mpath = dir.join("manifest.json");
+        if dir.is_dir() && !mpath.exists() && !force {
+            // A user's own files: never overwritten without --force.
+            let foreign: Vec<String> = std::fs::read_dir(dir)?
+                .filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n != LOCK_FILE)
+                .take(3)
+                .collect();
+            if !foreign.is_empty() {
+                return Err(StudyError::Input(format!(
+                    "invalid value for `--out` = {}: the directory holds files that are not a ductmix run's ({}{}); choose an empty or new directory, or pass --force to write into it",
+                    dir.display(),
+                    foreign.join(", "),
+                    if foreign.len() == 3 { ", …" } else { "" }
+                )));
+            }
+        }
         if mpath.exists() && !force {
             let old: Value = std::fs::read_to_string(&mpath)
                 .ok()
@@ -81,6 +171,7 @@ impl OutDir {
             }
         }
         std::fs::create_dir_all(dir)?;
+        let lock = DirLock::take(dir)?;
         let manifest = json!({
             "program": "ductmix",
             "version": ductmix_core::VERSION,
@@ -98,6 +189,7 @@ impl OutDir {
             started: Instant::now(),
             start_unix: unix_now(),
             manifest,
+            _lock: lock,
         };
         me.write_manifest()?;
         Ok(me)

@@ -208,6 +208,11 @@ pub(crate) fn report<const D: usize>(
     if let Some(f) = &failure {
         summary["failure"] = serde_json::to_value(f).unwrap_or_default();
     }
+    let warnings = doubts(&summary, &r);
+    for w in &warnings {
+        log::warn!("{w}");
+    }
+    summary["warnings"] = json!(warnings);
     Ok(RunReport {
         summary,
         mixing: res,
@@ -220,6 +225,52 @@ pub(crate) fn report<const D: usize>(
         failure,
         resolved: r,
     })
+}
+
+/// Largest relative deviation of the measured ρv from the scene's target
+/// before a run is called doubtful [-]: the batch scatter of ρv in the
+/// paper's scenes is below 1 %, the reservoir's own fill a few per cent.
+pub const VOLUME_FRACTION_TOLERANCE: f64 = 0.1;
+
+/// Largest overlap of a contact, in radii, before a run is called doubtful
+/// [-]: the linear spring-dashpot is a model of small overlaps, and DEM
+/// practice keeps them within a few per cent of r. The paper's own spring
+/// (k = 1 N/m) passes it up to Rλ ≈ 400 (0.042 r) and not above (0.076 r at
+/// Rλ = 500, 0.25 r at 1000 in the 2D box): there the warning says so.
+pub const OVERLAP_TOLERANCE: f64 = 0.05;
+
+/// What makes a finished run's numbers doubtful (the summary's `warnings`,
+/// also printed): a statistic without data, ρv off its target, overlaps
+/// beyond the small-overlap model.
+fn doubts(summary: &Value, r: &Resolved) -> Vec<String> {
+    let num = |k: &str| summary[k].as_f64().unwrap_or(f64::NAN);
+    let mut w = Vec::new();
+    if summary["analysis_samples"].as_u64() == Some(0) {
+        w.push("no analysis sample was taken: Λ(x), dΛ/dx and D have no data".to_string());
+    } else if !num("mixing_slope").is_finite() {
+        w.push(format!(
+            "dΛ/dx has no data: {} slices below 0.9 n_s (a fit needs 2, its error 3)",
+            summary["mixing_fit_points"]
+        ));
+    }
+    let (phi, target) = (
+        num("volume_fraction_measured"),
+        r.scene.particles.volume_fraction,
+    );
+    if phi.is_finite() && ((phi - target) / target).abs() > VOLUME_FRACTION_TOLERANCE {
+        w.push(format!(
+            "the measured volume fraction {phi:.4} is {:+.1} % off the target {target} (more than {:.0} %): the inflow does not keep the box at its ρv",
+            100.0 * (phi - target) / target,
+            100.0 * VOLUME_FRACTION_TOLERANCE
+        ));
+    }
+    let o = num("max_overlap_ratio");
+    if o > OVERLAP_TOLERANCE {
+        w.push(format!(
+            "the largest overlap was {o:.3} r (more than {OVERLAP_TOLERANCE} r): beyond the small overlaps the linear spring-dashpot models (the paper's k = 1 N/m does this above Rλ ≈ 400); a stiffer spring (effects.collisions.stiffness, with its shorter default step) keeps them small"
+        ));
+    }
+    w
 }
 
 /// The PDE beside the particles: with the D fitted from the particle run

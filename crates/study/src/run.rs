@@ -194,8 +194,52 @@ impl<const D: usize> ParticleRun<D> {
             return None;
         }
         self.step = next;
-        self.observers
-            .observe(self.step, &mut self.world, &self.schedule, &self.resolved)
+        let rows = self.observers.series.rows.len();
+        let snap =
+            self.observers
+                .observe(self.step, &mut self.world, &self.schedule, &self.resolved);
+        if self.observers.series.rows.len() > rows {
+            self.failure = self.impossible_state();
+        }
+        snap
+    }
+
+    /// The largest speed a box particle can have from the flow [m/s]: the
+    /// mean and inflow velocities, ten σ_u, twice a duct's bulk velocity and
+    /// twice the settling velocity. Faster particles were not driven by the
+    /// flow: the contacts gave them the energy.
+    pub fn speed_bound(&self) -> f64 {
+        let r = &self.resolved;
+        let mut u = r.mean_velocity.abs()
+            + r.inflow_velocity.abs()
+            + 10.0 * r.params.velocity_variance.sqrt();
+        if let Some(d) = &r.duct_flow {
+            u += 2.0 * d.bulk_velocity;
+        }
+        if let Some(g) = &r.scene.effects.gravity {
+            u += 2.0 * g.acceleration.iter().map(|a| a * a).sum::<f64>().sqrt() * r.stokes_time;
+        }
+        u
+    }
+
+    /// A state that no flow can produce ends the run (exit 3): the kinetic
+    /// energy of the latest time-series row above ½ m U² per box particle,
+    /// U = [`Self::speed_bound`].
+    fn impossible_state(&self) -> Option<NumericalFailure> {
+        let row = self.observers.series.rows.last()?;
+        let (n, ke) = (row[1], row[3]);
+        let u = self.speed_bound();
+        let bound = 0.5 * self.resolved.mass * u * u * n.max(1.0);
+        (ke > bound).then(|| NumericalFailure {
+            step: self.step,
+            time: self.world.time,
+            entity: format!("the {n:.0} box particles"),
+            quantity: format!(
+                "kinetic energy {ke:.4e} J, {:.3e}× the most the flow can give them (½ m U² per particle, U = |⟨u_s⟩| + |u_in| + 10 σ_u = {u:.4e} m/s)",
+                ke / bound
+            ),
+            cause: "the contacts gained energy: the step is too long for the contact law (time.step, effects.collisions.stiffness and damping) or Rλ is beyond what the contact law resolves".into(),
+        })
     }
 
     /// The checkpoint of the run as it stands.
@@ -289,19 +333,38 @@ impl<const D: usize> RunReport<D> {
     pub fn resolved(&self) -> &Resolved {
         &self.resolved
     }
-    /// The one-line headline of the run.
+    /// The one-line headline of the run ("no data" for a statistic that
+    /// has none, never 0 ± 0).
     pub fn headline(&self) -> String {
+        let m = &self.mixing;
+        let slope = if m.mixing_slope.is_finite() {
+            format!(
+                "dΛ/dx = {:.4e} ± {:.1e} 1/m (R² {:.3}, {} slices)",
+                m.mixing_slope, m.mixing_slope_stderr, m.mixing_fit_r2, m.mixing_fit_points
+            )
+        } else {
+            format!(
+                "dΛ/dx: no data ({} samples, {} slices below 0.9 n_s)",
+                m.samples, m.mixing_fit_points
+            )
+        };
+        let or_none = |v: f64, unit: &str| {
+            if v.is_finite() {
+                format!("{v:.4e} {unit}")
+            } else {
+                "no data".to_string()
+            }
+        };
         format!(
-            "run `{}`: {} steps, {:.0} particles, dΛ/dx = {:.4e} ± {:.1e} 1/m (R² {:.3}), x_90 = {:.4e} m, D(0.8 Lx) = {:.3e} m²/s, {:.3e} particle-steps/s",
+            "run `{}`: {} steps, {:.0} particles, {slope}, x_90 = {}, D(0.8 Lx) = {}, {:.3e} particle-steps/s",
             self.resolved.scene.name,
             self.world.step,
             self.summary["particles_mean"].as_f64().unwrap_or(0.0),
-            self.mixing.mixing_slope,
-            self.mixing.mixing_slope_stderr,
-            self.mixing.mixing_fit_r2,
-            self.mixing.mixing_length_90,
-            self.mixing
-                .dispersion_at(0.8 * self.resolved.scene.domain.length[0]),
+            or_none(m.mixing_length_90, "m"),
+            or_none(
+                m.dispersion_at(0.8 * self.resolved.scene.domain.length[0]),
+                "m²/s"
+            ),
             self.number("particle_steps_per_second")
         )
     }
@@ -447,6 +510,10 @@ fn resume_d<const D: usize>(
 fn prepare_out(r: &Resolved, dir: &Path, force: bool) -> StudyResult<OutDir> {
     let config = serde_json::to_value(&r.scene).map_err(|e| StudyError::Io(e.to_string()))?;
     let mut out = OutDir::prepare(dir, "run", &r.scene.name, &config, &r.effects_on, force)?;
+    // What `check` would have said about the scene's numbers, said again.
+    for w in &r.warnings {
+        log::warn!("{w}");
+    }
     out.annotate("resolved", json!({
         "dt": r.dt, "steps": r.steps, "duration": r.duration, "mass": r.mass,
         "stepping_scheme": r.stepping.scheme.name(),
@@ -575,4 +642,47 @@ fn drive<const D: usize>(
         summary: report.summary.clone(),
         headline: report.headline(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A state no flow can produce (every particle at 3× the fastest speed
+    /// the flow can give, all in one direction so that no pair approaches)
+    /// ends the run at the next time-series row, naming the kinetic energy
+    /// and the bound; the flow's own state never trips it.
+    #[test]
+    fn an_impossible_kinetic_energy_ends_the_run() {
+        use ductmix_core::space::Vect;
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/quickstart.toml");
+        let set = vec![
+            "domain.length=[0.002, 0.0005]".to_string(),
+            "time.transits=0.5".to_string(),
+            "output.time_series_rows=50".to_string(),
+        ];
+        let r = crate::outdir::load_resolved(&path, &set).unwrap();
+        let ctl = RunControl::unattended();
+        let mut run = ParticleRun::<2>::new(&r, None, &ctl).unwrap();
+        while !run.is_done() {
+            run.advance();
+        }
+        assert!(run.failure.is_none(), "{:?}", run.failure);
+        let mut run = ParticleRun::<2>::new(&r, None, &ctl).unwrap();
+        for _ in 0..3 {
+            run.advance();
+        }
+        assert!(run.failure.is_none());
+        let kick = 3.0 * run.speed_bound();
+        for v in run.world.p.v.iter_mut() {
+            *v = Vect::<2>::from([kick, 0.0]);
+        }
+        let rows = run.observers.series.rows.len();
+        while run.observers.series.rows.len() == rows && !run.is_done() {
+            run.advance();
+        }
+        let f = run.failure.as_ref().expect("the bound must fire");
+        assert!(f.quantity.contains("kinetic energy"), "{f}");
+        assert!(f.cause.contains("contacts gained energy"), "{f}");
+    }
 }

@@ -58,6 +58,14 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     crate::checkpoint::fnv1a(crate::checkpoint::FNV_OFFSET, bytes)
 }
 
+fn picks_text(picks: &[(String, String)]) -> String {
+    picks
+        .iter()
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 /// The ordered cases of a sweep file, each validated.
 pub fn plan(sweep: &Path) -> Result<Plan, StudyError> {
     let text = std::fs::read_to_string(sweep).map_err(|e| {
@@ -77,12 +85,22 @@ pub fn plan(sweep: &Path) -> Result<Plan, StudyError> {
             "invalid value for `axes.{k}` = []: an axis needs at least one value"
         )));
     }
-    let total: usize = axes.iter().map(|(_, v)| v.len()).product();
-    if total > 100_000 {
+    // The product of the axes' lengths, without wrapping (16 axes of 16
+    // values are 2^64 cases).
+    let total = axes.iter().try_fold(1usize, |n, (_, v)| {
+        n.checked_mul(v.len()).filter(|n| *n <= 100_000)
+    });
+    let Some(total) = total else {
+        let lens: Vec<String> = axes.iter().map(|(_, v)| v.len().to_string()).collect();
         return Err(StudyError::Input(format!(
-            "invalid value for `axes` = {total} cases: more than 100,000"
+            "invalid value for `axes`: {} cases ({}), more than 100,000",
+            lens.join(" × "),
+            axes.iter()
+                .map(|(k, _)| k.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
         )));
-    }
+    };
     let mut cases = Vec::with_capacity(total);
     for index in 0..total {
         let mut rem = index;
@@ -101,6 +119,11 @@ pub fn plan(sweep: &Path) -> Result<Plan, StudyError> {
         // Validates every case now, with the key named on error.
         let scene = load_scene_file(&base, &overrides)
             .map_err(|e| StudyError::Input(format!("case {index}: {e}")))?;
+        // The physics too: a value the scene refuses is found here, not
+        // when its case runs.
+        ductmix_scene::resolve(&scene, base.parent()).map_err(|e| {
+            StudyError::Input(format!("case {index} ({}): {e}", picks_text(&picks)))
+        })?;
         let canonical = serde_json::to_string(&scene).map_err(|e| StudyError::Io(e.to_string()))?;
         let id = format!(
             "{:016x}",
@@ -135,10 +158,29 @@ pub fn shard_of(arg: Option<&str>) -> Result<(usize, usize), StudyError> {
             ))
         });
     }
-    let var = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<usize>().ok());
-    match (var("SLURM_ARRAY_TASK_ID"), var("SLURM_ARRAY_TASK_COUNT")) {
-        (Some(id), Some(n)) if n > 0 => {
-            let min = var("SLURM_ARRAY_TASK_MIN").unwrap_or(0);
+    // A Slurm variable that is set must be usable: falling back to 0/1 would
+    // run every case in every array task, into the same folders.
+    let var = |k: &str| -> Result<Option<usize>, StudyError> {
+        match std::env::var(k) {
+            Err(std::env::VarError::NotPresent) => Ok(None),
+            Ok(v) if v.trim().parse::<usize>().is_ok() => Ok(v.trim().parse().ok()),
+            Ok(v) => Err(StudyError::Input(format!(
+                "invalid value for the environment variable {k} = {v:?}: not a non-negative integer (give --shard I/N, or run under a Slurm job array)"
+            ))),
+            Err(e) => Err(StudyError::Input(format!(
+                "invalid value for the environment variable {k}: {e}"
+            ))),
+        }
+    };
+    match (var("SLURM_ARRAY_TASK_ID")?, var("SLURM_ARRAY_TASK_COUNT")?) {
+        (Some(_), Some(0)) => Err(StudyError::Input(
+            "invalid value for the environment variable SLURM_ARRAY_TASK_COUNT = 0: an array has at least one task".into(),
+        )),
+        (Some(id), None) => Err(StudyError::Input(format!(
+            "SLURM_ARRAY_TASK_ID = {id} is set but SLURM_ARRAY_TASK_COUNT is not: the share of this task is unknown (give --shard I/N)"
+        ))),
+        (Some(id), Some(n)) => {
+            let min = var("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
             let i = id.checked_sub(min).filter(|i| *i < n).ok_or_else(|| {
                 StudyError::Input(format!(
                     "SLURM_ARRAY_TASK_ID = {id} is outside the array (min {min}, count {n})"
