@@ -184,12 +184,37 @@ fn resume_with_a_different_scene_is_refused() {
         err.contains("flow.r_lambda") && !err.contains("output.snapshots"),
         "{err}"
     );
-    // Output settings alone may change.
+    // A --set without the scene file applies to the checkpoint's scene:
+    // refused the same way (it was silently ignored).
     let out = ductmix()
         .args(["run", "--resume"])
         .arg(&b)
-        .arg(scene())
-        .args(SETS)
+        .args(["--set", "flow.r_lambda=900"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("flow.r_lambda"), "{err}");
+    // --out beside --resume is refused, not ignored.
+    let elsewhere = tmp("differs-elsewhere");
+    let out = ductmix()
+        .args(["run", "--resume"])
+        .arg(&b)
+        .arg("--out")
+        .arg(&elsewhere)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("`--out`") && err.contains("own directory"),
+        "{err}"
+    );
+    assert!(!elsewhere.exists());
+    // Output settings alone may change, and apply.
+    let out = ductmix()
+        .args(["run", "--resume"])
+        .arg(&b)
         .args(["--set", "output.snapshots=3"])
         .output()
         .unwrap();
@@ -198,6 +223,8 @@ fn resume_with_a_different_scene_is_refused() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    let m = stable_json(&b.join("manifest.json"));
+    assert_eq!(m["config"]["output"]["snapshots"], 3, "{}", m["config"]);
     let _ = std::fs::remove_dir_all(&b);
 }
 

@@ -477,13 +477,42 @@ fn resume(o: &RunOptions, dir: &Path, ctl: &RunControl) -> StudyResult<RunOutcom
 fn resume_d<const D: usize>(
     o: &RunOptions,
     dir: &Path,
-    st: RunState<D>,
+    mut st: RunState<D>,
     ctl: &RunControl,
 ) -> StudyResult<RunOutcome> {
-    if let Some(scene_path) = &o.scene {
-        let given = load_scene_file(scene_path, &o.set)?;
+    if let Some(out) = &o.out {
+        if out != dir {
+            return Err(StudyError::Input(format!(
+                "invalid value for `--out` = {} beside `--resume` = {}: a resumed run continues in its own directory; leave out --out (or copy the directory first)",
+                out.display(),
+                dir.display()
+            )));
+        }
+    }
+    let mut scene: Scene = serde_json::from_str(&st.scene).map_err(|e| {
+        StudyError::Input(format!(
+            "invalid value for `--resume` = {}: checkpoint scene: {e}",
+            dir.display()
+        ))
+    })?;
+    // The scene given now: the file with its --set, or the checkpoint's own
+    // scene with the --set applied. Only [output] may differ, and what it
+    // says is applied (snapshots, time-series rows, VTK, checkpoints).
+    let given = match (&o.scene, o.set.is_empty()) {
+        (Some(path), _) => Some(load_scene_file(path, &o.set)?),
+        (None, false) => {
+            let text = toml::to_string(&scene).map_err(|e| StudyError::Io(e.to_string()))?;
+            Some(ductmix_scene::parse_scene(
+                &text,
+                "the checkpoint's scene",
+                &o.set,
+            )?)
+        }
+        (None, true) => None,
+    };
+    if let Some(given) = given {
         let (x, y) = (
-            serde_json::from_str::<Value>(&st.scene).unwrap_or_default(),
+            serde_json::to_value(&scene).unwrap_or_default(),
             serde_json::to_value(&given).unwrap_or_default(),
         );
         let mut diff = Vec::new();
@@ -495,15 +524,16 @@ fn resume_d<const D: usize>(
                 diff.join(", ")
             )));
         }
+        if given.output != scene.output {
+            log::info!("resume: the [output] settings given now apply from here on");
+            scene.output = given.output;
+            st.scene = serde_json::to_string(&scene).map_err(|e| StudyError::Io(e.to_string()))?;
+        }
     }
-    let scene: Scene = serde_json::from_str(&st.scene).map_err(|e| {
-        StudyError::Input(format!(
-            "invalid value for `--resume` = {}: checkpoint scene: {e}",
-            dir.display()
-        ))
-    })?;
     let r = ductmix_scene::resolve(&scene, st.base_dir.as_deref())?;
-    let out = prepare_out(&r, dir, false)?;
+    // The manifest's configuration follows the [output] change: this is the
+    // same run, so its directory is not "another configuration's".
+    let out = prepare_out(&r, dir, true)?;
     drive(ParticleRun::<D>::from_state(st, &r, ctl), out, ctl)
 }
 
