@@ -62,6 +62,12 @@ const CASES: &[Case] = &[
         overrides: &[],
     },
     Case {
+        label: "rl250",
+        dimension: 2,
+        rl: 250.0,
+        overrides: &[],
+    },
+    Case {
         label: "rl300",
         dimension: 2,
         rl: 300.0,

@@ -101,11 +101,12 @@ pub const MAX_NAME_CHARS: usize = 200;
 
 /// The smallest macro step, in contact steps, the scene must allow for
 /// `time.scheme = "auto"` to choose the multi-rate scheme [-]. Measured
-/// (`ductmix bench multirate`, docs/MODEL.md §1.1): on the paper's 2D box the
-/// scheme's realised mean H/dt follows this estimate within a factor 1.3,
-/// and it gains where the estimate is at least about this (18× at an
-/// estimate of 298, Rλ = 100; parity at 33, Rλ = 300).
-pub const AUTO_MIN_RATIO: f64 = 100.0;
+/// (`ductmix bench multirate`, docs/MODEL.md §1.1, README) on the paper's
+/// 2D box: the scheme gains 18× at an estimate of 298 (Rλ = 100), 7.0× at
+/// 74 (Rλ = 200) and 4.4× at 47 (Rλ = 250), and nothing at 33 (Rλ = 300,
+/// where three quarters of the particle-steps fall back to the fixed step);
+/// the threshold lies between the last two.
+pub const AUTO_MIN_RATIO: f64 = 40.0;
 
 /// The stepping scheme a scene runs with, and why.
 #[derive(Debug, Clone, Serialize)]

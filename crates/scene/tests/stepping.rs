@@ -39,7 +39,8 @@ fn the_estimate_is_half_the_skin_over_sigma_u_at_low_speed_and_falls_as_one_over
     };
     // ⟨u_s⟩ ∝ Rλ² (eq. 13): doubling Rλ divides the estimate by 4 (to the floor).
     assert!((at(100.0) / at(200.0) - 4.0).abs() < 4.0 / at(200.0));
-    // The bench's two anchors: 298 at Rλ = 100 (18× measured), 33 at 300 (parity).
+    // The bench's anchors: 298 at Rλ = 100 (18× measured), 74 at 200 (7×),
+    // 47 at 250 (4.4×), 33 at 300 (parity).
     assert_eq!(at(100.0), 298.0);
     assert_eq!(at(300.0), 33.0);
     // At Rλ = 50 the drag bound (a tenth of the Stokes time) caps it.
@@ -70,16 +71,16 @@ fn an_explicit_scheme_is_kept_and_auto_falls_back_without_collisions_or_below_th
     assert!(r.scene.effects.collisions.is_none());
     assert_eq!(r.stepping.scheme, SteppingScheme::Fixed);
     assert_eq!(r.stepping.estimated_ratio, 0.0);
-    // max_step_ratio bounds the estimate: 50 steps cannot pay.
+    // max_step_ratio bounds the estimate: 30 steps cannot pay.
     let r = resolved(
         "paper-2d.toml",
-        &["flow.r_lambda=50", "time.max_step_ratio=50"],
+        &["flow.r_lambda=50", "time.max_step_ratio=30"],
     )
     .unwrap();
-    assert_eq!(r.stepping.estimated_ratio, 50.0);
+    assert_eq!(r.stepping.estimated_ratio, 30.0);
     assert_eq!(r.stepping.scheme, SteppingScheme::Fixed);
     assert!(
-        r.stepping.reason.contains("below 100"),
+        r.stepping.reason.contains("below 40"),
         "{}",
         r.stepping.reason
     );
