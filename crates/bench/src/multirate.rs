@@ -141,12 +141,16 @@ fn time_case<const D: usize>(c: &Case, smoke: bool, rep: usize) -> Result<Row, C
     w.fill_random().map_err(CliError::Input)?;
     // The 3D boxes hold 5-10× the disks of the 2D one: shorter windows.
     let cap = if D == 2 { 10_000 } else { 2_000 };
-    // Warm-up with the multi-rate scheme: the inflow and the drag settle
-    // the velocities, contacts form.
+    // Warm-up with the multi-rate scheme: a whole transit in 2D, so that
+    // the box holds inflow particles of every age and the lasting contacts
+    // their steady number (they build up with a particle's age: windows
+    // right after the fill saw a tenth of the contact-resolved work at
+    // Rλ = 300). In 3D a quarter transit (a transit there is half an hour).
     let warm = if smoke {
         200
     } else {
-        ((0.02 * transit_steps) as u64).clamp(2000, 12 * cap)
+        let share = if D == 2 { 1.0 } else { 0.25 };
+        ((share * transit_steps) as u64).max(2000)
     };
     advance_chunked(&mut w, warm)?;
     let n_fixed = if smoke {

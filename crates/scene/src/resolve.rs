@@ -101,11 +101,12 @@ pub const MAX_NAME_CHARS: usize = 200;
 
 /// The smallest macro step, in contact steps, the scene must allow for
 /// `time.scheme = "auto"` to choose the multi-rate scheme [-]. Measured
-/// (`ductmix bench multirate`, docs/MODEL.md §1.1, README) on the paper's
-/// 2D box: the scheme gains 18× at an estimate of 298 (Rλ = 100), 7.0× at
-/// 74 (Rλ = 200) and 4.4× at 47 (Rλ = 250), and nothing at 33 (Rλ = 300,
-/// where three quarters of the particle-steps fall back to the fixed step);
-/// the threshold lies between the last two.
+/// (`ductmix bench multirate`, README): right after a fill of the paper's 2D
+/// box the scheme gains 18× at an estimate of 298 (Rλ = 100) and 4.4× at 47
+/// (Rλ = 250), and at 33 (Rλ = 300) three quarters of the work fall back;
+/// in the steady state (a transit after the fill) it falls back at every
+/// estimate of 74 and below and costs what the fixed step costs (0.93-1.26×,
+/// noise), so the choice is harmless where the scheme cannot save.
 pub const AUTO_MIN_RATIO: f64 = 40.0;
 
 /// The stepping scheme a scene runs with, and why.

@@ -480,14 +480,12 @@ fn resume_d<const D: usize>(
     mut st: RunState<D>,
     ctl: &RunControl,
 ) -> StudyResult<RunOutcome> {
-    if let Some(out) = &o.out {
-        if out != dir {
-            return Err(StudyError::Input(format!(
-                "invalid value for `--out` = {} beside `--resume` = {}: a resumed run continues in its own directory; leave out --out (or copy the directory first)",
-                out.display(),
-                dir.display()
-            )));
-        }
+    if let Some(out) = o.out.as_ref().filter(|out| *out != dir) {
+        return Err(StudyError::Input(format!(
+            "invalid value for `--out` = {} beside `--resume` = {}: a resumed run continues in its own directory; leave out --out (or copy the directory first)",
+            out.display(),
+            dir.display()
+        )));
     }
     let mut scene: Scene = serde_json::from_str(&st.scene).map_err(|e| {
         StudyError::Input(format!(
