@@ -105,6 +105,7 @@ const CASES: &[Case] = &[
 /// The measured row of one case.
 struct Row {
     label: &'static str,
+    dimension: usize,
     rl: f64,
     transit: f64,
     particles: usize,
@@ -193,6 +194,7 @@ fn time_case<const D: usize>(c: &Case, smoke: bool, rep: usize) -> Result<Row, C
     }
     Ok(Row {
         label: c.label,
+        dimension: D,
         rl: c.rl,
         transit: r.transit_time,
         particles: w.box_count(),
@@ -293,7 +295,7 @@ pub(crate) fn bench_multirate(smoke: bool, rep: usize, only: Option<&str>) -> Re
     let hi = rows.iter().find(|c| c.label == "rl1000");
     let lo = rows
         .iter()
-        .find(|c| c.dimension_is_2d() && c.label != "rl1000");
+        .find(|c| c.dimension == 2 && c.label != "rl1000");
     if let (Some(hi), Some(lo)) = (hi, lo) {
         println!(
             "  a transit at Rλ = {} costs {:.1}× one at Rλ = 1000 with the multi-rate scheme ({:.0}× with the fixed step)",
@@ -309,10 +311,4 @@ pub(crate) fn bench_multirate(smoke: bool, rep: usize, only: Option<&str>) -> Re
         );
     }
     Ok(())
-}
-
-impl Row {
-    fn dimension_is_2d(&self) -> bool {
-        !self.label.starts_with("3d")
-    }
 }

@@ -23,6 +23,18 @@ struct Trial {
     seconds: f64,
 }
 
+/// A trial with no environment of its own and ten seconds to end.
+fn refused(what: &'static str, args: Vec<String>, words: &'static [&'static str]) -> Trial {
+    Trial {
+        what,
+        args,
+        env: vec![],
+        code: 2,
+        words,
+        seconds: 10.0,
+    }
+}
+
 fn run(t: &Trial) -> (Option<i32>, String, f64) {
     let mut c = Command::new(env!("CARGO_BIN_EXE_ductmix"));
     c.args(&t.args)
@@ -125,22 +137,16 @@ fn every_class_ends_with_its_exit_code_and_words_in_time() {
     };
     let long_name = format!("name=\"{}\"", "n".repeat(50_000));
     let trials = vec![
-        Trial {
-            what: "a dashpot far above its stability limit",
-            args: check_scene(&["effects.collisions.damping=1e3"]),
-            env: vec![],
-            code: 2,
-            words: &["effects.collisions.damping", "stability limit", "1.5859e-5"],
-            seconds: 10.0,
-        },
-        Trial {
-            what: "a warm-up of 1e308 transits (spun at step 4 forever)",
-            args: check_scene(&["analysis.warmup_transits=1e308"]),
-            env: vec![],
-            code: 2,
-            words: &["analysis.warmup_transits", "beyond what one run can do"],
-            seconds: 10.0,
-        },
+        refused(
+            "a dashpot far above its stability limit",
+            check_scene(&["effects.collisions.damping=1e3"]),
+            &["effects.collisions.damping", "stability limit", "1.5859e-5"],
+        ),
+        refused(
+            "a warm-up of 1e308 transits (spun at step 4 forever)",
+            check_scene(&["analysis.warmup_transits=1e308"]),
+            &["analysis.warmup_transits", "beyond what one run can do"],
+        ),
         Trial {
             what: "a warm-up as long as the run (0 ± 0 with R² = 1): a warning, no statistic",
             args: vec![
@@ -163,38 +169,26 @@ fn every_class_ends_with_its_exit_code_and_words_in_time() {
             ],
             seconds: 60.0,
         },
-        Trial {
-            what: "a control character in the name (SVG not well-formed)",
-            args: check_scene(&["name=\"a\\u0007b\""]),
-            env: vec![],
-            code: 2,
-            words: &["`name`", "control character U+0007"],
-            seconds: 10.0,
-        },
-        Trial {
-            what: "a 50 kB name (copied into every figure)",
-            args: check_scene(&[&long_name]),
-            env: vec![],
-            code: 2,
-            words: &["`name`", "more than 200"],
-            seconds: 10.0,
-        },
-        Trial {
-            what: "a max_step_ratio with the fixed scheme",
-            args: check_scene(&["time.scheme=\"fixed\"", "time.max_step_ratio=10"]),
-            env: vec![],
-            code: 2,
-            words: &["time.max_step_ratio", "\"auto\" only"],
-            seconds: 10.0,
-        },
-        Trial {
-            what: "16 axes of 16 values (wrapped to 0 cases, exit 0)",
-            args: vec!["sweep".into(), "plan".into(), huge.clone()],
-            env: vec![],
-            code: 2,
-            words: &["more than 100,000", "16 × 16"],
-            seconds: 10.0,
-        },
+        refused(
+            "a control character in the name (SVG not well-formed)",
+            check_scene(&["name=\"a\\u0007b\""]),
+            &["`name`", "control character U+0007"],
+        ),
+        refused(
+            "a 50 kB name (copied into every figure)",
+            check_scene(&[&long_name]),
+            &["`name`", "more than 200"],
+        ),
+        refused(
+            "a max_step_ratio with the fixed scheme",
+            check_scene(&["time.scheme=\"fixed\"", "time.max_step_ratio=10"]),
+            &["time.max_step_ratio", "\"auto\" only"],
+        ),
+        refused(
+            "16 axes of 16 values (wrapped to 0 cases, exit 0)",
+            vec!["sweep".into(), "plan".into(), huge.clone()],
+            &["more than 100,000", "16 × 16"],
+        ),
         Trial {
             what: "an axis value the scene refuses (found at run time, exit 3)",
             args: vec!["sweep".into(), "plan".into(), rejected.clone()],
@@ -344,30 +338,21 @@ fn every_class_ends_with_its_exit_code_and_words_in_time() {
         ]
     };
     let more = vec![
-        Trial {
-            what: "pde.turbulent_schmidt = 0 (failed after the particle run)",
-            args: check_duct("pde.turbulent_schmidt=0"),
-            env: vec![],
-            code: 2,
-            words: &["pde.turbulent_schmidt", "> 0"],
-            seconds: 10.0,
-        },
-        Trial {
-            what: "a 2D duct box on the wall (failed after the particle run)",
-            args: check_duct("effects.mean_flow.box_origin=[0, 0]"),
-            env: vec![],
-            code: 2,
-            words: &["effects.mean_flow.box_origin", "not on a wall"],
-            seconds: 10.0,
-        },
-        Trial {
-            what: "an --out another ductmix is writing into",
-            args: small_run(&held),
-            env: vec![],
-            code: 2,
-            words: &["another ductmix", "is writing into it"],
-            seconds: 10.0,
-        },
+        refused(
+            "pde.turbulent_schmidt = 0 (failed after the particle run)",
+            check_duct("pde.turbulent_schmidt=0"),
+            &["pde.turbulent_schmidt", "> 0"],
+        ),
+        refused(
+            "a 2D duct box on the wall (failed after the particle run)",
+            check_duct("effects.mean_flow.box_origin=[0, 0]"),
+            &["effects.mean_flow.box_origin", "not on a wall"],
+        ),
+        refused(
+            "an --out another ductmix is writing into",
+            small_run(&held),
+            &["another ductmix", "is writing into it"],
+        ),
         Trial {
             what: "an --out whose lock was left by a killed run: taken over",
             args: small_run(&stale),
@@ -376,14 +361,11 @@ fn every_class_ends_with_its_exit_code_and_words_in_time() {
             words: &["run `quickstart`"],
             seconds: 60.0,
         },
-        Trial {
-            what: "an --out with a user's own files",
-            args: small_run(&foreign),
-            env: vec![],
-            code: 2,
-            words: &["not a ductmix run's", "summary.json", "--force"],
-            seconds: 10.0,
-        },
+        refused(
+            "an --out with a user's own files",
+            small_run(&foreign),
+            &["not a ductmix run's", "summary.json", "--force"],
+        ),
     ];
     let trials: Vec<Trial> = trials.into_iter().chain(data_trials).chain(more).collect();
     let mut failures = Vec::new();

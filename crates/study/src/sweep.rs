@@ -163,10 +163,11 @@ pub fn shard_of(arg: Option<&str>) -> Result<(usize, usize), StudyError> {
     let var = |k: &str| -> Result<Option<usize>, StudyError> {
         match std::env::var(k) {
             Err(std::env::VarError::NotPresent) => Ok(None),
-            Ok(v) if v.trim().parse::<usize>().is_ok() => Ok(v.trim().parse().ok()),
-            Ok(v) => Err(StudyError::Input(format!(
-                "invalid value for the environment variable {k} = {v:?}: not a non-negative integer (give --shard I/N, or run under a Slurm job array)"
-            ))),
+            Ok(v) => v.trim().parse::<usize>().map(Some).map_err(|_| {
+                StudyError::Input(format!(
+                    "invalid value for the environment variable {k} = {v:?}: not a non-negative integer (give --shard I/N, or run under a Slurm job array)"
+                ))
+            }),
             Err(e) => Err(StudyError::Input(format!(
                 "invalid value for the environment variable {k}: {e}"
             ))),
