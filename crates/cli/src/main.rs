@@ -2,6 +2,18 @@
 //!
 //! Exit codes: 0 success, 2 bad input, 3 numerical failure.
 
+/// `println!` that ends the process quietly (exit 0) when stdout is a
+/// closed pipe (`ductmix check … | head -1`), instead of panicking: the
+/// reader has what it wanted.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        if writeln!(std::io::stdout().lock(), $($t)*).is_err() {
+            std::process::exit(0);
+        }
+    }};
+}
+
 mod common;
 mod verbs;
 
@@ -17,6 +29,11 @@ struct Cli {
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long, global = true)]
     threads: Option<usize>,
+    /// Most memory a run may plan to use (e.g. 8G, 500M, 2GiB; default: 80 %
+    /// of the machine's). A scene that would need more is refused before it
+    /// allocates (exit 2), naming the keys that size it.
+    #[arg(long, global = true, value_name = "SIZE")]
+    max_memory: Option<String>,
     #[command(subcommand)]
     verb: Verb,
 }
@@ -61,12 +78,21 @@ enum Verb {
     },
     /// Work-precision studies: error of headline numbers against wall time.
     Accuracy(studies::AccuracyArgs),
-    /// Benchmarks (tracers, dem, effects, pde, flow, memory, or all).
+    /// Benchmarks (tracers, dem, effects, pde, flow, multirate, memory, or all).
     Bench(studies::BenchArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Some(m) = &cli.max_memory {
+        match ductmix_core::memory::parse_size(m) {
+            Ok(b) => ductmix_core::memory::set_limit(b),
+            Err(e) => {
+                eprintln!("error: invalid value for `--max-memory` = {m}: {e}");
+                return ExitCode::from(2);
+            }
+        }
+    }
     if let Some(n) = cli.threads {
         if n == 0 {
             eprintln!("error: invalid value for `--threads` = 0: must be >= 1");

@@ -48,22 +48,20 @@ fn run(t: &Trial) -> (Option<i32>, String, f64) {
     }
     let start = Instant::now();
     let mut child = c.spawn().unwrap();
+    // The pipes are drained while the child runs (a full pipe would block it).
+    let drain = |mut r: Box<dyn Read + Send>| {
+        std::thread::spawn(move || {
+            let mut b = Vec::new();
+            let _ = r.read_to_end(&mut b);
+            String::from_utf8_lossy(&b).into_owned()
+        })
+    };
+    let out = drain(Box::new(child.stdout.take().unwrap()));
+    let err = drain(Box::new(child.stderr.take().unwrap()));
     let limit = Duration::from_secs_f64(t.seconds);
     loop {
         if let Some(status) = child.try_wait().unwrap() {
-            let mut text = String::new();
-            child
-                .stdout
-                .take()
-                .unwrap()
-                .read_to_string(&mut text)
-                .unwrap();
-            child
-                .stderr
-                .take()
-                .unwrap()
-                .read_to_string(&mut text)
-                .unwrap();
+            let text = out.join().unwrap() + &err.join().unwrap();
             return (status.code(), text, start.elapsed().as_secs_f64());
         }
         if start.elapsed() > limit {
@@ -179,6 +177,27 @@ fn every_class_ends_with_its_exit_code_and_words_in_time() {
             check_scene(&[&long_name]),
             &["`name`", "more than 200"],
         ),
+        refused(
+            "flow.r_lambda = 1e9 (blamed on time.step, which the user did not set)",
+            check_scene(&["flow.r_lambda=1e9"]),
+            &["`flow.r_lambda` = 1e9", "crosses the box"],
+        ),
+        Trial {
+            what: "time.duration on a scene with transits (refused: both given)",
+            args: check_scene(&["time.duration=1e-3"]),
+            env: vec![],
+            code: 0,
+            words: &["duration 1.0000e-3 s = 2540 steps"],
+            seconds: 10.0,
+        },
+        Trial {
+            what: "an effect switched off by --set (no such key)",
+            args: check_scene(&["effects.turbulence=off", "effects.collisions=false"]),
+            env: vec![],
+            code: 0,
+            words: &["effects on:\n  - drag: quadratic, C_D = 0.45\n  - mean flow: uniform"],
+            seconds: 10.0,
+        },
         refused(
             "a max_step_ratio with the fixed scheme",
             check_scene(&["time.scheme=\"fixed\"", "time.max_step_ratio=10"]),
@@ -367,7 +386,166 @@ fn every_class_ends_with_its_exit_code_and_words_in_time() {
             &["not a ductmix run's", "summary.json", "--force"],
         ),
     ];
-    let trials: Vec<Trial> = trials.into_iter().chain(data_trials).chain(more).collect();
+    // Work and memory admitted before they are spent.
+    let dilute = dir.join("dilute");
+    let mut admitted = vec![
+        refused(
+            "flow.a0 = 1e308 (t_η = 0: a tracer step that never ends)",
+            check_scene(&["flow.a0=1e308"]),
+            &["flow.a0", "beyond what one run can do"],
+        ),
+        refused(
+            "analysis bins of 1.6 TB (slices = boxes = 10000, batches = 1000)",
+            check_scene(&[
+                "analysis.slices=10000",
+                "analysis.boxes=10000",
+                "analysis.batches=1000",
+            ]),
+            &["analysis.batches", "1.6 TB", "--max-memory"],
+        ),
+        refused(
+            "a scene above --max-memory",
+            [
+                vec!["--max-memory".to_string(), "10M".to_string()],
+                check_scene(&[]),
+            ]
+            .concat(),
+            &[
+                "particles.volume_fraction",
+                "limit of 10.0 MB (--max-memory)",
+            ],
+        ),
+        refused(
+            "--max-memory that is not a size",
+            [
+                vec!["--max-memory".to_string(), "lots".to_string()],
+                check_scene(&[]),
+            ]
+            .concat(),
+            &["--max-memory", "not a size"],
+        ),
+        Trial {
+            what: "a 1 m × 1 m box at ρv = 1e-5 (grew to 4.4 GB and aborted in the neighbour grid)",
+            args: vec![
+                "run".into(),
+                base.clone(),
+                "--out".into(),
+                dilute.display().to_string(),
+                "--set".into(),
+                "domain.length=[1.0, 1.0]".into(),
+                "--set".into(),
+                "particles.volume_fraction=1e-5".into(),
+                "--set".into(),
+                "time.transits=1e-5".into(),
+            ],
+            env: vec![],
+            code: 0,
+            words: &["run `quickstart`", "31831 particles"],
+            seconds: 60.0,
+        },
+    ];
+    // Directories that belong to another run or sweep.
+    let a_run = dir.join("a-run");
+    write(
+        &a_run,
+        "manifest.json",
+        "{\"program\": \"ductmix\", \"verb\": \"run\", \"status\": \"ok\"}",
+    );
+    let other_sweep = dir.join("other-sweep");
+    write(
+        &other_sweep,
+        "sweep.json",
+        &format!("{{\"base\": {base:?}, \"axes\": [\"analysis.boxes\"], \"cases\": []}}"),
+    );
+    let sweep_into = |out: &Path| {
+        vec![
+            "sweep".to_string(),
+            "run".into(),
+            plain.clone(),
+            "--out".into(),
+            out.display().to_string(),
+        ]
+    };
+    admitted.extend([
+        refused(
+            "a run inside another run's flow/",
+            small_run(&a_run.join("flow").join("mine")),
+            &["lies inside", "a-run", "`run` run"],
+        ),
+        refused(
+            "a sweep into a single run's directory",
+            sweep_into(&a_run),
+            &["single run's directory"],
+        ),
+        refused(
+            "a sweep into another sweep's folder",
+            sweep_into(&other_sweep),
+            &["another sweep's cases", "analysis.boxes"],
+        ),
+    ]);
+    // I/O faults (a full disk, injected): a periodic checkpoint that cannot
+    // be written does not end the run; a result that cannot be written is
+    // exit 1 naming the path, and no temporary is left.
+    let faults = dir.join("faults");
+    let summary_fault = dir.join("summary-fault");
+    let with = |out: &Path, extra: &[&str]| {
+        let mut a = small_run(out);
+        for e in extra {
+            a.push("--set".into());
+            a.push(e.to_string());
+        }
+        a
+    };
+    admitted.extend([
+        Trial {
+            what: "a full disk at every periodic checkpoint (killed the run)",
+            args: with(&faults, &["output.checkpoint_interval=1e-6"]),
+            env: vec![("DUCTMIX_FAULT_WRITE", "checkpoint.bin")],
+            code: 0,
+            words: &[
+                "periodic checkpoint could not be written",
+                "the run goes on",
+                "run `quickstart`",
+            ],
+            seconds: 60.0,
+        },
+        Trial {
+            what: "a full disk at summary.json (exit 1 without the path, temporaries left)",
+            args: small_run(&summary_fault),
+            env: vec![("DUCTMIX_FAULT_WRITE", "summary.json")],
+            code: 1,
+            words: &["summary.json", "no space left on device"],
+            seconds: 60.0,
+        },
+    ]);
+    // An --out that cannot be made: a dangling symlink, a read-only file
+    // system (/proc, read-only even for root, as CI runs).
+    let dangling = dir.join("dangling");
+    let _ = std::os::unix::fs::symlink(dir.join("nowhere").join("deeper"), &dangling);
+    admitted.extend([
+        Trial {
+            what: "an --out that is a dangling symlink (exit 1 without the path)",
+            args: small_run(&dangling),
+            env: vec![],
+            code: 1,
+            words: &["dangling"],
+            seconds: 10.0,
+        },
+        Trial {
+            what: "an --out on a read-only file system (exit 1 without the path)",
+            args: small_run(Path::new("/proc/ductmix-out")),
+            env: vec![],
+            code: 1,
+            words: &["/proc/ductmix-out"],
+            seconds: 10.0,
+        },
+    ]);
+    let trials: Vec<Trial> = trials
+        .into_iter()
+        .chain(data_trials)
+        .chain(more)
+        .chain(admitted)
+        .collect();
     let mut failures = Vec::new();
     for t in &trials {
         let (code, text, secs) = run(t);
@@ -391,6 +569,390 @@ fn every_class_ends_with_its_exit_code_and_words_in_time() {
     );
     assert!(held.join(".ductmix.lock").exists() && !held.join("manifest.json").exists());
     assert!(!stale.join(".ductmix.lock").exists() && stale.join("summary.json").exists());
+    // Nothing was written into the other run's or sweep's directory, no
+    // temporary was left by the failed writes.
+    assert!(!a_run.join("flow").exists() && !a_run.join("cases").exists());
+    assert!(!other_sweep.join("cases").exists());
+    for d in [&faults, &summary_fault] {
+        let tmp: Vec<_> = std::fs::read_dir(d)
+            .map(|r| {
+                r.filter_map(|e| e.ok())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .filter(|n| n.contains(".tmp"))
+                    .collect()
+            })
+            .unwrap_or_default();
+        assert!(tmp.is_empty(), "{}: temporaries left: {tmp:?}", d.display());
+    }
     let _ = std::fs::remove_dir_all(&dir);
     assert!(failures.is_empty(), "{}", failures.join("\n\n"));
+}
+
+/// Send SIGTERM to a running `ductmix` after `after` seconds; returns its
+/// exit code, the seconds from the signal to its end, and its output.
+fn terminate_after(args: &[String], after: f64) -> (Option<i32>, f64, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ductmix"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut b = Vec::new();
+        let _ = err.read_to_end(&mut b);
+        String::from_utf8_lossy(&b).into_owned()
+    });
+    std::thread::sleep(Duration::from_secs_f64(after));
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let t0 = Instant::now();
+    let limit = Duration::from_secs(60);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s.code();
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    (status, t0.elapsed().as_secs_f64(), reader.join().unwrap())
+}
+
+/// SIGTERM in the phases where it was swallowed or killed the process:
+/// inside a long stretch of steps of a large run (up to 1000 steps of
+/// 200,000 disks, ~20 s), the PDE's march on a fine grid, the duct flow
+/// solve. Each ends with exit 130 and the manifest `interrupted` within a
+/// few seconds (the run's time includes writing its checkpoint). The run's
+/// checkpoint then has one byte flipped: the resume refuses it (exit 2).
+#[test]
+fn a_stop_is_honoured_in_every_phase() {
+    let dir = std::env::temp_dir().join(format!("ductmix-signals-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = |f: &str| configs().join(f).display().to_string();
+    let out = |n: &str| dir.join(n).display().to_string();
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let cases: Vec<(&str, Vec<String>, f64, f64)> = vec![
+        (
+            "a stretch of 1000 steps of 200,000 disks",
+            [
+                s(&["--threads", "2", "run"]),
+                vec![cfg("quickstart.toml"), "--out".into(), out("big")],
+                s(&["--set", "domain.length=[0.04, 0.008]"]),
+            ]
+            .concat(),
+            // After the packing (about 2 s here), inside the first stretches.
+            6.0,
+            8.0,
+        ),
+        (
+            "the PDE's march on a 300 × 100 cross-section",
+            [
+                s(&["pde"]),
+                vec![cfg("paper-3d.toml"), "--out".into(), out("pde")],
+                s(&[
+                    "--set",
+                    "pde.dimension=2",
+                    "--set",
+                    "pde.cells_y=300",
+                    "--set",
+                    "pde.cells_z=100",
+                    "--set",
+                    "pde.steps=100000",
+                ]),
+            ]
+            .concat(),
+            3.0,
+            5.0,
+        ),
+        (
+            "the duct k-ε solve on 200 × 300 cells",
+            [
+                s(&["flow"]),
+                vec![cfg("duct-wall-2d.toml"), "--out".into(), out("flow")],
+                s(&[
+                    "--set",
+                    "effects.mean_flow.cells_y=200",
+                    "--set",
+                    "effects.mean_flow.cells_z=300",
+                ]),
+            ]
+            .concat(),
+            2.0,
+            5.0,
+        ),
+    ];
+    let mut failures = Vec::new();
+    for (what, args, after, within) in &cases {
+        let (code, secs, text) = terminate_after(args, *after);
+        let out_dir = &args[args.iter().position(|a| a == "--out").unwrap() + 1];
+        let status =
+            std::fs::read_to_string(Path::new(out_dir).join("manifest.json")).unwrap_or_default();
+        if code != Some(130) || secs > *within || !status.contains("\"interrupted\"") {
+            failures.push(format!(
+                "{what}: exit {code:?} after {secs:.2} s (at most {within}), manifest {}: {}",
+                status.contains("\"interrupted\""),
+                text.chars()
+                    .rev()
+                    .take(400)
+                    .collect::<String>()
+                    .chars()
+                    .rev()
+                    .collect::<String>()
+            ));
+        } else {
+            eprintln!("{what}: exit 130, {secs:.2} s after SIGTERM");
+        }
+    }
+    // One byte of the run's checkpoint flipped: refused, not resumed.
+    let ck = dir.join("big").join("checkpoint.bin");
+    let mut b = std::fs::read(&ck).expect("the interrupted run's checkpoint");
+    let i = b.len() / 3;
+    b[i] ^= 0x10;
+    std::fs::write(&ck, &b).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_ductmix"))
+        .args(["run", "--resume"])
+        .arg(dir.join("big"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stderr);
+    if o.status.code() != Some(2) || !text.contains("damaged") {
+        failures.push(format!(
+            "a flipped checkpoint byte: exit {:?}: {text}",
+            o.status.code()
+        ));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(failures.is_empty(), "{}", failures.join("\n\n"));
+}
+
+/// Whole short runs of a small scene with one to three physics values
+/// changed at random (seeded): each ends in time with exit 0 (a finished
+/// run whose manifest says `ok`), 2 (refused, naming a key) or 3 (a
+/// numerical failure that names its cause) — never a panic, an abort or a
+/// hang. The parser's own fuzz is `crates/scene/tests/fuzz.rs`.
+#[test]
+fn random_physics_values_end_in_a_result_or_a_clear_error() {
+    const CHOICES: &[(&str, &[&str])] = &[
+        ("flow.r_lambda", &["30", "100", "1000", "3000", "1e4"]),
+        (
+            "particles.volume_fraction",
+            &["1e-4", "0.05", "0.4", "0.6", "0.7"],
+        ),
+        ("particles.radius", &["1e-5", "3e-5"]),
+        ("particles.density", &["1.0", "3000.0", "1e5"]),
+        ("effects.collisions.stiffness", &["1e-3", "1.0", "100.0"]),
+        (
+            "effects.collisions.damping",
+            &["0.0", "1e-6", "1e-4", "1e-2"],
+        ),
+        ("time.scheme", &["\"fixed\"", "\"multi-rate\"", "\"auto\""]),
+        ("effects.turbulence.step_ratio", &["0.01", "0.2", "5.0"]),
+        ("analysis.slices", &["1", "2", "50"]),
+        ("analysis.boxes", &["1", "3", "100"]),
+        ("flow.c0", &["0.1", "7.0", "50.0"]),
+        ("effects.drag.drag_coefficient", &["0.01", "0.45", "10.0"]),
+        ("seed", &["0", "7", "18446744073709551615"]),
+    ];
+    // splitmix64: a seeded stream without a dependency.
+    let mut state = 0x5eed_2026_u64;
+    let mut next = move || {
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    };
+    let dir = std::env::temp_dir().join(format!("ductmix-fuzz-runs-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // The quickstart with a fixed duration (a fixed amount of work at any Rλ).
+    let text = std::fs::read_to_string(configs().join("quickstart.toml")).unwrap();
+    let text: String = text
+        .lines()
+        .map(|l| {
+            if l.trim_start().starts_with("transits") {
+                "duration = 2e-4".to_string()
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let base = write(&dir, "scene.toml", &text);
+    let mut failures = Vec::new();
+    let mut codes = [0usize; 4];
+    for trial in 0..30 {
+        let out = dir.join(format!("t{trial}"));
+        let mut args = vec![
+            "--threads".to_string(),
+            "2".into(),
+            "run".into(),
+            base.clone(),
+            "--out".into(),
+            out.display().to_string(),
+            "--set".into(),
+            "domain.length=[0.002, 0.0005]".into(),
+            "--set".into(),
+            "analysis.warmup_transits=0".into(),
+        ];
+        let mut picks = Vec::new();
+        for _ in 0..1 + next() % 3 {
+            let (k, vs) = CHOICES[(next() % CHOICES.len() as u64) as usize];
+            let v = vs[(next() % vs.len() as u64) as usize];
+            picks.push(format!("{k}={v}"));
+        }
+        for p in &picks {
+            args.push("--set".into());
+            args.push(p.clone());
+        }
+        let t = Trial {
+            what: "fuzz",
+            args,
+            env: vec![],
+            code: 0,
+            words: &[],
+            seconds: 90.0,
+        };
+        let (code, text, secs) = run(&t);
+        let tail: String = text
+            .chars()
+            .rev()
+            .take(300)
+            .collect::<String>()
+            .chars()
+            .rev()
+            .collect();
+        match code {
+            Some(0) => {
+                codes[0] += 1;
+                let m = std::fs::read_to_string(out.join("manifest.json")).unwrap_or_default();
+                let s = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
+                if !m.contains("\"ok\"") || serde_json::from_str::<serde_json::Value>(&s).is_err() {
+                    failures.push(format!(
+                        "{picks:?}: exit 0 without an ok manifest and a summary"
+                    ));
+                }
+            }
+            Some(2)
+                if text.contains("invalid value for") || text.contains("parse error at line") =>
+            {
+                codes[2] += 1
+            }
+            Some(3) if text.contains("error:") => codes[3] += 1,
+            _ => failures.push(format!(
+                "{picks:?}: exit {code:?} after {secs:.1} s: {tail}"
+            )),
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    eprintln!(
+        "fuzzed runs: {} ok, {} refused, {} numerical failures",
+        codes[0], codes[2], codes[3]
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+    assert!(
+        codes[0] >= 5 && codes[2] >= 1,
+        "the trials must reach both outcomes: {codes:?}"
+    );
+}
+
+/// A reader that closes the pipe after one line (`ductmix check … | head -1`)
+/// ends the command quietly: exit 0, no panic (it panicked with exit 101 in
+/// 6 of 30 tries). The plan of a sweep of 3,000 cases prints far more than
+/// a pipe holds, so its writes after the close always fail.
+#[test]
+fn a_closed_pipe_ends_quietly() {
+    use std::io::BufRead;
+    let dir = std::env::temp_dir().join(format!("ductmix-pipe-{}", std::process::id()));
+    let base = configs().join("quickstart.toml").display().to_string();
+    let seeds: Vec<String> = (1..=3000).map(|k| k.to_string()).collect();
+    let sweep = write(
+        &dir,
+        "many.toml",
+        &format!("base = {base:?}\n[axes]\nseed = [{}]\n", seeds.join(", ")),
+    );
+    for args in [
+        vec!["check".to_string(), base.clone()],
+        vec!["sweep".to_string(), "plan".into(), sweep.clone()],
+    ] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_ductmix"))
+            .args(&args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut first = String::new();
+        std::io::BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut first)
+            .unwrap();
+        assert!(!first.is_empty());
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The manifest's `git_revision` is ductmix's own (recorded at build time),
+/// not that of the repository the user runs in.
+#[test]
+fn the_git_revision_is_ductmixs_own() {
+    let git = |dir: &Path, args: &[&str]| {
+        Command::new("git")
+            .args([
+                "-c",
+                "user.name=t",
+                "-c",
+                "user.email=t@t",
+                "-c",
+                "commit.gpgsign=false",
+            ])
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let Some(own) = git(root, &["rev-parse", "--short=12", "HEAD"]) else {
+        eprintln!("not a git checkout: nothing to compare");
+        return;
+    };
+    let user = std::env::temp_dir().join(format!("ductmix-user-repo-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&user);
+    std::fs::create_dir_all(&user).unwrap();
+    git(&user, &["init", "-q"]).expect("git init");
+    git(&user, &["commit", "-q", "--allow-empty", "-m", "user's"]).expect("git commit");
+    let theirs = git(&user, &["rev-parse", "--short=12", "HEAD"]).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_ductmix"))
+        .args(["run"])
+        .arg(configs().join("quickstart.toml"))
+        .args([
+            "--out",
+            "out",
+            "--set",
+            "domain.length=[0.002, 0.0005]",
+            "--set",
+            "time.transits=0.2",
+        ])
+        .current_dir(&user)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(user.join("out/manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        m["git_revision"],
+        own.as_str(),
+        "the user's repository is at {theirs}"
+    );
+    let _ = std::fs::remove_dir_all(&user);
 }

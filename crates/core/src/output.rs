@@ -7,22 +7,55 @@ use std::fs;
 use std::io::{self, Write};
 use std::path::Path;
 
-/// Write `bytes` to `path` atomically.
+/// Write `bytes` to `path` atomically. An error names the path, and the
+/// temporary file is removed (a full disk leaves no `.NAME.tmpPID` behind).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
-    fs::create_dir_all(dir)?;
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("out");
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    {
+    let attempt = || -> io::Result<()> {
+        fs::create_dir_all(dir)?;
         let mut f = fs::File::create(&tmp)?;
+        if injected_fault(name) {
+            return Err(io::Error::new(
+                io::ErrorKind::StorageFull,
+                format!("no space left on device (injected by {FAULT_VARIABLE})"),
+            ));
+        }
         f.write_all(bytes)?;
         f.sync_all()?;
-    }
-    fs::rename(&tmp, path)?;
-    Ok(())
+        drop(f);
+        fs::rename(&tmp, path)
+    };
+    attempt().map_err(|e| {
+        let _ = fs::remove_file(&tmp);
+        named(path, e)
+    })
+}
+
+/// An I/O error with the path it concerns (the bare error names none).
+pub fn named(path: &Path, e: io::Error) -> io::Error {
+    io::Error::new(e.kind(), format!("{}: {e}", path.display()))
+}
+
+/// The environment variable that makes [`write_atomic`] fail, as a full
+/// disk would, for the files whose name it gives (comma-separated): how the
+/// tests check what a run does when a write fails, without filling a disk.
+pub const FAULT_VARIABLE: &str = "DUCTMIX_FAULT_WRITE";
+
+fn injected_fault(name: &str) -> bool {
+    static NAMES: std::sync::OnceLock<Vec<String>> = std::sync::OnceLock::new();
+    NAMES
+        .get_or_init(|| {
+            std::env::var(FAULT_VARIABLE)
+                .map(|v| v.split(',').map(|s| s.trim().to_string()).collect())
+                .unwrap_or_default()
+        })
+        .iter()
+        .any(|n| n == name)
 }
 
 /// Serialise `value` as pretty JSON and write it atomically.

@@ -57,15 +57,26 @@ fn rsa<const D: usize>(
     let d = 2.0 * r;
     let mut ncell = [1usize; D];
     let mut cs = [0.0; D];
-    let mut total = 1usize;
     for k in 0..D {
         let l = region.hi[k] - region.lo[k];
-        ncell[k] = ((l / d).floor() as usize).max(1);
-        cs[k] = l / ncell[k] as f64;
-        total = total.checked_mul(ncell[k])?;
+        ncell[k] = ((l / d).floor().min(1e9) as usize).max(1);
     }
-    if total > 200_000_000 {
-        return None;
+    // Cells at least 2r wide and at most four per particle: a large dilute
+    // region gets wider cells, not more (the same points are accepted; a
+    // wider cell only tests more of them).
+    let cap = 4 * n + 1024;
+    while ncell
+        .iter()
+        .try_fold(1usize, |a, &c| a.checked_mul(c))
+        .is_none_or(|t| t > cap)
+    {
+        let k = (0..D).max_by_key(|&k| ncell[k]).unwrap_or(0);
+        ncell[k] = (ncell[k] / 2).max(1);
+    }
+    let mut total = 1usize;
+    for k in 0..D {
+        cs[k] = (region.hi[k] - region.lo[k]) / ncell[k] as f64;
+        total *= ncell[k];
     }
     let mut head: Vec<Vec<u32>> = vec![Vec::new(); total];
     let mut pts: Vec<Vect<D>> = Vec::with_capacity(n);

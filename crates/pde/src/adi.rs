@@ -206,6 +206,16 @@ impl SolverAdi {
         crate::sample(self, xs)
     }
 
+    /// [`sample`](Self::sample), ending with `Err(STOPPED)` when `stop` is
+    /// raised.
+    pub fn sample_polled(
+        &mut self,
+        xs: &[f64],
+        stop: Option<&std::sync::atomic::AtomicBool>,
+    ) -> Result<Vec<Vec<f64>>, String> {
+        crate::sample_polled(self, xs, stop)
+    }
+
     /// ∫ u ρ dA, the conserved flux [m³/s].
     pub fn flux(&self) -> f64 {
         let ny = self.grid.ny();

@@ -132,11 +132,27 @@ pub(crate) fn march_to<M: Marcher>(m: &mut M, x_end: f64) -> Result<(), String> 
 /// Fields at increasing positions `xs`: full steps, with linear interpolation
 /// between the two steps around each position (second order, like the scheme).
 pub(crate) fn sample<M: Marcher>(m: &mut M, xs: &[f64]) -> Result<Vec<Vec<f64>>, String> {
+    sample_polled(m, xs, None)
+}
+
+/// The message of a march that a raised stop flag ended.
+pub const STOPPED: &str = "stopped on request";
+
+/// [`sample`], ending with `Err(STOPPED)` between two steps when `stop` is
+/// raised (a long march honours a stop within one step).
+pub(crate) fn sample_polled<M: Marcher>(
+    m: &mut M,
+    xs: &[f64],
+    stop: Option<&std::sync::atomic::AtomicBool>,
+) -> Result<Vec<Vec<f64>>, String> {
     let mut out = Vec::with_capacity(xs.len());
     let mut prev = (m.position(), m.field().to_vec());
     let dx = m.marching().dx;
     for &xt in xs {
         while m.position() < xt {
+            if stop.is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed)) {
+                return Err(STOPPED.into());
+            }
             prev = (m.position(), m.field().to_vec());
             let (h, theta) = if m.steps_done() < m.marching().start_steps {
                 (0.5 * dx, 1.0)

@@ -183,6 +183,16 @@ impl Solver2d {
         crate::sample(self, xs)
     }
 
+    /// [`sample`](Self::sample), ending with `Err(STOPPED)` when `stop` is
+    /// raised.
+    pub fn sample_polled(
+        &mut self,
+        xs: &[f64],
+        stop: Option<&std::sync::atomic::AtomicBool>,
+    ) -> Result<Vec<Vec<f64>>, String> {
+        crate::sample_polled(self, xs, stop)
+    }
+
     /// ∫ ρ dA [m²].
     pub fn integral(&self) -> f64 {
         let ny = self.grid.ny();

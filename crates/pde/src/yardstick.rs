@@ -69,10 +69,12 @@ pub fn mixing_2d(
         mean_velocity,
         marching,
         CrossSectionSolver::Cholesky,
+        None,
     )
 }
 
-/// Λ(x), its fit and D from the cross-section form with the chosen solver.
+/// Λ(x), its fit and D from the cross-section form with the chosen solver
+/// (a raised `stop` ends the march with `Err(STOPPED)`).
 pub fn mixing_2d_with(
     geometry: &SliceGeometry,
     grid: CrossSection,
@@ -81,13 +83,13 @@ pub fn mixing_2d_with(
     mean_velocity: f64,
     marching: Marching,
     solver: CrossSectionSolver,
+    stop: Option<&std::sync::atomic::AtomicBool>,
 ) -> Result<MixingResult, String> {
     let fields = match solver {
-        CrossSectionSolver::Cholesky => {
-            Solver2d::heaviside(grid.clone(), velocity, d, marching)?.sample(&geometry.positions)?
-        }
+        CrossSectionSolver::Cholesky => Solver2d::heaviside(grid.clone(), velocity, d, marching)?
+            .sample_polled(&geometry.positions, stop)?,
         CrossSectionSolver::Adi => SolverAdi::heaviside(grid.clone(), velocity, d, marching)?
-            .sample(&geometry.positions)?,
+            .sample_polled(&geometry.positions, stop)?,
     };
     let mut acc = MixingAccumulator::new(geometry.clone(), 2);
     acc.min_box_count = 0.0;

@@ -132,8 +132,11 @@ pub fn valid_paths() -> Vec<String> {
 /// read as TOML (number, boolean, array, quoted string, inline table) or,
 /// failing that, as a bare string. A table path takes an inline table and
 /// replaces the whole table (so that `--set 'effects.drag={law="stokes"}'`
-/// switches a variant without leaving its old fields behind). Paths that do
-/// not exist are errors naming the closest one.
+/// switches a variant without leaving its old fields behind). An effect
+/// set to `false` or `"off"` is switched off (`--set effects.turbulence=off`),
+/// one set to `true` or `"on"` is switched on with its defaults; `time.duration`
+/// and `time.transits` replace each other (a scene gives one of them). Paths
+/// that do not exist are errors naming the closest one.
 pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), SceneError> {
     let (path, raw) = assignment.split_once('=').ok_or_else(|| {
         InputError::new(
@@ -144,6 +147,49 @@ pub fn apply_override(table: &mut toml::Table, assignment: &str) -> Result<(), S
     })?;
     let path = path.trim();
     let raw = raw.trim();
+    if let Some(effect) = path
+        .strip_prefix("effects.")
+        .filter(|e| EFFECTS.contains(e))
+    {
+        let on = match raw.trim_matches('"') {
+            "false" | "off" => false,
+            "true" | "on" => true,
+            _ => return apply_value(table, path, raw),
+        };
+        let effects = table
+            .entry("effects")
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let Some(effects) = effects.as_table_mut() else {
+            return Err(
+                InputError::new("--set", path, "`effects` is not a table in the scene").into(),
+            );
+        };
+        if on {
+            effects
+                .entry(effect)
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        } else {
+            effects.remove(effect);
+        }
+        return Ok(());
+    }
+    if let Some(other) = match path {
+        "time.duration" => Some("transits"),
+        "time.transits" => Some("duration"),
+        _ => None,
+    } {
+        if let Some(t) = table.get_mut("time").and_then(|t| t.as_table_mut()) {
+            t.remove(other);
+        }
+    }
+    apply_value(table, path, raw)
+}
+
+/// The effects a scene may switch on and off by name.
+const EFFECTS: [&str; 5] = ["collisions", "drag", "turbulence", "mean_flow", "gravity"];
+
+/// Set `path` to the TOML value `raw` (a bare string where it is not TOML).
+fn apply_value(table: &mut toml::Table, path: &str, raw: &str) -> Result<(), SceneError> {
     let paths = valid_paths();
     let table_path =
         raw.starts_with('{') && paths.iter().any(|p| p.starts_with(&format!("{path}.")));
@@ -208,9 +254,17 @@ pub fn parse_scene(
     for o in overrides {
         apply_override(&mut table, o)?;
     }
-    Scene::deserialize(toml::Value::Table(table)).map_err(|e| SceneError::Parse {
-        source_name: format!("{source_name} (after --set)"),
-        message: enrich(&e.to_string()),
+    let source_name = format!("{source_name} (after --set)");
+    Scene::deserialize(toml::Value::Table(table.clone())).map_err(|e| {
+        // A value has no position once set: the table written out and read
+        // again gives the error its line, and so the key it concerns.
+        let located = toml::to_string(&table)
+            .ok()
+            .and_then(|t| toml::from_str::<Scene>(&t).err());
+        SceneError::Parse {
+            source_name,
+            message: enrich(&located.map_or_else(|| e.to_string(), |l| l.to_string())),
+        }
     })
 }
 
@@ -226,6 +280,25 @@ pub fn load_scene_file(path: &Path, overrides: &[String]) -> Result<Scene, Scene
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn effects_switch_off_and_on_and_duration_replaces_transits() {
+        let mut t: toml::Table = toml::from_str(
+            "[time]\ntransits = 3.0\n[effects.drag]\nlaw = \"quadratic\"\n[effects.turbulence]\n",
+        )
+        .unwrap();
+        apply_override(&mut t, "effects.turbulence=off").unwrap();
+        apply_override(&mut t, "effects.drag=\"off\"").unwrap();
+        apply_override(&mut t, "effects.collisions=on").unwrap();
+        let e = t["effects"].as_table().unwrap();
+        assert!(!e.contains_key("turbulence") && !e.contains_key("drag"));
+        assert!(e["collisions"].as_table().unwrap().is_empty());
+        apply_override(&mut t, "time.duration=1e-3").unwrap();
+        assert!(!t["time"].as_table().unwrap().contains_key("transits"));
+        apply_override(&mut t, "time.transits=2").unwrap();
+        assert!(!t["time"].as_table().unwrap().contains_key("duration"));
+        assert!(apply_override(&mut t, "effects.turbulance=off").is_err());
+    }
 
     #[test]
     fn typo_hint() {

@@ -232,6 +232,21 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
         velocities(s, d, &params, &mut warnings)?;
     let (tau_i, contact, dt, duration, steps) = stepping(s, mass, transit_time)?;
     let (mut pool_size, tracer_step) = tracers(s, d, &params, mean_particles, &mut warnings)?;
+    if s.effects.turbulence.is_some() {
+        // A tracer step that collapses (flow.a0 = 1e308 gives t_η = 0) is
+        // work without end, not a run.
+        let n = duration / tracer_step;
+        if !(tracer_step.is_finite() && tracer_step > 0.0 && n <= 1e13) {
+            return Err(InputError::new(
+                "flow.a0",
+                format!("{:e}", s.flow.a0),
+                format!(
+                    "gives the model's t_η = {:.3e} s and a tracer step of {tracer_step:.3e} s, {n:.3e} tracer steps for the run, beyond what one run can do (flow.a0, flow.c0 and Rλ set t_η)",
+                    params.model_t_eta
+                ),
+            ));
+        }
+    }
     check_analysis(s, d, inflow_velocity)?;
     let warmup = s.analysis.warmup_transits * transit_time;
     if transit_time.is_finite() && warmup / dt > 1e13 {
@@ -279,7 +294,7 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
         mean_velocity,
         &mut warnings,
     )?;
-    Ok(Resolved {
+    let r = Resolved {
         scene: s.clone(),
         stepping,
         params,
@@ -302,7 +317,12 @@ pub fn resolve(scene: &Scene, base_dir: Option<&Path>) -> Result<Resolved, Input
         duct_flow,
         effects_on,
         warnings,
-    })
+    };
+    // Memory is admitted before any of it is spent.
+    if let Some((limit, source)) = ductmix_core::memory::limit() {
+        crate::admission::admit(&r, limit, &source)?;
+    }
+    Ok(r)
 }
 
 /// The format version and the dimension.
@@ -811,11 +831,27 @@ fn stepping(
         }
     }
     if f.x_min == Face::Inflow && transit_time < 10.0 * dt {
+        // Blame the key the user set: the step if given, else what sets the
+        // velocity (the step is then the contact's own, t_c/20).
+        let (key, value) = if let Some(step) = s.time.step {
+            ("time.step", format!("{step:e}"))
+        } else if let Some(u) = s.particles.inflow_velocity {
+            ("particles.inflow_velocity", format!("{u:e}"))
+        } else if let Some(MeanFlow::Uniform { velocity: Some(u) }) = &s.effects.mean_flow {
+            ("effects.mean_flow.velocity", format!("{u:e}"))
+        } else if let (Some(rl), None | Some(MeanFlow::Uniform { .. })) =
+            (s.flow.r_lambda, &s.effects.mean_flow)
+        {
+            // ⟨u_s⟩ ∝ Rλ² (eq. 13).
+            ("flow.r_lambda", format!("{rl:e}"))
+        } else {
+            ("time.step", format!("{dt:e}"))
+        };
         return Err(InputError::new(
-            "time.step",
-            dt,
+            key,
+            value,
             format!(
-                "a particle crosses the box in {transit_time:.3e} s, fewer than 10 steps: the inflow and the analysis cannot be resolved (shorten the step or lower the velocity)"
+                "a particle crosses the box in {transit_time:.3e} s, fewer than 10 steps of {dt:.3e} s: the inflow and the analysis cannot be resolved (lower the velocity, lengthen the box, or shorten time.step)"
             ),
         ));
     }

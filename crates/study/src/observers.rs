@@ -67,7 +67,10 @@ impl Schedule {
                 (s / every + 1) * every
             }
         };
-        (step + 1000)
+        // Stretches of at most 1000 steps that end at multiples of 1000
+        // (not 1000 after wherever a stretch began), so that where a run
+        // stops does not move the later stretches.
+        next_multiple(step, 1000)
             .min(self.steps)
             .min(next_multiple(step, self.row_every))
             .min(next_multiple(step, self.snap_every))

@@ -17,15 +17,11 @@ pub fn load_resolved(path: &Path, set: &[String]) -> Result<Resolved, StudyError
     Ok(resolve(&scene, base)?)
 }
 
-/// The git revision of the source tree, when known at build time or run time.
+/// The git revision of ductmix's own source, recorded when it was built
+/// (`build.rs`); `None` for a build outside a git checkout. Not taken from
+/// the working directory, which may be any repository of the user's.
 pub fn git_revision() -> Option<String> {
-    let out = std::process::Command::new("git")
-        .args(["rev-parse", "--short=12", "HEAD"])
-        .output()
-        .ok()?;
-    out.status
-        .success()
-        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+    option_env!("DUCTMIX_GIT_REVISION").map(str::to_string)
 }
 
 fn unix_now() -> f64 {
@@ -117,6 +113,26 @@ impl Drop for DirLock {
     }
 }
 
+/// The nearest enclosing directory of `dir` (not `dir` itself) that is a
+/// single run's (a manifest of a `run`, `flow`, `pde` or `tracers` verb),
+/// with its verb. Studies that hold runs of their own (`accuracy`, sweep
+/// folders) are not single runs.
+pub(crate) fn enclosing_run(dir: &Path) -> Option<(PathBuf, String)> {
+    let abs = if dir.is_absolute() {
+        dir.to_path_buf()
+    } else {
+        std::env::current_dir().ok()?.join(dir)
+    };
+    abs.ancestors().skip(1).find_map(|a| {
+        let text = std::fs::read_to_string(a.join("manifest.json")).ok()?;
+        let m: Value = serde_json::from_str(&text).ok()?;
+        let verb = m.get("verb")?.as_str()?.to_string();
+        ["run", "flow", "pde", "tracers"]
+            .contains(&verb.as_str())
+            .then(|| (a.to_path_buf(), verb))
+    })
+}
+
 impl OutDir {
     /// Prepare `dir` for a run of `verb` whose canonical configuration is
     /// `config`. An existing directory with a manifest of a different
@@ -129,10 +145,25 @@ impl OutDir {
         effects: &[String],
         force: bool,
     ) -> Result<Self, StudyError> {
+        if dir.symlink_metadata().is_ok() && !dir.exists() {
+            let to = std::fs::read_link(dir).unwrap_or_default();
+            return Err(StudyError::Io(format!(
+                "I/O error: {}: a dangling symlink (to {}, which does not exist); create its target or choose another --out",
+                dir.display(),
+                to.display()
+            )));
+        }
         if dir.exists() && !dir.is_dir() {
             return Err(StudyError::Input(format!(
                 "invalid value for `--out` = {}: exists and is not a directory",
                 dir.display()
+            )));
+        }
+        if let Some((owner, v)) = enclosing_run(dir) {
+            return Err(StudyError::Input(format!(
+                "invalid value for `--out` = {}: it lies inside {}, the directory of a `{v}` run, whose own outputs would mix with this one's; choose a directory outside it",
+                dir.display(),
+                owner.display()
             )));
         }
         let mpath = dir.join("manifest.json");
@@ -170,7 +201,7 @@ impl OutDir {
                 )));
             }
         }
-        std::fs::create_dir_all(dir)?;
+        std::fs::create_dir_all(dir).map_err(|e| ductmix_core::output::named(dir, e))?;
         let lock = DirLock::take(dir)?;
         let manifest = json!({
             "program": "ductmix",

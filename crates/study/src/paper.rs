@@ -174,7 +174,7 @@ pub fn paper(a: &PaperOptions, ctl: &RunControl) -> Result<String, StudyError> {
     if let Some(d) = &set.three_d_dense {
         roles.push(("3d-dense", here.join(d)));
     }
-    std::fs::create_dir_all(&a.out)?;
+    std::fs::create_dir_all(&a.out).map_err(|e| ductmix_core::output::named(&a.out, e))?;
     for (role, file) in &roles {
         let dir = a.out.join(role);
         if !a.figures_only {

@@ -48,7 +48,15 @@ pub fn solve(
     pde: &Pde,
     d: Diffusivity,
     duct: Option<&ductmix_flow::DuctField>,
+    ctl: &RunControl,
 ) -> Result<MixingResult, StudyError> {
+    let failed = |e: String| {
+        if e == ductmix_pde::STOPPED {
+            StudyError::Interrupted("interrupted during the PDE: stopped before it finished".into())
+        } else {
+            StudyError::Numerical(format!("PDE: {e}"))
+        }
+    };
     let g = slice_geometry(r);
     let lx = r.scene.domain.length[0];
     let m = Marching {
@@ -87,8 +95,17 @@ pub fn solve(
                     area += grid.area(j, k);
                 }
             }
-            mixing_2d_with(&g, grid, vel, dif, flux / area, m, solver_of(pde))
-                .map_err(|e| StudyError::Numerical(format!("PDE: {e}")))
+            mixing_2d_with(
+                &g,
+                grid,
+                vel,
+                dif,
+                flux / area,
+                m,
+                solver_of(pde),
+                Some(ctl.stop),
+            )
+            .map_err(failed)
         }
         _ => {
             let d = match d {
@@ -102,8 +119,17 @@ pub fn solve(
             } else {
                 let grid = CrossSection::uniform(g.ly, pde.cells_y, g.lz, pde.cells_z);
                 let n = grid.cells();
-                mixing_2d_with(&g, grid, vec![u; n], vec![d; n], u, m, solver_of(pde))
-                    .map_err(|e| StudyError::Numerical(format!("PDE: {e}")))
+                mixing_2d_with(
+                    &g,
+                    grid,
+                    vec![u; n],
+                    vec![d; n],
+                    u,
+                    m,
+                    solver_of(pde),
+                    Some(ctl.stop),
+                )
+                .map_err(failed)
             }
         }
     }
@@ -140,7 +166,7 @@ pub fn pde(a: &PdeOptions, ctl: &RunControl) -> Result<String, StudyError> {
         Diffusivity::Eddy(_) => f64::NAN,
     };
     let config = json!({ "scene": r.scene, "pde": pde });
-    let out = OutDir::prepare(
+    let mut out = OutDir::prepare(
         &a.out,
         "pde",
         &r.scene.name,
@@ -153,8 +179,12 @@ pub fn pde(a: &PdeOptions, ctl: &RunControl) -> Result<String, StudyError> {
         }],
         a.force,
     )?;
-    let res = match solve(&r, &pde, diffusivity, field.as_ref()) {
+    let res = match solve(&r, &pde, diffusivity, field.as_ref(), ctl) {
         Ok(res) => res,
+        Err(e @ StudyError::Interrupted(_)) => {
+            out.mark("interrupted")?;
+            return Err(e);
+        }
         Err(e) => {
             // Keep a failure record: what failed, where, and what to change.
             let record = json!({ "failure": { "quantity": e.to_string(), "cause": "the PDE became non-finite: check pde.diffusivity and pde.steps (a finer x-step)" } });

@@ -62,6 +62,7 @@ pub(crate) fn report<const D: usize>(
     let lx = s.domain.length[0];
     let ly = s.domain.length[1];
     ctl.check("the analysis")?;
+    ctl.progress.tick("analysis", 0, 3);
     // Exits of a last stretch that ended in a failure are still to count.
     if let Some(f) = &mut obs.flux {
         f.drain(&mut w);
@@ -82,6 +83,8 @@ pub(crate) fn report<const D: usize>(
         })
         .msd
     });
+    ctl.check("the analysis")?;
+    ctl.progress.tick("analysis", 1, 3);
     let tracer_at = |t: f64| -> f64 {
         let Some(c) = &tracer_msd else {
             return f64::NAN;
@@ -195,16 +198,33 @@ pub(crate) fn report<const D: usize>(
         summary["inflow_rate_measured"] = json!(w.inserted as f64 / w.time.max(1e-300));
     }
     let mut pde = None;
+    let mut late_failure = None;
     if let (Some(p), None) = (&s.pde, &failure) {
         ctl.check("the PDE beside the particles")?;
-        pde = Some(alongside_pde(
+        ctl.progress.tick("analysis", 2, 3);
+        match alongside_pde(
             &r,
             p,
             &res,
             &mut summary,
             duct.as_ref().map(|d| &*d.field),
-        )?);
+            ctl,
+        ) {
+            Ok(c) => pde = Some(c),
+            Err(e @ StudyError::Interrupted(_)) => return Err(e),
+            // The particle results stand: the summary records what failed,
+            // and a resume with corrected [pde] settings redoes only this.
+            Err(e) => {
+                summary["failure"] = json!({
+                    "phase": "pde",
+                    "message": e.to_string(),
+                });
+                late_failure = Some(format!("the PDE beside the particles failed: {e}"));
+            }
+        }
     }
+    ctl.check("the analysis")?;
+    ctl.progress.tick("analysis", 3, 3);
     if let Some(f) = &failure {
         summary["failure"] = serde_json::to_value(f).unwrap_or_default();
     }
@@ -223,6 +243,7 @@ pub(crate) fn report<const D: usize>(
         world: w,
         caption,
         failure,
+        late_failure,
         resolved: r,
     })
 }
@@ -282,6 +303,7 @@ fn alongside_pde(
     res: &MixingResult,
     summary: &mut Value,
     duct: Option<&ductmix_flow::DuctField>,
+    ctl: &RunControl,
 ) -> Result<PdeComparison, StudyError> {
     let lx = r.scene.domain.length[0];
     let mut d_fit = res.dispersion_at(0.8 * lx);
@@ -296,9 +318,9 @@ fn alongside_pde(
         d_fit = ds.get(ds.len() / 2).copied().unwrap_or(f64::NAN);
     }
     let d_e = r.params.taylor_diffusivity;
-    let taylor = solve(r, pde, Diffusivity::Constant(d_e), duct)?;
+    let taylor = solve(r, pde, Diffusivity::Constant(d_e), duct, ctl)?;
     let fitted = if d_fit.is_finite() {
-        Some(solve(r, pde, Diffusivity::Constant(d_fit), duct)?)
+        Some(solve(r, pde, Diffusivity::Constant(d_fit), duct, ctl)?)
     } else {
         None
     };
@@ -308,6 +330,7 @@ fn alongside_pde(
             pde,
             Diffusivity::Eddy(pde.turbulent_schmidt),
             duct,
+            ctl,
         )?),
         None => None,
     };

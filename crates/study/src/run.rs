@@ -21,6 +21,7 @@ use ductmix_scene::{Resolved, Scene, load_scene_file};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 /// Everything a run needs to continue exactly: the scene, the step reached,
@@ -182,15 +183,31 @@ impl<const D: usize> ParticleRun<D> {
     /// one is due. A numerical failure ends the run (see [`Self::failure`]);
     /// what was computed up to it stays.
     pub fn advance(&mut self) -> Option<Snapshot> {
+        self.advance_polled(None)
+    }
+
+    /// [`advance`](Self::advance), ending early between two steps when
+    /// `stop` is raised (a stop is then honoured within a step, not a
+    /// stretch of up to 1000). The stretches end at fixed steps (the
+    /// observers' needs, multiples of 1000), so a run stopped inside one
+    /// and resumed takes the same stretches as the uninterrupted run.
+    pub fn advance_polled(&mut self, stop: Option<&AtomicBool>) -> Option<Snapshot> {
         if self.is_done() {
             return None;
         }
         let t0 = Instant::now();
         let next = self.schedule.next_need(self.step);
-        let r = self.world.advance(next - self.step);
+        let r = self.world.advance_polled(next - self.step, stop);
         self.wall += t0.elapsed().as_secs_f64();
-        if let Err(f) = r {
-            self.failure = Some(f);
+        let done = match r {
+            Ok(done) => done,
+            Err(f) => {
+                self.failure = Some(f);
+                return None;
+            }
+        };
+        if self.step + done < next {
+            self.step += done;
             return None;
         }
         self.step = next;
@@ -321,6 +338,9 @@ pub struct RunReport<const D: usize> {
     pub caption: String,
     /// The numerical failure that stopped the run early, if any.
     pub failure: Option<NumericalFailure>,
+    /// A failure after a finished particle run (the PDE beside it), whose
+    /// particle results stand; the summary's `failure` names its phase.
+    pub late_failure: Option<String>,
     pub(crate) resolved: Resolved,
 }
 
@@ -515,9 +535,14 @@ fn resume_d<const D: usize>(
         );
         let mut diff = Vec::new();
         differing_keys(&x, &y, "", &mut diff);
+        // [output] and [pde] do not enter the particle state.
+        diff.retain(|d| {
+            let k = d.split(' ').next().unwrap_or_default();
+            !(k == "pde" || k.starts_with("pde."))
+        });
         if !diff.is_empty() {
             return Err(StudyError::Input(format!(
-                "invalid value for `--resume` = {}: the scene differs from the checkpoint's in {}; only output settings may change",
+                "invalid value for `--resume` = {}: the scene differs from the checkpoint's in {}; only the [output] and [pde] settings may change",
                 dir.display(),
                 diff.join(", ")
             )));
@@ -525,8 +550,12 @@ fn resume_d<const D: usize>(
         if given.output != scene.output {
             log::info!("resume: the [output] settings given now apply from here on");
             scene.output = given.output;
-            st.scene = serde_json::to_string(&scene).map_err(|e| StudyError::Io(e.to_string()))?;
         }
+        if serde_json::to_value(&given.pde).ok() != serde_json::to_value(&scene.pde).ok() {
+            log::info!("resume: the [pde] settings given now apply to the analysis");
+            scene.pde = given.pde;
+        }
+        st.scene = serde_json::to_string(&scene).map_err(|e| StudyError::Io(e.to_string()))?;
     }
     let r = ductmix_scene::resolve(&scene, st.base_dir.as_deref())?;
     // The manifest's configuration follows the [output] change: this is the
@@ -573,7 +602,7 @@ fn drive<const D: usize>(
     if let Some(d) = run.duct() {
         let s = &run.resolved().scene;
         let fdir = out.dir.join("flow");
-        std::fs::create_dir_all(&fdir)?;
+        std::fs::create_dir_all(&fdir).map_err(|e| ductmix_core::output::named(&fdir, e))?;
         let cap = format!("{} — mean flow — ductmix {}", s.name, ductmix_core::VERSION);
         crate::flow::write_flow_outputs(&fdir, &d.solution, &cap, false)?;
         out.annotate("mean_flow", crate::flow::flow_summary(&d.solution));
@@ -595,14 +624,41 @@ fn drive<const D: usize>(
         .checkpoint_every
         .unwrap_or(run.resolved().scene.output.checkpoint_interval);
     let mut last_ckpt = Instant::now();
+    let mut ckpt_failures = 0u64;
     while !run.is_done() {
         let interrupted = ctl.stop_requested();
         if interrupted || last_ckpt.elapsed().as_secs_f64() >= interval {
-            ductmix_core::output::write_atomic(
+            let written = ductmix_core::output::write_atomic(
                 &out.dir.join(CHECKPOINT_FILE),
                 &run.checkpoint_bytes()?,
-            )?;
+            );
             last_ckpt = Instant::now();
+            match written {
+                Err(e) if interrupted => {
+                    out.mark("interrupted")?;
+                    return Err(StudyError::Io(format!(
+                        "interrupted, but the checkpoint could not be written: {e}; the previous checkpoint (if any) is intact"
+                    )));
+                }
+                // A periodic checkpoint that cannot be written (a full disk)
+                // does not end the run: the previous one is intact.
+                Err(e) => {
+                    if ckpt_failures == 0 {
+                        log::warn!(
+                            "the periodic checkpoint could not be written ({e}); the previous one is intact, the run goes on (further failures are counted, not printed)"
+                        );
+                    }
+                    ckpt_failures += 1;
+                }
+                Ok(()) => {
+                    if ckpt_failures > 0 {
+                        log::info!(
+                            "a periodic checkpoint was written again after {ckpt_failures} failed"
+                        );
+                    }
+                    ckpt_failures = 0;
+                }
+            }
             if interrupted {
                 out.mark("interrupted")?;
                 let (step, steps) = run.progress();
@@ -612,7 +668,7 @@ fn drive<const D: usize>(
                 )));
             }
         }
-        if let Some(snap) = run.advance() {
+        if let Some(snap) = run.advance_polled(Some(ctl.stop)) {
             outputs::write_snapshot(
                 &out.dir,
                 &format!("snapshot_{:03}", snap.number),
@@ -625,43 +681,64 @@ fn drive<const D: usize>(
         let (step, steps) = run.progress();
         ctl.progress.tick("run", step, steps);
     }
-    if ctl.stop_requested() && run.failure().is_none() {
-        // Stopped after the last step: keep the finished particle run, so
-        // that a resume only redoes the analysis.
-        ductmix_core::output::write_atomic(
-            &out.dir.join(CHECKPOINT_FILE),
-            &run.checkpoint_bytes()?,
-        )?;
+    // The finished particle run, kept in memory through the analysis: a
+    // stop or a failure there writes it, so that a resume redoes only the
+    // analysis (with [output] and [pde] settings it may change).
+    let finished = if run.failure().is_none() {
+        Some(run.checkpoint_bytes()?)
+    } else {
+        None
+    };
+    let keep = |out: &OutDir| -> StudyResult<()> {
+        match &finished {
+            Some(b) => ductmix_core::output::write_atomic(&out.dir.join(CHECKPOINT_FILE), b)
+                .map_err(StudyError::from),
+            None => Ok(()),
+        }
+    };
+    let stopped = |out: &mut OutDir, phase: &str| -> StudyResult<RunOutcome> {
+        keep(out)?;
         out.mark("interrupted")?;
-        return Err(StudyError::Interrupted(format!(
-            "interrupted after the last step: checkpoint written; continue with `ductmix run --resume {}`",
+        Err(StudyError::Interrupted(format!(
+            "interrupted {phase}: the particle run is finished and checkpointed; `ductmix run --resume {}` redoes only the analysis",
             out.dir.display()
-        )));
+        )))
+    };
+    if ctl.stop_requested() && run.failure().is_none() {
+        return stopped(&mut out, "after the last step");
     }
     let report = match run.finish(ctl) {
         Ok(r) => r,
-        Err(e @ StudyError::Interrupted(_)) => {
-            // The last periodic checkpoint (if any) stays for a resume.
-            out.mark("interrupted")?;
-            return Err(e);
-        }
+        Err(StudyError::Interrupted(_)) => return stopped(&mut out, "during the analysis"),
         Err(e) => return Err(e),
     };
+    if ctl.stop_requested() {
+        return stopped(&mut out, "after the analysis");
+    }
     outputs::write_run(&report, &out.dir)?;
-    let status = if report.failure.is_some() {
+    let status = if report.failure.is_some() || report.late_failure.is_some() {
         "failed"
     } else {
         "ok"
     };
-    if report.failure.is_none() {
+    if report.failure.is_none() && report.late_failure.is_none() {
         // A finished run needs no checkpoint; a failed one keeps its last good one.
         let _ = std::fs::remove_file(out.dir.join(CHECKPOINT_FILE));
+    } else if report.late_failure.is_some() {
+        keep(&out)?;
     }
     let dir = out.dir.clone();
     out.finish(&report.summary, status)?;
     if let Some(f) = &report.failure {
         return Err(StudyError::Numerical(format!(
             "{f}; what was computed up to the failure is in {}",
+            dir.display()
+        )));
+    }
+    if let Some(f) = &report.late_failure {
+        return Err(StudyError::Numerical(format!(
+            "{f}; the particle results are in {} (summary.json, figures); correct the [pde] settings and `ductmix run --resume {} --set pde.KEY=VALUE` redoes only the analysis",
+            dir.display(),
             dir.display()
         )));
     }
@@ -712,5 +789,62 @@ mod tests {
         let f = run.failure.as_ref().expect("the bound must fire");
         assert!(f.quantity.contains("kinetic energy"), "{f}");
         assert!(f.cause.contains("contacts gained energy"), "{f}");
+    }
+
+    /// A stop honoured after every single step (the fixed step) or every
+    /// plan (multi-rate, inside its fixed-step stretches too), with a
+    /// checkpoint round trip every few hundred stops, ends in the state of
+    /// the run that never stopped, bit for bit.
+    #[test]
+    fn stopping_anywhere_and_going_on_changes_nothing() {
+        const ROUNDTRIP: u64 = 300;
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/quickstart.toml");
+        for scheme in ["fixed", "multi-rate"] {
+            let set = vec![
+                "domain.length=[0.004, 0.001]".to_string(),
+                "flow.r_lambda=150".to_string(),
+                "time.transits=0.12".to_string(),
+                "analysis.warmup_transits=0.02".to_string(),
+                format!("time.scheme=\"{scheme}\""),
+            ];
+            let r = crate::outdir::load_resolved(&path, &set).unwrap();
+            let ctl = RunControl::unattended();
+            let mut a = ParticleRun::<2>::new(&r, None, &ctl).unwrap();
+            while !a.is_done() {
+                a.advance();
+            }
+            let raised = AtomicBool::new(true);
+            let mut b = ParticleRun::<2>::new(&r, None, &ctl).unwrap();
+            let mut calls = 0u64;
+            while !b.is_done() {
+                b.advance_polled(Some(&raised));
+                calls += 1;
+                if calls % ROUNDTRIP == 0 {
+                    let bytes = b.checkpoint_bytes().unwrap();
+                    let v = checkpoint::verify(&bytes, "test").unwrap();
+                    let st: RunState<2> =
+                        checkpoint::decode(&v, CheckpointKind::ParticleRun, "test").unwrap();
+                    b = ParticleRun::<2>::from_state(st, &r, &ctl).unwrap();
+                }
+            }
+            assert!(a.failure.is_none() && b.failure.is_none());
+            let chunks = a.schedule.steps.div_ceil(1000);
+            assert!(
+                calls > 10 * chunks,
+                "{scheme}: {calls} stops for {chunks} stretches"
+            );
+            if scheme == "multi-rate" {
+                assert!(
+                    a.world.multirate.macro_steps > 20,
+                    "{:?}",
+                    a.world.multirate
+                );
+                assert!(a.world.multirate.fixed_steps > 0, "{:?}", a.world.multirate);
+            }
+            assert!(
+                a.checkpoint_bytes().unwrap() == b.checkpoint_bytes().unwrap(),
+                "{scheme}: the state after {calls} stops differs from the uninterrupted run's"
+            );
+        }
     }
 }

@@ -197,6 +197,49 @@ pub(crate) fn case_dir(out: &Path, c: &Case) -> PathBuf {
     out.join("cases").join(format!("case-{}", c.id))
 }
 
+/// A sweep folder holds one sweep: a folder with another sweep's
+/// `sweep.json` (another base scene or other axes; more values on the same
+/// axes extend a sweep and are welcome), a single run's directory, or a
+/// folder inside a run's, is refused before any case runs.
+fn refuse_foreign_folder(out: &Path, p: &Plan) -> Result<(), StudyError> {
+    let bad = |why: String| {
+        Err(StudyError::Input(format!(
+            "invalid value for `--out` = {}: {why}; choose another folder",
+            out.display()
+        )))
+    };
+    if out.join("manifest.json").exists() {
+        return bad("it is a single run's directory (it holds a manifest.json)".into());
+    }
+    if let Some((owner, verb)) = crate::outdir::enclosing_run(&out.join("cases")) {
+        return bad(format!(
+            "it lies inside {}, the directory of a `{verb}` run",
+            owner.display()
+        ));
+    }
+    let Ok(text) = std::fs::read_to_string(out.join("sweep.json")) else {
+        return Ok(());
+    };
+    match serde_json::from_str::<Plan>(&text) {
+        Ok(old)
+            if old.axes == p.axes
+                && (old.base == p.base
+                    || std::fs::canonicalize(&old.base).ok()
+                        == std::fs::canonicalize(&p.base).ok()) =>
+        {
+            Ok(())
+        }
+        Ok(old) => bad(format!(
+            "it holds another sweep's cases (base {}, axes {}; this sweep: base {}, axes {})",
+            old.base.display(),
+            old.axes.join(", "),
+            p.base.display(),
+            p.axes.join(", ")
+        )),
+        Err(e) => bad(format!("its sweep.json is not a sweep plan ({e})")),
+    }
+}
+
 /// Run the share `shard` (I, N) of a sweep's cases into `out/cases/`:
 /// finished cases are skipped, interrupted ones resumed, failed ones
 /// counted (an error naming how many at the end); a stop request ends the
@@ -209,7 +252,9 @@ pub fn run_shard(
 ) -> Result<(), StudyError> {
     let p = plan(sweep)?;
     let (i, n) = shard;
-    std::fs::create_dir_all(out.join("cases"))?;
+    refuse_foreign_folder(out, &p)?;
+    let cases = out.join("cases");
+    std::fs::create_dir_all(&cases).map_err(|e| ductmix_core::output::named(&cases, e))?;
     write_json_atomic(&out.join("sweep.json"), &p)?;
     let mut failed = 0;
     for c in p.cases.iter().filter(|c| c.index % n == i) {
@@ -304,8 +349,24 @@ pub fn merge(dir: &Path) -> Result<String, StudyError> {
                 continue;
             }
         }
-        let s: Value = serde_json::from_str(&std::fs::read_to_string(cd.join("summary.json"))?)
-            .map_err(|e| StudyError::Io(e.to_string()))?;
+        let sp = cd.join("summary.json");
+        let s: Value = match std::fs::read_to_string(&sp)
+            .map_err(|e| e.to_string())
+            .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
+        {
+            Ok(s) => s,
+            Err(e) => {
+                // One unreadable case does not stop the merge: it is listed.
+                log::warn!(
+                    "case {} ({}): {} cannot be read: {e}",
+                    c.index,
+                    c.id,
+                    sp.display()
+                );
+                failed.push(json!({"index": c.index, "id": c.id, "unreadable": sp.display().to_string(), "error": e}));
+                continue;
+            }
+        };
         let mut row = vec![c.index as f64];
         for (_, v) in &c.axes {
             row.push(v.parse::<f64>().unwrap_or(f64::NAN));

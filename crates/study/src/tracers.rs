@@ -88,8 +88,18 @@ fn drive<const D: usize>(
     while !run.is_done() {
         let interrupted = ctl.stop_requested();
         if interrupted || last.elapsed().as_secs_f64() >= interval {
-            checkpoint::write(&ck, CheckpointKind::TracerRun, D, &run)?;
+            let written = checkpoint::write(&ck, CheckpointKind::TracerRun, D, &run);
             last = std::time::Instant::now();
+            match written {
+                Err(e) if interrupted => {
+                    out.mark("interrupted")?;
+                    return Err(e);
+                }
+                Err(e) => log::warn!(
+                    "the periodic checkpoint could not be written ({e}); the previous one is intact, the run goes on"
+                ),
+                Ok(()) => {}
+            }
             if interrupted {
                 out.mark("interrupted")?;
                 return Err(StudyError::Interrupted(format!(

@@ -60,6 +60,33 @@ fn merge_is_shard_count_independent() {
     }
     let csv = std::fs::read_to_string(a.join("sweep.csv")).unwrap();
     assert_eq!(csv.lines().count(), 5, "{csv}");
+    // A case whose summary cannot be read is listed as failed, with the
+    // file and the reason; the merge goes on with the others.
+    let broken = a.join("cases").join(format!("case-{}", p.cases[1].id));
+    std::fs::write(broken.join("summary.json"), "{ not json").unwrap();
+    let report = merge(&a).unwrap();
+    assert!(report.contains("merged 3 of 4"), "{report}");
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("merge.json")).unwrap()).unwrap();
+    let failed = m["failed"].as_array().unwrap();
+    assert_eq!(failed.len(), 1, "{m}");
+    assert!(
+        failed[0]["unreadable"]
+            .as_str()
+            .unwrap()
+            .ends_with("summary.json")
+    );
+    // Another sweep (other axes) into this folder is refused before it runs.
+    let other = root.join("other.toml");
+    std::fs::write(
+        &other,
+        std::fs::read_to_string(&sweep)
+            .unwrap()
+            .replace("seed = [1, 2]", "\"analysis.boxes\" = [10, 12]"),
+    )
+    .unwrap();
+    let e = run_shard(&other, &a, (0, 1), &ctl()).unwrap_err();
+    assert!(e.to_string().contains("another sweep's cases"), "{e}");
     let _ = std::fs::remove_dir_all(&root);
 }
 

@@ -7,10 +7,10 @@ use std::path::Path;
 
 pub fn figures(dir: &Path) -> Result<(), CliError> {
     if dir.join("sweep.json").is_file() {
-        println!("{}", ductmix_study::sweep::merge(dir)?);
+        say!("{}", ductmix_study::sweep::merge(dir)?);
         return Ok(());
     }
     let n = ductmix_figures::rerender(dir).map_err(CliError::Input)?;
-    println!("re-rendered {n} figure(s) in {}", dir.display());
+    say!("re-rendered {n} figure(s) in {}", dir.display());
     Ok(())
 }

@@ -78,22 +78,31 @@ pub fn params(as_json: bool, scene: Option<&Path>, set: &[String]) -> Result<(),
                 })
             })
             .collect();
-        println!(
+        say!(
             "{}",
             serde_json::to_string_pretty(&v).map_err(|e| CliError::Io(e.to_string()))?
         );
         return Ok(());
     }
-    println!(
+    say!(
         "Table I (computed; SI units). D_H = {:.6} m, ν = {nu:e} m²/s, ρ_f = {rho_f} kg/m³",
         duct.hydraulic_diameter()
     );
-    println!(
+    say!(
         "{:>6} {:>9} {:>10} {:>11} {:>11} {:>10} {:>10} {:>10} {:>7} {:>10}",
-        "Rλ", "St", "<u_s>", "<ε>", "σ_u²", "τ_η", "T_L", "t_η", "σ_χ²", "D_E"
+        "Rλ",
+        "St",
+        "<u_s>",
+        "<ε>",
+        "σ_u²",
+        "τ_η",
+        "T_L",
+        "t_η",
+        "σ_χ²",
+        "D_E"
     );
     for r in &rows {
-        println!(
+        say!(
             "{:>6} {:>9.4} {:>10.4e} {:>11.4e} {:>11.4e} {:>10.3e} {:>10.3e} {:>10.3e} {:>7.3} {:>10.3e}",
             r.r_lambda,
             r.stokes_number,
@@ -108,11 +117,13 @@ pub fn params(as_json: bool, scene: Option<&Path>, set: &[String]) -> Result<(),
         );
     }
     let r0 = &rows[0];
-    println!(
+    say!(
         "contact time t_c = π√(m_eff/k) = {:.4e} s; largest step t_c/5 = {:.4e} s; default t_c/20 = {:.4e} s",
-        r0.contact_time, r0.max_time_step, r0.default_time_step
+        r0.contact_time,
+        r0.max_time_step,
+        r0.default_time_step
     );
-    println!(
+    say!(
         "(the printed paper has two misprints: <u_s> at Rλ = 400 is 0.6817, not 6.817; σ_u² at Rλ = 900 is 11.91, not 1.191)"
     );
     Ok(())

@@ -57,7 +57,7 @@ pub fn run(a: RunArgs, ctl: &RunControl) -> Result<(), CliError> {
         resume: a.resume,
     };
     let outcome = ductmix_study::run_scene(&o, &ctl)?;
-    println!("{}", outcome.headline);
+    say!("{}", outcome.headline);
     Ok(())
 }
 
@@ -78,7 +78,7 @@ pub fn flow(a: FlowArgs, ctl: &RunControl) -> Result<(), CliError> {
         force: a.scene.force,
         vtk: a.vtk,
     };
-    println!("{}", ductmix_study::flow::flow(&o, ctl)?);
+    say!("{}", ductmix_study::flow::flow(&o, ctl)?);
     Ok(())
 }
 
@@ -95,7 +95,7 @@ pub fn pde(a: PdeArgs, ctl: &RunControl) -> Result<(), CliError> {
         set: a.scene.set,
         force: a.scene.force,
     };
-    println!("{}", ductmix_study::pde::pde(&o, ctl)?);
+    say!("{}", ductmix_study::pde::pde(&o, ctl)?);
     Ok(())
 }
 
@@ -167,7 +167,7 @@ pub fn tracers(a: TracerArgs, ctl: &RunControl) -> Result<(), CliError> {
         resume: a.resume,
         checkpoint_every: a.checkpoint_every,
     };
-    println!("{}", ductmix_study::tracers::tracers(&o, ctl)?);
+    say!("{}", ductmix_study::tracers::tracers(&o, ctl)?);
     Ok(())
 }
 
@@ -224,9 +224,9 @@ pub fn sweep(a: SweepArgs, ctl: &RunControl) -> Result<(), CliError> {
             let p = sweep::plan(&file)?;
             for c in &p.cases {
                 let axes: Vec<String> = c.axes.iter().map(|(k, v)| format!("{k}={v}")).collect();
-                println!("{:>5}  {}  {}", c.index, c.id, axes.join(" "));
+                say!("{:>5}  {}  {}", c.index, c.id, axes.join(" "));
             }
-            println!("{} cases", p.cases.len());
+            say!("{} cases", p.cases.len());
         }
         SweepAction::Run {
             sweep: file,
@@ -236,7 +236,7 @@ pub fn sweep(a: SweepArgs, ctl: &RunControl) -> Result<(), CliError> {
             let shard = sweep::shard_of(shard.as_deref())?;
             sweep::run_shard(&file, &out, shard, ctl)?;
         }
-        SweepAction::Merge { dir } => println!("{}", sweep::merge(&dir)?),
+        SweepAction::Merge { dir } => say!("{}", sweep::merge(&dir)?),
         SweepAction::Compare {
             dir,
             axis,
@@ -252,7 +252,7 @@ pub fn sweep(a: SweepArgs, ctl: &RunControl) -> Result<(), CliError> {
             ductmix_core::output::write_atomic(&dir.join("equivalence.json"), js.as_bytes())
                 .map_err(|e| CliError::Io(e.to_string()))?;
             print!("{md}");
-            println!(
+            say!(
                 "{} comparisons: {}",
                 c.rows.len(),
                 if c.all_equivalent() {
@@ -285,7 +285,7 @@ pub fn paper(a: PaperArgs, ctl: &RunControl) -> Result<(), CliError> {
         out: a.out,
         figures_only: a.figures_only,
     };
-    println!("{}", ductmix_study::paper::paper(&o, ctl)?);
+    say!("{}", ductmix_study::paper::paper(&o, ctl)?);
     Ok(())
 }
 
@@ -380,7 +380,7 @@ pub struct BenchArgs {
     /// thread count, and compare the best round of each.
     #[arg(long, value_name = "N")]
     pub lammps_rounds: Option<usize>,
-    /// Only this DEM workload (e.g. 3d-phi0.2-U0.01).
+    /// Only this workload: a DEM case (e.g. 3d-phi0.2-U0.01) or a multi-rate case (rl50, rl100, ..., rl1000, 3d-rl100, 3d-rl150, 3d-dense-rl100).
     #[arg(long)]
     pub case: Option<String>,
     /// Only this thread count of the DEM table (1 or 2; profiling one column).

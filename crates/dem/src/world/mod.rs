@@ -33,7 +33,7 @@ use ductmix_turbulence::{Integrator, ModelParams, TracerPool};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 
 mod blocks;
 mod config;
@@ -140,6 +140,10 @@ pub struct World<const D: usize> {
     pub fastest_approach: Option<(f64, u64, u64)>,
     /// Counters of the multi-rate scheme.
     pub multirate: MultiRateStats,
+    /// Fine steps still to take of a multi-rate plan's fixed-step stretch
+    /// that a stop request cut short: a resumed run finishes the stretch
+    /// before it plans again, as the uninterrupted run did.
+    fixed_left: u64,
     /// Wall time per phase, when profiling is on (`Some`); not serialised.
     #[serde(skip)]
     pub profile: Option<PhaseTimes>,
@@ -178,6 +182,7 @@ impl<const D: usize> World<D> {
             inserted: 0,
             removed: 0,
             need_rebuild: true,
+            fixed_left: 0,
             dead: 0,
             mean_velocity: Vect::zeros(),
             drift_bound: 0.0,
@@ -232,18 +237,32 @@ impl<const D: usize> World<D> {
     /// step, or multi-rate stepping (the `multirate` module) where there
     /// are contacts to resolve.
     pub fn advance(&mut self, n: u64) -> Result<(), NumericalFailure> {
+        self.advance_polled(n, None).map(|_| ())
+    }
+
+    /// Up to `n` DEM steps, stopping early between two steps when `stop` is
+    /// raised; returns the steps taken. A run stopped after `k` steps is in
+    /// the state of `advance(k)` (the fixed step), or between two plans of
+    /// the multi-rate scheme with what is left of a fixed-step stretch
+    /// recorded, so that stopping, checkpointing and going on gives the
+    /// uninterrupted run's numbers bit for bit.
+    pub fn advance_polled(
+        &mut self,
+        n: u64,
+        stop: Option<&AtomicBool>,
+    ) -> Result<u64, NumericalFailure> {
         match self.cfg.multirate {
             Some(mr) if self.cfg.contact.is_some() && mr.max_ratio > 1 => {
                 // The many short passes of a macro step run on the pool's
                 // own threads: called from outside the pool, each parallel
                 // pass would be a round trip through the pool's queue.
                 if rayon::current_thread_index().is_none() {
-                    rayon::scope(|_| self.advance_multirate(n, mr))
+                    rayon::scope(|_| self.advance_multirate(n, mr, stop))
                 } else {
-                    self.advance_multirate(n, mr)
+                    self.advance_multirate(n, mr, stop)
                 }
             }
-            _ => self.advance_fixed(n),
+            _ => self.advance_fixed_polled(n, stop),
         }
     }
 
@@ -252,9 +271,30 @@ impl<const D: usize> World<D> {
     /// kick and drift of the next (the same operations in the same order, so
     /// the results are those of `n` separate steps, with one pass fewer each).
     pub fn advance_fixed(&mut self, n: u64) -> Result<(), NumericalFailure> {
+        self.advance_fixed_polled(n, None).map(|_| ())
+    }
+
+    /// Up to `n` fixed DEM steps, ending early (after a whole step, closed
+    /// by its half kick) when `stop` is raised; returns the steps taken.
+    pub(crate) fn advance_fixed_polled(
+        &mut self,
+        n: u64,
+        stop: Option<&AtomicBool>,
+    ) -> Result<u64, NumericalFailure> {
+        self.advance_fixed_counted(n, stop).map(|(done, _)| done)
+    }
+
+    /// The same, also returning the particle-steps taken (the particle
+    /// count summed over the steps, as the count changes with inflow).
+    pub(crate) fn advance_fixed_counted(
+        &mut self,
+        n: u64,
+        stop: Option<&AtomicBool>,
+    ) -> Result<(u64, u64), NumericalFailure> {
         if n == 0 {
-            return Ok(());
+            return Ok((0, 0));
         }
+        let mut particle_steps = 0u64;
         if self.need_rebuild {
             self.rebuild();
             self.check_approach()?;
@@ -265,7 +305,13 @@ impl<const D: usize> World<D> {
         let prof = self.profile.is_some();
         let now = || prof.then(std::time::Instant::now);
         let mut tt = [0.0f64; 2];
+        let mut done = n;
         for s in 0..n {
+            if s > 0 && stop.is_some_and(|f| f.load(Ordering::Relaxed)) {
+                done = s;
+                break;
+            }
+            particle_steps += self.p.len() as u64;
             let t0 = now();
             // The forces of the previous step (s > 0), its closing half
             // kick, the opening half kick and drift of this one, faces and
@@ -300,10 +346,11 @@ impl<const D: usize> World<D> {
         if let Some(p) = &mut self.profile {
             p.forces_drift_s += tt[0];
             p.pool_rebuild_s += tt[1];
-            p.particle_steps += n as f64 * self.p.len() as f64;
+            p.particle_steps += done as f64 * self.p.len() as f64;
         }
         self.compute_forces()?;
-        self.kick_and_drag()
+        self.kick_and_drag()?;
+        Ok((done, particle_steps))
     }
 
     /// Contact forces (and gravity) at the current positions and velocities.

@@ -174,19 +174,35 @@ fn find(parent: &mut [u32], mut i: u32) -> u32 {
 
 impl<const D: usize> World<D> {
     /// `n` steps of dt with multi-rate stepping (see the module text).
+    /// A raised `stop` ends it between two plans (or inside a fixed-step
+    /// stretch, whose rest is kept in `fixed_left`); returns the steps taken.
     pub(crate) fn advance_multirate(
         &mut self,
         n: u64,
         mr: MultiRate,
-    ) -> Result<(), NumericalFailure> {
+        stop: Option<&std::sync::atomic::AtomicBool>,
+    ) -> Result<u64, NumericalFailure> {
         if self.need_rebuild {
             self.rebuild();
             self.check_approach()?;
             self.compute_forces()?;
         }
         let half_skin = 0.5 * self.cfg.contact.map(|c| c.skin).unwrap_or(0.0);
+        let stopped = || stop.is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed));
         let mut left = n;
         while left > 0 {
+            if left < n && stopped() {
+                break;
+            }
+            if self.fixed_left > 0 {
+                // The rest of a fixed-step stretch a stop cut short.
+                let m = self.fixed_left.min(left);
+                let (done, ps) = self.advance_fixed_counted(m, stop)?;
+                self.fixed_left -= done;
+                self.count_fixed(done, ps);
+                left -= done;
+                continue;
+            }
             if self.need_rebuild || self.dead * 8 > self.p.len() || self.drift_bound > half_skin {
                 self.rebuild();
                 self.check_approach()?;
@@ -203,12 +219,10 @@ impl<const D: usize> World<D> {
                 }
                 Plan::Fixed(m) => {
                     let m = m.clamp(1, left);
-                    self.advance_fixed(m)?;
-                    self.multirate.fixed_steps += m;
-                    let pn = (m * self.p.len() as u64) as f64;
-                    self.multirate.particle_steps += pn;
-                    self.multirate.fine_particle_steps += pn;
-                    left -= m;
+                    let (done, ps) = self.advance_fixed_counted(m, stop)?;
+                    self.fixed_left = m - done;
+                    self.count_fixed(done, ps);
+                    left -= done;
                 }
                 Plan::Macro {
                     k,
@@ -250,7 +264,14 @@ impl<const D: usize> World<D> {
                 }
             }
         }
-        Ok(())
+        Ok(n - left)
+    }
+
+    /// Counters of `m` steps at the fixed step, `ps` particle-steps.
+    fn count_fixed(&mut self, m: u64, ps: u64) {
+        self.multirate.fixed_steps += m;
+        self.multirate.particle_steps += ps as f64;
+        self.multirate.fine_particle_steps += ps as f64;
     }
 
     /// The per-particle reach at H = k dt (see the module text).

@@ -31,6 +31,11 @@ impl NeighborList {
     }
 }
 
+/// Most cells per particle of the neighbour grid: the paper's scenes have
+/// 0.3-1.3 (ρv 0.05-0.2 at a cutoff of 2.2 r), so only boxes more dilute
+/// than ρv ≈ 0.005 have their cells widened.
+pub(crate) const MAX_CELLS_PER_PARTICLE: usize = 16;
+
 /// The cell grid of the neighbour search: the box extended by two cutoffs on
 /// every non-periodic axis (and upstream by the reservoir), cut into cells
 /// at least one cutoff wide. Cells are numbered with x (the streamwise axis,
@@ -48,7 +53,18 @@ pub(crate) struct CellGrid<const D: usize> {
 }
 
 impl<const D: usize> CellGrid<D> {
-    fn new(lengths: [f64; D], periodic: [bool; D], cutoff: f64, upstream: f64) -> Self {
+    /// `particles`: how many the grid is for. Cells are at least one cutoff
+    /// wide and at most `MAX_CELLS_PER_PARTICLE` per particle (plus a few
+    /// thousand): in a large dilute box the cells grow instead of their
+    /// number, so that the grid scales with the particles, not the box (a
+    /// cell wider than the cutoff finds the same pairs; it only tests more).
+    fn new(
+        lengths: [f64; D],
+        periodic: [bool; D],
+        cutoff: f64,
+        upstream: f64,
+        particles: usize,
+    ) -> Self {
         let mut lo = [0.0; D];
         let mut hi = lengths;
         for k in 0..D {
@@ -61,8 +77,15 @@ impl<const D: usize> CellGrid<D> {
         let mut nc = [1usize; D];
         let mut cs = [0.0; D];
         for k in 0..D {
+            nc[k] = (((hi[k] - lo[k]) / cutoff).floor() as usize).clamp(1, 1 << 20);
+        }
+        let cap = MAX_CELLS_PER_PARTICLE * particles + 4096;
+        while nc.iter().product::<usize>() > cap {
+            let k = (0..D).max_by_key(|&k| nc[k]).unwrap_or(0);
+            nc[k] = (nc[k] / 2).max(1);
+        }
+        for k in 0..D {
             let l = hi[k] - lo[k];
-            nc[k] = ((l / cutoff).floor() as usize).clamp(1, 1 << 20);
             if periodic[k] && nc[k] < 3 {
                 nc[k] = 1;
             }
@@ -337,7 +360,7 @@ impl<const D: usize> World<D> {
             .unwrap_or(0.0);
         let rc = self.cutoff();
         let periodic = self.periodic();
-        let grid = CellGrid::new(self.cfg.lengths, periodic, rc, upstream);
+        let grid = CellGrid::new(self.cfg.lengths, periodic, rc, upstream, self.p.len());
         let cstart = self.sort_by_cell(&grid);
         let rows = grid.forward_rows();
         let search = CellSearch {
