@@ -550,6 +550,13 @@ fn every_class_ends_with_its_exit_code_and_words_in_time() {
     for t in &trials {
         let (code, text, secs) = run(t);
         let missing: Vec<_> = t.words.iter().filter(|w| !text.contains(*w)).collect();
+        // One row per trial (`-- --nocapture` prints the campaign's table).
+        eprintln!(
+            "| {} | {} | exit {} | {secs:.2} s |",
+            t.what,
+            t.code,
+            code.map_or("none (killed)".to_string(), |c| c.to_string())
+        );
         if code != Some(t.code) || !missing.is_empty() || secs > t.seconds {
             failures.push(format!(
                 "{}: exit {code:?} (want {}), {secs:.1} s (at most {}), missing {missing:?} in:\n{}",

@@ -320,3 +320,56 @@ fn missed_contact_check_fires_on_a_weak_bound() {
         sound.p.v[0][0] * sound.p.v[1][0] < 0.0 || sound.p.v[0][0] < 0.0 || sound.p.v[1][0] > 0.0
     );
 }
+
+/// A row of touching disks struck at one end (a Newton's cradle) is a group
+/// larger than `SMALL_GROUP`, whose members get the local reach: the far
+/// end's partners are at rest, so the pulse that reaches it leaves that
+/// reach, and the step must be redone with the whole group's energy bound.
+/// The collisions and every velocity are then still the fixed step's.
+#[test]
+fn a_pulse_through_a_chain_is_redone_and_stays_exact() {
+    let run = |multirate: Option<MultiRate>| {
+        let l = 200.0 * R;
+        let mut w = World::<2>::new(cfg::<2>(l, multirate)).unwrap();
+        let y = 100.0 * R;
+        // The projectile, 0.2 r from the first disk.
+        w.add_particle(
+            Vect::<2>::new(20.0 * R, y),
+            Vect::<2>::new(0.05, 0.0),
+            Some(1),
+        );
+        // Twelve disks at rest, touching (centres 2r apart).
+        for c in 0..12 {
+            w.add_particle(
+                Vect::<2>::new(22.2 * R + 2.0 * R * c as f64, y),
+                Vect::<2>::zeros(),
+                Some(2),
+            );
+        }
+        // Free particles elsewhere, so that the macro steps carry them.
+        for row in [30.0, 60.0, 140.0] {
+            for c in 0..20 {
+                w.add_particle(
+                    Vect::<2>::new(10.0 * R * c as f64 + 5.0 * R, row * R),
+                    Vect::<2>::new(0.01, 0.0),
+                    Some(1),
+                );
+            }
+        }
+        w.advance(6_000).unwrap();
+        w
+    };
+    let fixed = run(None);
+    let multi = run(Some(MultiRate::default()));
+    let st = &multi.multirate;
+    assert!(st.macro_steps > 0, "no macro step");
+    assert!(st.redone > 0, "the pulse never left the local reach: {st:?}");
+    assert_eq!(fixed.contacts.contact_sum, multi.contacts.contact_sum);
+    let (a, b) = (by_id(&fixed), by_id(&multi));
+    // The pulse went through: the far disk moves.
+    assert!(a[12].2[0] > 0.01, "far disk {:?}", a[12].2);
+    for (ea, eb) in a.iter().zip(&b) {
+        let dv = (ea.2 - eb.2).norm();
+        assert!(dv <= 1e-8 * 0.05, "particle {}: velocity differs by {dv:e} m/s", ea.0);
+    }
+}

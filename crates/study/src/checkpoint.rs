@@ -24,7 +24,7 @@ const MAGIC: &[u8; 8] = b"DUCTMIXK";
 
 /// The checkpoint format version. Raise it whenever a serialised type
 /// (`World`, the accumulators, `TracerRun`, ...) changes its fields.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 
 const HEADER: usize = 8 + 4 + 1 + 1 + 2 + 8 + 8;
 

@@ -129,6 +129,7 @@ pub(crate) fn report<const D: usize>(
         "multirate_mean_ratio": w.multirate.mean_ratio(),
         "multirate_fine_fraction": w.multirate.fine_fraction(),
         "multirate_limited_by": w.multirate.limited_by,
+        "multirate_redone": w.multirate.redone,
         "inserted": w.inserted,
         "removed": w.removed,
         "nonfinite_count": if failure.is_some() { 1 } else { 0 },

@@ -57,6 +57,9 @@ pub struct MultiRateStats {
     /// [the observers' next need or the end, the tracer time, the skin,
     /// the drag, the members' reach within the skin, too many members].
     pub limited_by: [u64; 6],
+    /// Macro steps redone with the energy bound because a member left the
+    /// local reach its plan assumed [-].
+    pub redone: u64,
 }
 
 impl MultiRateStats {
@@ -80,9 +83,14 @@ impl MultiRateStats {
 
 /// A closed group: its members (ascending storage indices) and the listed
 /// pairs among them (local indices, in list order).
-struct Group {
+struct Group<const D: usize> {
     idx: Vec<u32>,
     pairs: Vec<(u32, u32)>,
+    /// Per member: the ballistic velocity of the plan [m/s] and the reach
+    /// from its ballistic line assumed by the plan [m] (infinite where the
+    /// plan used the energy bound, which needs no check).
+    vb: Vec<Vect<D>>,
+    reach: Vec<f64>,
 }
 
 /// Smallest H/dt worth a macro step [-]: a plan costs about three passes
@@ -90,8 +98,21 @@ struct Group {
 /// below 16 steps of dt the fixed step is cheaper.
 const MIN_RATIO: u64 = 16;
 
+/// Largest group whose members' reach is bounded by the whole group's
+/// energy [-]. In larger groups that bound grows with the group (the energy
+/// of every member could in principle end in one) and the groups grow
+/// without end through chains of lasting contacts; their members are given
+/// the bound over their partners and their partners' partners instead, and
+/// a step in which one of them leaves it is redone with the whole bound.
+const SMALL_GROUP: usize = 8;
+
+/// Rounds of group growth before a plan gives up and takes fixed steps
+/// [-]. Each round bounds again only the groups that grew and tests only
+/// their pairs; chains of lasting contacts grow by a few members a round.
+const MAX_GROWTH_ROUNDS: usize = 256;
+
 /// What one macro step does.
-enum Plan {
+enum Plan<const D: usize> {
     /// k steps of the fixed scheme.
     Fixed(u64),
     /// Rebuild the neighbour list first: the displacement since the last
@@ -99,7 +120,7 @@ enum Plan {
     Rebuild,
     Macro {
         k: u64,
-        groups: Vec<Group>,
+        groups: Vec<Group<D>>,
         /// Group of each particle (`u32::MAX`: free).
         group_of: Vec<u32>,
         members: usize,
@@ -130,6 +151,8 @@ struct GroupResult<const D: usize> {
     bad: Option<(usize, usize, f64, u64)>,
     /// Largest Σ |v − v̄| dt of a member [m].
     displacement: f64,
+    /// A member left the reach its plan assumed (the step is redone).
+    left_reach: bool,
     velocity_sum: Vect<D>,
     nonfinite: Option<usize>,
 }
@@ -190,6 +213,9 @@ impl<const D: usize> World<D> {
         let half_skin = 0.5 * self.cfg.contact.map(|c| c.skin).unwrap_or(0.0);
         let stopped = || stop.is_some_and(|f| f.load(std::sync::atomic::Ordering::Relaxed));
         let mut left = n;
+        // The next plan uses the energy bound for the members' reach (the
+        // local reach of the last one did not hold).
+        let mut energy_bound = false;
         while left > 0 {
             if left < n && stopped() {
                 break;
@@ -208,7 +234,8 @@ impl<const D: usize> World<D> {
                 self.check_approach()?;
             }
             let mut why = None;
-            let plan = self.plan(left, mr, half_skin, 0, &mut why);
+            let plan = self.plan(left, mr, half_skin, 0, energy_bound, &mut why);
+            energy_bound = false;
             if let Some(w) = why {
                 self.multirate.limited_by[w] += 1;
             }
@@ -232,7 +259,13 @@ impl<const D: usize> World<D> {
                 } => {
                     let n_p = self.p.len() as f64;
                     let ng = groups.len() as f64;
-                    let over = self.macro_step(k, &groups, &group_of)?;
+                    let Some(over) = self.macro_step(k, &groups, &group_of)? else {
+                        // A member left its assumed reach: nothing was
+                        // changed; plan this step again with the energy bound.
+                        self.multirate.redone += 1;
+                        energy_bound = true;
+                        continue;
+                    };
                     self.multirate.macro_steps += 1;
                     self.multirate.macro_dt_steps += k;
                     self.multirate.particle_steps += k as f64 * n_p;
@@ -403,8 +436,9 @@ impl<const D: usize> World<D> {
         mr: MultiRate,
         half_skin: f64,
         depth: u32,
+        energy_bound: bool,
         why: &mut Option<usize>,
-    ) -> Plan {
+    ) -> Plan<D> {
         let dt = self.cfg.dt;
         let mut k = left.min(mr.max_ratio.max(1));
         if left < mr.max_ratio && depth == 0 {
@@ -614,10 +648,14 @@ impl<const D: usize> World<D> {
             parent[hi as usize] = lo;
             true
         };
+        // The at-risk partners of each member (for the local reach).
+        let mut adj: Vec<Vec<u32>> = vec![Vec::new(); n];
         for &(i, j) in &risky {
             member[i as usize] = true;
             member[j as usize] = true;
             union(&mut parent, i, j);
+            adj[i as usize].push(j);
+            adj[j as usize].push(i);
         }
         // A member's path is not ballistic: contacts, reflections and walls
         // change its velocity. Within a group the kinetic energy in a frame
@@ -631,77 +669,114 @@ impl<const D: usize> World<D> {
         // separately). The groups are grown with these reaches until closed.
         let law = self.cfg.contact.expect("plans exist only with contacts");
         let m = self.cfg.mass;
-        let mut ereach = reach.e.clone();
-        let mut closed = false;
-        for _ in 0..16 {
-            // The groups (root → members), their frames and energies.
-            let mut root_members: std::collections::BTreeMap<u32, Vec<usize>> = Default::default();
-            for i in 0..n {
-                if member[i] {
-                    root_members
-                        .entry(find(&mut parent, i as u32))
-                        .or_default()
-                        .push(i);
+        // The frame of a set of members (its mean velocity on the axes
+        // without an acting face, zero on the others, the reservoir's
+        // velocity when the reservoir takes part) and √(2(K_f + U)/m), with
+        // U the elastic energy of its overlaps with particles `in_set`.
+        let frame_and_spread = |idx: &[usize], in_set: &dyn Fn(usize) -> bool| -> (Vect<D>, f64) {
+            let mut frame = Vect::<D>::zeros();
+            let mut nbox = 0.0;
+            let mut bits = 0u8;
+            for &i in idx {
+                bits |= face[i];
+                if self.p.species[i] != RESERVOIR {
+                    frame += reach.vb[i];
+                    nbox += 1.0;
                 }
             }
-            for idx in root_members.values() {
-                let mut frame = Vect::<D>::zeros();
-                let mut nbox = 0.0;
-                let mut bits = 0u8;
-                for &i in idx {
-                    bits |= face[i];
-                    if self.p.species[i] != RESERVOIR {
-                        frame += reach.vb[i];
-                        nbox += 1.0;
-                    }
+            if nbox > 0.0 {
+                frame /= nbox;
+            }
+            for ax in 0..D {
+                if bits & (1 << ax) != 0 {
+                    frame[ax] = 0.0;
                 }
-                if nbox > 0.0 {
-                    frame /= nbox;
+            }
+            if bits & (1 << D) != 0 || idx.iter().any(|&i| self.p.species[i] == RESERVOIR) {
+                frame = Vect::zeros();
+                frame[0] = uin;
+            }
+            let mut energy = 0.0;
+            for &i in idx {
+                if self.p.species[i] == RESERVOIR {
+                    continue;
                 }
-                for ax in 0..D {
-                    if bits & (1 << ax) != 0 {
-                        frame[ax] = 0.0;
-                    }
-                }
-                if bits & (1 << D) != 0 || idx.iter().any(|&i| self.p.species[i] == RESERVOIR) {
-                    frame = Vect::zeros();
-                    frame[0] = uin;
-                }
-                let mut energy = 0.0;
-                for &i in idx {
-                    if self.p.species[i] == RESERVOIR {
+                energy += 0.5 * m * (reach.vb[i] - frame).norm_squared();
+                let (s, e) = (self.nbr.start[i] as usize, self.nbr.start[i + 1] as usize);
+                for &j in &self.nbr.index[s..e] {
+                    let j = j as usize;
+                    if !in_set(j) || skip(i, j) {
                         continue;
                     }
-                    energy += 0.5 * m * (reach.vb[i] - frame).norm_squared();
-                    let (s, e) = (self.nbr.start[i] as usize, self.nbr.start[i + 1] as usize);
-                    for &j in &self.nbr.index[s..e] {
-                        let j = j as usize;
-                        if !member[j] || skip(i, j) {
-                            continue;
-                        }
-                        let mut d = self.p.x[i] - self.p.x[j];
-                        images.apply(&mut d);
-                        let delta = 2.0 * r - d.norm();
-                        if delta > 0.0 {
-                            energy += law.energy(delta);
-                        }
-                    }
-                    for ax in 0..D {
-                        let [wl, wh] = self.cfg.faces[ax].map(|fk| fk == FaceKind::Wall);
-                        let xa = self.p.x[i][ax];
-                        if wl && xa < r {
-                            energy += law.energy(r - xa);
-                        }
-                        if wh && xa > self.cfg.lengths[ax] - r {
-                            energy += law.energy(xa - (self.cfg.lengths[ax] - r));
-                        }
+                    let mut d = self.p.x[i] - self.p.x[j];
+                    images.apply(&mut d);
+                    let delta = 2.0 * r - d.norm();
+                    if delta > 0.0 {
+                        energy += law.energy(delta);
                     }
                 }
-                let spread = (2.0 * energy / m).sqrt();
-                for &i in idx {
+                for ax in 0..D {
+                    let [wl, wh] = self.cfg.faces[ax].map(|fk| fk == FaceKind::Wall);
+                    let xa = self.p.x[i][ax];
+                    if wl && xa < r {
+                        energy += law.energy(r - xa);
+                    }
+                    if wh && xa > self.cfg.lengths[ax] - r {
+                        energy += law.energy(xa - (self.cfg.lengths[ax] - r));
+                    }
+                }
+            }
+            (frame, (2.0 * energy / m).sqrt())
+        };
+        let mut ereach = reach.e.clone();
+        // Members whose reach is the local one (checked after the step).
+        let mut local_reach = vec![false; n];
+        let mut closed = false;
+        // The members in the order they joined; the particles whose group
+        // must be bounded again (they joined, or their group grew); the
+        // members whose reach was bounded again in this round.
+        let mut members_list: Vec<usize> = (0..n).filter(|&i| member[i]).collect();
+        let mut dirty: Vec<usize> = members_list.clone();
+        let mut fresh = vec![false; n];
+        for _ in 0..MAX_GROWTH_ROUNDS {
+            // The groups to bound again (root → members).
+            let roots: std::collections::BTreeSet<u32> =
+                dirty.iter().map(|&i| find(&mut parent, i as u32)).collect();
+            dirty.clear();
+            let mut root_members: std::collections::BTreeMap<u32, Vec<usize>> = Default::default();
+            for &i in &members_list {
+                let root = find(&mut parent, i as u32);
+                if roots.contains(&root) {
+                    root_members.entry(root).or_default().push(i);
+                }
+            }
+            for idx in root_members.values_mut() {
+                idx.sort_unstable();
+                // The energy bound (a small group, or a step redone): the
+                // group's frame and energy.
+                let whole = energy_bound || idx.len() <= SMALL_GROUP;
+                let group = whole.then(|| frame_and_spread(idx, &|j: usize| member[j]));
+                for &i in idx.iter() {
+                    fresh[i] = true;
                     if !self.p.alive[i] || (self.p.species[i] == RESERVOIR && !entering(i)) {
                         continue;
                     }
+                    // The local reach: the same bound over the member and
+                    // its at-risk partners and theirs, checked after the step.
+                    let (frame, spread) = match group {
+                        Some(fs) => fs,
+                        None => {
+                            let mut set = vec![i];
+                            for &j in &adj[i] {
+                                set.push(j as usize);
+                                set.extend(adj[j as usize].iter().map(|&l| l as usize));
+                            }
+                            set.sort_unstable();
+                            set.dedup();
+                            frame_and_spread(&set, &|j: usize| set.binary_search(&j).is_ok())
+                        }
+                    };
+                    local_reach[i] = group.is_none();
                     // An entering reservoir particle is at rest in the
                     // reservoir's frame until it enters.
                     let own = if self.p.species[i] == RESERVOIR {
@@ -718,15 +793,32 @@ impl<const D: usize> World<D> {
                     ereach[i] = 0.5 * h * (h + dt) * a * (1.0 + 1e-9) + w * h;
                 }
             }
-            // Pairs with a member, not in one group, under the grown reach.
+            // Pairs with a member bounded again, not in one group, under the
+            // grown reach (the other pairs were tested with the same reach).
             let grown = self.listed_pairs_where(|i, j| {
-                (member[i] || member[j]) && !skip(i, j) && at_risk(i, j, ereach[i], ereach[j])
+                (fresh[i] || fresh[j]) && !skip(i, j) && at_risk(i, j, ereach[i], ereach[j])
             });
+            for idx in root_members.values() {
+                for &i in idx {
+                    fresh[i] = false;
+                }
+            }
             let mut changed = false;
             for &(i, j) in &grown {
-                member[i as usize] = true;
-                member[j as usize] = true;
-                changed |= union(&mut parent, i, j);
+                for q in [i as usize, j as usize] {
+                    if !member[q] {
+                        member[q] = true;
+                        members_list.push(q);
+                    }
+                }
+                if union(&mut parent, i, j) {
+                    changed = true;
+                    dirty.push(i as usize);
+                }
+                if !adj[i as usize].contains(&j) {
+                    adj[i as usize].push(j);
+                    adj[j as usize].push(i);
+                }
             }
             if !changed {
                 closed = true;
@@ -754,11 +846,11 @@ impl<const D: usize> World<D> {
             if k2 < MIN_RATIO || depth > 0 {
                 return Plan::Fixed(MIN_RATIO.min(left));
             }
-            return self.plan(k2, mr, half_skin, depth + 1, why);
+            return self.plan(k2, mr, half_skin, depth + 1, energy_bound, why);
         }
         let mut group_of = vec![u32::MAX; n];
         let mut local = vec![0u32; n];
-        let mut groups: Vec<Group> = Vec::new();
+        let mut groups: Vec<Group<D>> = Vec::new();
         for i in 0..n {
             if !member[i] {
                 continue;
@@ -769,12 +861,21 @@ impl<const D: usize> World<D> {
                 groups.push(Group {
                     idx: Vec::new(),
                     pairs: Vec::new(),
+                    vb: Vec::new(),
+                    reach: Vec::new(),
                 });
             }
             let g = group_of[root];
             group_of[i] = g;
-            local[i] = groups[g as usize].idx.len() as u32;
-            groups[g as usize].idx.push(i as u32);
+            let gr = &mut groups[g as usize];
+            local[i] = gr.idx.len() as u32;
+            gr.idx.push(i as u32);
+            gr.vb.push(reach.vb[i]);
+            gr.reach.push(if local_reach[i] {
+                ereach[i]
+            } else {
+                f64::INFINITY
+            });
         }
         for g in &mut groups {
             for (li, &i) in g.idx.iter().enumerate() {
@@ -801,9 +902,9 @@ impl<const D: usize> World<D> {
     fn macro_step(
         &mut self,
         k: u64,
-        groups: &[Group],
+        groups: &[Group<D>],
         group_of: &[u32],
-    ) -> Result<bool, NumericalFailure> {
+    ) -> Result<Option<bool>, NumericalFailure> {
         let dt = self.cfg.dt;
         let h = k as f64 * dt;
         let m = self.cfg.mass;
@@ -820,6 +921,10 @@ impl<const D: usize> World<D> {
                 .map(|g| w.step_group(g, k, &kernel, t0))
                 .collect()
         };
+        if results.iter().any(|r| r.left_reach) {
+            // Nothing has been changed yet: the caller plans again.
+            return Ok(None);
+        }
         // The free particles: one velocity-Verlet step of H with the drag
         // over H towards the fluid velocity seen at t + H.
         let mut xs_all = std::mem::take(&mut self.p.x);
@@ -1026,14 +1131,16 @@ impl<const D: usize> World<D> {
         let half_skin = 0.5 * self.cfg.contact.map(|c| c.skin).unwrap_or(0.0);
         // The plan kept the free particles within the skin; a member that
         // went farther (a collision) may have met an unlisted particle.
-        Ok(member_disp > half_skin - before && self.drift_bound > half_skin)
+        Ok(Some(
+            member_disp > half_skin - before && self.drift_bound > half_skin,
+        ))
     }
 
     /// k steps of dt of one group (the fixed scheme's operations in its
     /// order: kick, drift, faces; forces; kick, drag).
     fn step_group(
         &self,
-        g: &Group,
+        g: &Group<D>,
         k: u64,
         kernel: &DriftKernel<'_, D>,
         t0: f64,
@@ -1050,6 +1157,9 @@ impl<const D: usize> World<D> {
         let idx: Vec<usize> = g.idx.iter().map(|&i| i as usize).collect();
         let take = |a: &Vec<Vect<D>>| idx.iter().map(|&i| a[i]).collect::<Vec<_>>();
         let mut x = take(&self.p.x);
+        let x0 = x.clone();
+        let mut left_reach = false;
+        let round_off = 4.0 * f64::EPSILON * lengths.iter().copied().fold(r, f64::max);
         let mut v = take(&self.p.v);
         let mut f = take(&self.p.f);
         let mut species: Vec<u8> = idx.iter().map(|&i| self.p.species[i]).collect();
@@ -1134,6 +1244,14 @@ impl<const D: usize> World<D> {
                     v[li]
                 };
                 velocity_sum += vi;
+                // The plan's assumption: within `reach` of the ballistic
+                // line at every step (beyond it by the round-off of s sums
+                // of positions up to the box length only).
+                if alive[li] && !left_reach && g.reach[li].is_finite() {
+                    let mut d = x[li] - x0[li] - (s as f64 * dt) * g.vb[li];
+                    images.apply(&mut d);
+                    left_reach = d.norm() > g.reach[li] + s as f64 * round_off;
+                }
                 let dev = if mirrored {
                     (2.0 * (vi.norm_squared() + vbar2)).sqrt()
                 } else {
@@ -1221,6 +1339,7 @@ impl<const D: usize> World<D> {
             max_overlap: maxo,
             bad,
             displacement: disp.iter().copied().fold(0.0, f64::max),
+            left_reach,
             velocity_sum,
             nonfinite,
         }
