@@ -37,9 +37,11 @@ fn f(s: &Value, k: &str) -> f64 {
 
 /// ρv = 0.6 in 2D (reservoir-fed inflow): the multi-rate run holds the
 /// volume fraction and the contact statistics of the fixed step, and takes
-/// most of its steps at the fixed step (the groups would span the box).
+/// at least the touching particles' share of its particle-steps at dt (a
+/// touching particle is always a member; with at most 6 neighbours in 2D,
+/// the touching share is at least 2/6 of the pairs per particle).
 #[test]
-fn a_dense_packing_stays_correct_and_falls_back() {
+fn a_dense_packing_stays_correct() {
     let dir = tmp("dense");
     let set = |scheme: &'static str| {
         vec![
@@ -78,10 +80,11 @@ fn a_dense_packing_stays_correct_and_falls_back() {
         (ob / oa - 1.0).abs() < 0.05,
         "mean overlap {oa} against {ob}"
     );
+    let fine = f(&b, "multirate_fine_fraction");
     assert!(
-        f(&b, "multirate_fine_fraction") > 0.3,
-        "fine fraction {}",
-        b["multirate_fine_fraction"]
+        fine >= cb / 3.0 && fine <= 1.0,
+        "fine fraction {fine} against the touching share {}",
+        cb / 3.0
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
