@@ -34,7 +34,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         transit_steps,
         w.box_count()
     );
-    println!("transits  fine%   H/dt   redone  limited_by[need,tracer,skin,drag,reach,members]  wall[s]");
+    println!(
+        "transits  fine%   H/dt   redone  limited_by[need,tracer,skin,drag,reach,members]  wall[s]"
+    );
     let mut done = 0u64;
     while done < total {
         let before = w.multirate.clone();
@@ -51,7 +53,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let fine = (a.fine_particle_steps - before.fine_particle_steps) / ps.max(1.0);
         let macros = (a.macro_steps - before.macro_steps) as f64;
         let ratio = (a.macro_dt_steps - before.macro_dt_steps) as f64 / macros.max(1.0);
-        let lim: Vec<u64> = (0..6).map(|k| a.limited_by[k] - before.limited_by[k]).collect();
+        let lim: Vec<u64> = (0..6)
+            .map(|k| a.limited_by[k] - before.limited_by[k])
+            .collect();
         println!(
             "{:8.2} {:6.2} {:6.1} {:6}   {:?}  {:.2}",
             done as f64 / transit_steps,

@@ -363,13 +363,20 @@ fn a_pulse_through_a_chain_is_redone_and_stays_exact() {
     let multi = run(Some(MultiRate::default()));
     let st = &multi.multirate;
     assert!(st.macro_steps > 0, "no macro step");
-    assert!(st.redone > 0, "the pulse never left the local reach: {st:?}");
+    assert!(
+        st.redone > 0,
+        "the pulse never left the local reach: {st:?}"
+    );
     assert_eq!(fixed.contacts.contact_sum, multi.contacts.contact_sum);
     let (a, b) = (by_id(&fixed), by_id(&multi));
     // The pulse went through: the far disk moves.
     assert!(a[12].2[0] > 0.01, "far disk {:?}", a[12].2);
     for (ea, eb) in a.iter().zip(&b) {
         let dv = (ea.2 - eb.2).norm();
-        assert!(dv <= 1e-8 * 0.05, "particle {}: velocity differs by {dv:e} m/s", ea.0);
+        assert!(
+            dv <= 1e-8 * 0.05,
+            "particle {}: velocity differs by {dv:e} m/s",
+            ea.0
+        );
     }
 }
