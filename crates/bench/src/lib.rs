@@ -9,6 +9,7 @@ use ductmix_core::space::Vect;
 use ductmix_dem::lammps::load_data;
 use ductmix_dem::lammps::{self, DataFile};
 use ductmix_dem::world::{ContactLaw, FaceKind, World, WorldConfig};
+mod busy;
 mod multirate;
 pub mod openfoam;
 pub mod start;
@@ -28,6 +29,8 @@ pub enum BenchTarget {
     Memory,
     /// Multi-rate stepping against the fixed step.
     Multirate,
+    /// Whole runs alone and two at once, one and two threads each.
+    Busy,
     /// Every benchmark, then one summary table.
     All,
 }
@@ -61,6 +64,8 @@ pub struct BenchOptions {
     /// Write the OpenFOAM case the flow benchmark compares with into this
     /// folder (with `run.sh`) instead of benchmarking.
     pub openfoam_case: Option<std::path::PathBuf>,
+    /// Another build of ductmix, alternated with this one (`bench busy`).
+    pub binary: Option<std::path::PathBuf>,
 }
 
 /// One row per component for the closing table of `bench all`:
@@ -112,6 +117,7 @@ pub fn bench(a: &BenchOptions) -> Result<(), CliError> {
         BenchTarget::Pde => bench_pde(a.smoke, rep),
         BenchTarget::Flow => bench_flow(a.smoke, rep),
         BenchTarget::Multirate => multirate::bench_multirate(a.smoke, rep, a.case.as_deref()),
+        BenchTarget::Busy => busy::bench_busy(a.smoke, rep, a.binary.as_deref()),
         BenchTarget::All => {
             bench_tracers(a.smoke, rep)?;
             bench_dem(&a)?;
@@ -191,11 +197,11 @@ fn normals_time(d: usize, n: usize, steps: usize, rep: usize) -> f64 {
 }
 
 /// Normals per second on one thread from the counter streams: the
-/// Box–Muller pair of `CounterRng` and rand_distr's ziggurat
+/// ziggurat of `CounterRng` (`fill_normals`) and rand_distr's ziggurat
 /// (`StandardNormal` through rand 0.10's traits), and 3D exact tracer steps
 /// per second with each source (the same step arithmetic,
-/// `step_exact_from`). Returns (BM normals/s, ziggurat normals/s, BM steps/s,
-/// ziggurat steps/s).
+/// `ExactStep::step_from`). Returns (ductmix normals/s, rand_distr
+/// normals/s, steps/s with each).
 fn normal_sources(n: usize, steps: usize, rep: usize) -> [f64; 4] {
     use rand_distr::{Distribution, StandardNormal};
     let flow = ductmix_core::FlowParameters::from_r_lambda(
@@ -206,6 +212,7 @@ fn normal_sources(n: usize, steps: usize, rep: usize) -> [f64; 4] {
     );
     let m = ModelParams::from_flow(&flow);
     let h = 0.2 * m.t_eta_mean();
+    let exact = ductmix_turbulence::model::ExactStep::new(&m, h);
     let mut out = [Vec::new(), Vec::new(), Vec::new(), Vec::new()];
     for r in 0..rep {
         let streams = || -> Vec<CounterRng> {
@@ -251,14 +258,7 @@ fn normal_sources(n: usize, steps: usize, rep: usize) -> [f64; 4] {
                     } else {
                         rngs[i].fill_normals(&mut z[..7]);
                     }
-                    ductmix_turbulence::model::step_exact_from::<3>(
-                        &m,
-                        h,
-                        &mut chi[i],
-                        &mut u[i],
-                        &mut a[i],
-                        &z,
-                    );
+                    exact.step_from::<3>(&mut chi[i], &mut u[i], &mut a[i], &z);
                 }
             }
             std::hint::black_box(&u);
@@ -307,15 +307,15 @@ fn bench_tracers(smoke: bool, rep: usize) -> Result<(), CliError> {
     }
     let [bm, zig, st_bm, st_zig] = normal_sources(n, steps.min(20), rep);
     println!(
-        "normals on the counter streams (1 thread): Box–Muller pair {bm:.3e}/s, rand_distr ziggurat {zig:.3e}/s ({:.2}×); 3D exact step with them {st_bm:.3e} and {st_zig:.3e} steps/s ({:.2}×; adopting the ziggurat changes every trajectory)",
-        zig / bm,
-        st_zig / st_bm
+        "normals on the counter streams (1 thread): ductmix's ziggurat (two per Philox block, four blocks side by side) {bm:.3e}/s, rand_distr's ziggurat (one block per normal) {zig:.3e}/s ({:.2}×); 3D exact step with them {st_bm:.3e} and {st_zig:.3e} steps/s ({:.2}×)",
+        bm / zig,
+        st_bm / st_zig
     );
     summary_row(
-        "normals (ziggurat)",
-        format!("{zig:.3e} normals/s (1t)"),
-        format!("{:.2}", zig / bm),
-        "rand_distr ziggurat / Box–Muller on the same counter streams",
+        "normals",
+        format!("{bm:.3e} normals/s (1t)"),
+        format!("{:.2}", bm / zig),
+        "ductmix's ziggurat / rand_distr's, on the same counter streams",
     );
     Ok(())
 }

@@ -13,6 +13,8 @@ pub mod output;
 pub mod params;
 pub mod rng;
 pub mod space;
+pub mod ziggurat;
+mod ziggurat_tables;
 
 pub use error::{InputError, NumericalFailure};
 pub use params::{DuctGeometry, FlowParameters, ModelConstants};

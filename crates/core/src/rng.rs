@@ -10,7 +10,9 @@
 //! * results do not depend on which thread advances which entity;
 //! * the whole state is 16 bytes (a buffered generator per tracer would cost
 //!   about 300 bytes), and it checkpoints exactly;
-//! * one block gives two 64-bit words, which Box–Muller turns into two normals.
+//! * one block gives two 64-bit words, which the ziggurat (`ziggurat.rs`)
+//!   turns into two normals nearly always (a word is rejected with
+//!   probability 1.5 %; the stream then supplies more words).
 
 use serde::{Deserialize, Serialize};
 
@@ -67,12 +69,6 @@ pub fn philox2x64(counter: [u64; 2], key: u64) -> [u64; 2] {
         k = k.wrapping_add(PHILOX_W);
     }
     [x0, x1]
-}
-
-/// Convert 53 high bits to a uniform in (0, 1] (never zero, so `ln` is finite).
-#[inline(always)]
-fn to_open_unit(w: u64) -> f64 {
-    ((w >> 11) + 1) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
 /// Convert 53 high bits to a uniform in [0, 1).
@@ -132,33 +128,135 @@ impl CounterRng {
         ((self.next_block()[0] as u128 * n as u128) >> 64) as u64
     }
 
-    /// Two independent standard normals (Box–Muller on one block).
+    /// `K` consecutive blocks, computed side by side (the ten rounds of
+    /// the `K` ciphers are independent, so the processor overlaps their
+    /// multiplications): the same words as `K` calls of `next_block`.
+    #[inline(always)]
+    pub fn next_blocks<const K: usize>(&mut self) -> [[u64; 2]; K] {
+        let c = self.counter;
+        self.counter = c.wrapping_add(K as u64);
+        let mut x = [[0u64; 2]; K];
+        for (j, b) in x.iter_mut().enumerate() {
+            *b = [c.wrapping_add(j as u64), 0x6475_6374];
+        }
+        let mut k = self.key;
+        for _ in 0..10 {
+            for b in x.iter_mut() {
+                let (hi, lo) = mulhilo(PHILOX_M, b[0]);
+                *b = [hi ^ k ^ b[1], lo];
+            }
+            k = k.wrapping_add(PHILOX_W);
+        }
+        x
+    }
+
+    /// The ziggurat's slow path for word `w` (a rejected fast draw, 1.5 %
+    /// of words), with the further words it needs from `spare` and then
+    /// from the stream.
+    #[cold]
+    #[inline(never)]
+    fn normal_slow(&mut self, w: u64, spare: &mut Option<u64>) -> f64 {
+        let mut buf = [0u64; 2];
+        let mut left = 0usize;
+        let mut more = || {
+            if let Some(s) = spare.take() {
+                return s;
+            }
+            if left == 0 {
+                buf = self.next_block();
+                left = 2;
+            }
+            left -= 1;
+            buf[1 - left]
+        };
+        crate::ziggurat::normal_from(w, &mut more)
+    }
+
+    /// Two independent standard normals (the ziggurat on one block's two
+    /// words; rarely more blocks).
     #[inline(always)]
     pub fn normal_pair(&mut self) -> [f64; 2] {
         let b = self.next_block();
-        let r = (-2.0 * to_open_unit(b[0]).ln()).sqrt();
-        let (s, c) = (std::f64::consts::TAU * to_unit(b[1])).sin_cos();
-        [r * c, r * s]
+        let mut out = [0.0; 2];
+        for (o, &w) in out.iter_mut().zip(&b) {
+            *o = match crate::ziggurat::fast(w) {
+                Some(x) => x,
+                None => self.normal_slow(w, &mut None),
+            };
+        }
+        out
     }
 
-    /// One standard normal (discards the second of the pair).
+    /// One standard normal (a block's first word; its second serves a
+    /// rejection).
     #[inline]
     pub fn normal(&mut self) -> f64 {
-        self.normal_pair()[0]
+        let [w, s] = self.next_block();
+        match crate::ziggurat::fast(w) {
+            Some(x) => x,
+            None => self.normal_slow(w, &mut Some(s)),
+        }
     }
 
-    /// Fill `out` with standard normals.
+    /// Fill `out` with standard normals: ⌈len/2⌉ blocks computed side by
+    /// side per eight normals (an odd count's last word serves the first
+    /// rejection), so that the 1 + 2D normals of a tracer step cost about
+    /// one block's latency.
     #[inline]
     pub fn fill_normals(&mut self, out: &mut [f64]) {
-        let mut chunks = out.chunks_exact_mut(2);
-        for c in &mut chunks {
-            let p = self.normal_pair();
-            c[0] = p[0];
-            c[1] = p[1];
+        for chunk in out.chunks_mut(8) {
+            match chunk.len() {
+                1 => chunk.copy_from_slice(&self.normals::<1>()),
+                2 => chunk.copy_from_slice(&self.normals::<2>()),
+                3 => chunk.copy_from_slice(&self.normals::<3>()),
+                4 => chunk.copy_from_slice(&self.normals::<4>()),
+                5 => chunk.copy_from_slice(&self.normals::<5>()),
+                6 => chunk.copy_from_slice(&self.normals::<6>()),
+                7 => chunk.copy_from_slice(&self.normals::<7>()),
+                _ => chunk.copy_from_slice(&self.normals::<8>()),
+            }
         }
-        let rem = chunks.into_remainder();
-        if let Some(x) = rem.first_mut() {
-            *x = self.normal();
+    }
+
+    /// `N` ≤ 8 standard normals, as `fill_normals` draws them (the same
+    /// words and numbers), with the count known to the compiler: the hot
+    /// path of a tracer step is then straight-line code.
+    #[inline(always)]
+    pub fn normals<const N: usize>(&mut self) -> [f64; N] {
+        const { assert!(N >= 1 && N <= 8, "one to eight normals at a time") };
+        let mut words = [0u64; 8];
+        match N.div_ceil(2) {
+            1 => words[..2].copy_from_slice(&self.next_block()),
+            2 => words[..4].copy_from_slice(self.next_blocks::<2>().as_flattened()),
+            3 => words[..6].copy_from_slice(self.next_blocks::<3>().as_flattened()),
+            _ => words.copy_from_slice(self.next_blocks::<4>().as_flattened()),
+        }
+        let mut out = [0.0; N];
+        let mut slow = 0u32;
+        for (j, o) in out.iter_mut().enumerate() {
+            let i = (words[j] & 0xff) as usize;
+            let u = crate::ziggurat::signed_unit(words[j]);
+            *o = u * crate::ziggurat::layer_edge(i);
+            if u.abs() >= crate::ziggurat::safe_ratio(i) {
+                slow |= 1 << j;
+            }
+        }
+        if slow != 0 {
+            let spare = (N % 2 == 1).then(|| words[N]);
+            self.redo_slow(&mut out, &words, slow, spare);
+        }
+        out
+    }
+
+    /// The rejected draws of a batch (bit j of `slow` for normal j), in
+    /// order, by the whole method.
+    #[cold]
+    #[inline(never)]
+    fn redo_slow(&mut self, out: &mut [f64], words: &[u64; 8], slow: u32, mut spare: Option<u64>) {
+        for (j, o) in out.iter_mut().enumerate() {
+            if slow & (1 << j) != 0 {
+                *o = self.normal_slow(words[j], &mut spare);
+            }
         }
     }
 }

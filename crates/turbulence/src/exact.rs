@@ -10,7 +10,7 @@
 //! dΣ/dh = MΣ + ΣMᵀ + Q (no cancellation: the terms shrink like (2αh)ⁿ/n!).
 
 /// The per-step coefficients of the exact update.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StepCoefficients {
     /// Φ = [[c0, c1], [−β c1, c0 − α c1]].
     pub c0: f64,
@@ -27,8 +27,17 @@ pub struct StepCoefficients {
     pub l22: f64,
 }
 
-/// αh below which Σ is summed from its series.
+/// αh below which Σ is not taken as P∞ − Φ P∞ Φᵀ (that difference loses
+/// about 1/(αh)³ in relative precision).
 pub const SERIES_THRESHOLD: f64 = 0.5;
+
+/// dh = (1/t − 1/T) h above which (and αh below `SERIES_THRESHOLD`) Σ is
+/// taken from divided differences of E(μ) = (e^{μh} − 1)/μ, two `expm1`
+/// calls (they lose about 3/(dh)² in relative precision: 1.2e3 ε here);
+/// below it, where the two rates are close or the step is tiny, from its
+/// series. 0.05: the series would need about 14 terms at αh = 0.2, the
+/// usual tracer step.
+pub const DIVIDED_DIFFERENCE_THRESHOLD: f64 = 0.05;
 
 /// Coefficients for time scales T (T_L) and t (t_η) and step h, with σ_u = 1.
 /// Symmetric in (T, t); finite when T = t; accurate for h down to 1e-9 t.
@@ -44,8 +53,34 @@ pub fn step_coefficients(t_big: f64, t_small: f64, h: f64) -> StepCoefficients {
     let lam_s = -1.0 / tmax;
     let lam_f = -1.0 / tmin;
     let d = lam_s - lam_f; // >= 0
-    let ef = (lam_f * h).exp();
     let dh = d * h;
+    let q = 2.0 * alpha * beta;
+    if alpha * h < SERIES_THRESHOLD && dh >= DIVIDED_DIFFERENCE_THRESHOLD {
+        // Φ and Σ from m = expm1(λh) of the two rates (docs/turbulence.md
+        // §2.2): with E(μ) = (e^{μh} − 1)/μ,
+        //   Σ_uu = q (E(2λ_s) − 2E(λ_s+λ_f) + E(2λ_f))/d²,
+        //   Σ_ua = q c1²/2,
+        //   Σ_aa = q (λ_s²E(2λ_s) − 2λ_sλ_f E(λ_s+λ_f) + λ_f²E(2λ_f))/d²,
+        // where e^{2λh} − 1 = m(m + 2) and e^{(λ_s+λ_f)h} − 1 = m_s + m_f +
+        // m_s m_f keep every E exact. The second difference in Σ_uu loses
+        // about 3/(dh)² in relative precision (3e-13 at the threshold);
+        // below it the series takes over.
+        let ms = (lam_s * h).exp_m1();
+        let mf = (lam_f * h).exp_m1();
+        let c1 = (ms - mf) / d;
+        let c0 = (1.0 + mf) - lam_f * c1;
+        let e_s = ms * (ms + 2.0) / (2.0 * lam_s);
+        let e_f = mf * (mf + 2.0) / (2.0 * lam_f);
+        let e_sf = (ms + mf + ms * mf) / (lam_s + lam_f);
+        let inv_d2 = 1.0 / (d * d);
+        let s_uu = (q * (e_s - 2.0 * e_sf + e_f) * inv_d2).max(0.0);
+        let s_ua = 0.5 * q * c1 * c1;
+        let s_aa =
+            (q * (lam_s * lam_s * e_s - 2.0 * lam_s * lam_f * e_sf + lam_f * lam_f * e_f) * inv_d2)
+                .max(0.0);
+        return with_cholesky(c0, c1, alpha, beta, s_uu, s_ua, s_aa);
+    }
+    let ef = (lam_f * h).exp();
     // c1 = (e^{λ_s h} − e^{λ_f h})/d, written as E_f·expm1(dh)/d where the two
     // exponentials are close (no cancellation, finite at T = t) and directly
     // where they are not (no overflow of expm1 at large h).
@@ -64,13 +99,26 @@ pub fn step_coefficients(t_big: f64, t_small: f64, h: f64) -> StepCoefficients {
         covariance_series(alpha, beta, h)
     } else {
         let c2 = c0 - alpha * c1;
-        let q = 2.0 * alpha * beta;
         (
             (1.0 - c0 * c0 - beta * c1 * c1).max(0.0),
             0.5 * q * c1 * c1,
             (beta * (1.0 - beta * c1 * c1 - c2 * c2)).max(0.0),
         )
     };
+    with_cholesky(c0, c1, alpha, beta, s_uu, s_ua, s_aa)
+}
+
+/// The coefficients with the Cholesky factor of Σ.
+#[inline(always)]
+fn with_cholesky(
+    c0: f64,
+    c1: f64,
+    alpha: f64,
+    beta: f64,
+    s_uu: f64,
+    s_ua: f64,
+    s_aa: f64,
+) -> StepCoefficients {
     let l11 = s_uu.sqrt();
     let l21 = if l11 > 0.0 { s_ua / l11 } else { 0.0 };
     let l22 = (s_aa - l21 * l21).max(0.0).sqrt();

@@ -6,7 +6,9 @@
 //! (1/σ)dσ a term (docs/turbulence.md §1.2): the stationary density is then exactly
 //! N(u; 0, σ_u²) N(A; 0, 1) N(χ; μ, s²).
 
-use crate::exact::step_coefficients;
+use crate::exact::{
+    DIVIDED_DIFFERENCE_THRESHOLD, SERIES_THRESHOLD, StepCoefficients, step_coefficients,
+};
 use ductmix_core::rng::{CounterRng, StreamKind};
 use ductmix_core::{FlowParameters, NumericalFailure};
 use rayon::prelude::*;
@@ -141,6 +143,9 @@ pub struct TracerPool<const D: usize> {
 /// Tracers per parallel chunk: fixed, so the work split never changes results.
 const CHUNK: usize = 1024;
 
+/// Tracers stepped side by side by the exact integrator (`ExactStep::step_lanes`).
+const LANES: usize = 4;
+
 /// Thresholds of the divergence check (docs/turbulence.md §2.3).
 pub const MAX_NORMALISED_ACCELERATION: f64 = 50.0;
 pub const MAX_VELOCITY_IN_SIGMA: f64 = 50.0;
@@ -222,6 +227,7 @@ impl<const D: usize> TracerPool<D> {
         let h = self.step;
         let integ = self.integrator;
         let step_no = self.steps_done;
+        let exact = ExactStep::new(&m, h);
         let failure: Option<(usize, String)> = self
             .chi
             .par_chunks_mut(CHUNK)
@@ -230,22 +236,47 @@ impl<const D: usize> TracerPool<D> {
             .zip(self.rng.par_chunks_mut(CHUNK))
             .enumerate()
             .map(|(ci, (((c, u), a), r))| {
+                if integ == Integrator::Exact {
+                    // The exact step cannot fail: its own loop, with the
+                    // rows as arrays (no bounds checks in the update).
+                    // Four tracers side by side (`ExactStep::step_lanes`:
+                    // the same numbers as one at a time), the rest alone.
+                    let (u4, _) = u.as_chunks_mut::<D>();
+                    let (a4, _) = a.as_chunks_mut::<D>();
+                    let (c4, c1) = c.as_chunks_mut::<LANES>();
+                    let (u4, u1) = u4.as_chunks_mut::<LANES>();
+                    let (a4, a1) = a4.as_chunks_mut::<LANES>();
+                    let (r4, r1) = r.as_chunks_mut::<LANES>();
+                    let mut i = ci * CHUNK;
+                    for (((ch, uu), aa), rng) in c4.iter_mut().zip(u4).zip(a4).zip(r4) {
+                        let old = *uu;
+                        exact.step_lanes::<D, LANES>(ch, uu, aa, rng);
+                        for l in 0..LANES {
+                            observe(i + l, &old[l], &uu[l]);
+                        }
+                        i += LANES;
+                    }
+                    for (((ch, uu), aa), rng) in c1.iter_mut().zip(u1).zip(a1).zip(r1) {
+                        let old = *uu;
+                        exact.step::<D>(ch, uu, aa, rng);
+                        observe(i, &old, uu);
+                        i += 1;
+                    }
+                    return None;
+                }
                 for i in 0..c.len() {
                     let (uu, aa) = (&mut u[i * D..i * D + D], &mut a[i * D..i * D + D]);
                     let mut old = [0.0; D];
                     old.copy_from_slice(uu);
-                    let ok = match integ {
-                        Integrator::Exact => step_exact::<D>(&m, h, &mut c[i], uu, aa, &mut r[i]),
-                        _ => step_euler::<D>(
-                            &m,
-                            h,
-                            integ == Integrator::EulerStratonovich,
-                            &mut c[i],
-                            uu,
-                            aa,
-                            &mut r[i],
-                        ),
-                    };
+                    let ok = step_euler::<D>(
+                        &m,
+                        h,
+                        integ == Integrator::EulerStratonovich,
+                        &mut c[i],
+                        uu,
+                        aa,
+                        &mut r[i],
+                    );
                     observe(ci * CHUNK + i, &old, uu);
                     if let Err(q) = ok {
                         return Some((ci * CHUNK + i, q));
@@ -284,9 +315,11 @@ pub fn step_exact<const D: usize>(
     a_norm: &mut [f64],
     rng: &mut CounterRng,
 ) -> Result<(), String> {
-    let mut z = [0.0; 8];
-    rng.fill_normals(&mut z[..1 + 2 * D]);
-    step_exact_from::<D>(m, h, chi, u, a_norm, &z);
+    let (u, a_norm): (&mut [f64; D], &mut [f64; D]) = match (u.try_into(), a_norm.try_into()) {
+        (Ok(u), Ok(a)) => (u, a),
+        _ => return Err(format!("a tracer state has {D} components")),
+    };
+    ExactStep::new(m, h).step::<D>(chi, u, a_norm, rng);
     Ok(())
 }
 
@@ -302,29 +335,253 @@ pub fn step_exact_from<const D: usize>(
     a_norm: &mut [f64],
     z: &[f64; 8],
 ) {
-    let chi_n = *chi;
-    let (tl, te) = m.time_scales(chi_n);
-    let c = step_coefficients(tl, te, h);
-    let su = m.sigma_u;
-    // In units of σ_u, a_phys/σ_u = √β · A: work with a' = √β A (σ_a/σ_u = √β).
-    let sb = c.beta.sqrt();
-    for k in 0..D {
-        let un = u[k] / su;
-        let an = sb * a_norm[k];
-        let mu_u = c.c0 * un + c.c1 * an;
-        let mu_a = -c.beta * c.c1 * un + (c.c0 - c.alpha * c.c1) * an;
-        let zu = z[1 + 2 * k];
-        let za = z[2 + 2 * k];
-        let un1 = mu_u + c.l11 * zu;
-        let an1 = mu_a + c.l21 * zu + c.l22 * za;
-        u[k] = su * un1;
-        a_norm[k] = an1 / sb;
+    let u: &mut [f64; D] = u.try_into().expect("D velocity components");
+    let a_norm: &mut [f64; D] = a_norm.try_into().expect("D acceleration components");
+    ExactStep::new(m, h).step_from::<D>(chi, u, a_norm, z);
+}
+
+/// e^x − 1, by its Taylor polynomial to x⁷/7! where |x| < 2⁻⁶ (the
+/// truncation is below x⁷/8! < 6e-18 relative there; the slow rate's h/T_L(χ)
+/// of a tracer step nearly always is) and by `exp_m1` elsewhere.
+#[inline(always)]
+pub fn expm1_near_zero(x: f64) -> f64 {
+    if x.abs() < 1.0 / 64.0 {
+        const C: [f64; 6] = [
+            1.0 / 2.0,
+            1.0 / 6.0,
+            1.0 / 24.0,
+            1.0 / 120.0,
+            1.0 / 720.0,
+            1.0 / 5040.0,
+        ];
+        let p = C[0] + x * (C[1] + x * (C[2] + x * (C[3] + x * (C[4] + x * C[5]))));
+        x + x * x * p
+    } else {
+        x.exp_m1()
     }
-    if !m.frozen_epsilon {
+}
+
+/// What the exact steps of all tracers of a pool share, computed once per
+/// pool step: the step h, the time scales at ⟨ε⟩ and their inverses, σ_u,
+/// and the χ update's constants (its decay over h and noise amplitude).
+/// Per tracer, the time scales at χ follow from one exponential,
+/// w = e^{χ/4}: 1/T_L(χ) = w⁴/T_L(⟨ε⟩), 1/t_η(χ) = w²/t_η(⟨ε⟩), √β = w³/√(T_L t_η).
+#[derive(Debug, Clone, Copy)]
+pub struct ExactStep {
+    /// h [s].
+    pub h: f64,
+    t_l: f64,
+    t_eta: f64,
+    inv_t_l: f64,
+    inv_t_eta: f64,
+    /// 1/√(T_L t_η) at ⟨ε⟩ [1/s] and its inverse.
+    sqrt_beta_mean: f64,
+    inv_sqrt_beta_mean: f64,
+    sigma_u: f64,
+    inv_sigma_u: f64,
+    frozen: bool,
+    chi_mean: f64,
+    chi_decay: f64,
+    chi_noise: f64,
+}
+
+impl ExactStep {
+    pub fn new(m: &ModelParams, h: f64) -> Self {
+        let (t_l, t_eta) = (m.t_l_mean(), m.t_eta_mean());
         let f = (-h / m.t_chi()).exp();
-        let mu = m.chi_mean();
-        let s = m.s2().sqrt();
-        *chi = mu + (chi_n - mu) * f + s * (1.0 - f * f).max(0.0).sqrt() * z[0];
+        let sqrt_beta_mean = 1.0 / (t_l * t_eta).sqrt();
+        Self {
+            h,
+            t_l,
+            t_eta,
+            inv_t_l: 1.0 / t_l,
+            inv_t_eta: 1.0 / t_eta,
+            sqrt_beta_mean,
+            inv_sqrt_beta_mean: 1.0 / sqrt_beta_mean,
+            sigma_u: m.sigma_u,
+            inv_sigma_u: 1.0 / m.sigma_u,
+            frozen: m.frozen_epsilon,
+            chi_mean: m.chi_mean(),
+            chi_decay: f,
+            chi_noise: m.s2().sqrt() * (1.0 - f * f).max(0.0).sqrt(),
+        }
+    }
+
+    /// The step coefficients at χ (σ_u = 1), and w = e^{χ/4}: those of
+    /// [`step_coefficients`] for T_L(χ), t_η(χ).
+    #[inline(always)]
+    pub fn coefficients(&self, chi: f64) -> (StepCoefficients, f64) {
+        let (c, w) = self.coefficients_lanes([chi]);
+        (c[0], w[0])
+    }
+
+    /// The step coefficients of `L` tracers at once, stage by stage across
+    /// the lanes: one tracer's coefficients are a long chain of dependent
+    /// operations (an exponential, two `expm1`, divisions, square roots), and
+    /// `L` independent chains side by side keep the processor's pipelines
+    /// full. Each lane's arithmetic is that of one tracer alone, so the
+    /// numbers do not depend on the lanes. For most tracers at the usual
+    /// step these are the divided differences (four divisions, three
+    /// exponentials, where [`step_coefficients`] takes a dozen divisions);
+    /// the other lanes are `step_coefficients` itself.
+    #[inline(always)]
+    pub fn coefficients_lanes<const L: usize>(
+        &self,
+        chi: [f64; L],
+    ) -> ([StepCoefficients; L], [f64; L]) {
+        let h = self.h;
+        let w = chi.map(|x| (0.25 * x).exp());
+        let g = w.map(|w| w * w);
+        let mut out = [StepCoefficients::default(); L];
+        let mut ms = [0.0; L];
+        let mut mf = [0.0; L];
+        let mut ls = [0.0; L];
+        let mut lf = [0.0; L];
+        let mut tmax = [0.0; L];
+        let mut tmin = [0.0; L];
+        let mut divided = [false; L];
+        let mut t_big = [0.0; L];
+        let mut t_small = [0.0; L];
+        for l in 0..L {
+            let inv_tl = self.inv_t_l * g[l] * g[l];
+            let inv_te = self.inv_t_eta * g[l];
+            let alpha = inv_tl + inv_te;
+            // The slow and the fast rate, λ_s ≥ λ_f (both < 0), and the
+            // corresponding time scales.
+            let inv_g = 1.0 / g[l];
+            (t_big[l], t_small[l]) = (self.t_l * inv_g * inv_g, self.t_eta * inv_g);
+            (ls[l], lf[l], tmax[l], tmin[l]) = if inv_tl <= inv_te {
+                (-inv_tl, -inv_te, t_big[l], t_small[l])
+            } else {
+                (-inv_te, -inv_tl, t_small[l], t_big[l])
+            };
+            let d = ls[l] - lf[l];
+            divided[l] = alpha * h < SERIES_THRESHOLD && d * h >= DIVIDED_DIFFERENCE_THRESHOLD;
+            out[l].alpha = alpha;
+            out[l].beta = inv_tl * inv_te;
+        }
+        for l in 0..L {
+            ms[l] = expm1_near_zero(ls[l] * h);
+        }
+        for l in 0..L {
+            mf[l] = (lf[l] * h).exp_m1();
+        }
+        for l in 0..L {
+            let c = &mut out[l];
+            let (ms, mf, ls, lf) = (ms[l], mf[l], ls[l], lf[l]);
+            let q = 2.0 * c.alpha * c.beta;
+            let inv_d = 1.0 / (ls - lf);
+            c.c1 = (ms - mf) * inv_d;
+            c.c0 = (1.0 + mf) - lf * c.c1;
+            let e_s = -0.5 * ms * (ms + 2.0) * tmax[l];
+            let e_f = -0.5 * mf * (mf + 2.0) * tmin[l];
+            let e_sf = -(ms + mf + ms * mf) / c.alpha;
+            let inv_d2 = inv_d * inv_d;
+            c.s_uu = (q * (e_s - 2.0 * e_sf + e_f) * inv_d2).max(0.0);
+            c.s_ua = 0.5 * q * c.c1 * c.c1;
+            c.s_aa = (q * (ls * ls * e_s - 2.0 * ls * lf * e_sf + lf * lf * e_f) * inv_d2).max(0.0);
+            c.l11 = c.s_uu.sqrt();
+            c.l21 = if c.l11 > 0.0 { c.s_ua / c.l11 } else { 0.0 };
+            c.l22 = (c.s_aa - c.l21 * c.l21).max(0.0).sqrt();
+        }
+        for l in 0..L {
+            if !divided[l] {
+                out[l] = step_coefficients(t_big[l], t_small[l], h);
+            }
+        }
+        (out, w)
+    }
+
+    /// `L` exact steps of `L` tracers (rows of a pool), drawing their
+    /// normals: the same numbers as `L` calls of [`ExactStep::step`].
+    #[inline(always)]
+    pub fn step_lanes<const D: usize, const L: usize>(
+        &self,
+        chi: &mut [f64; L],
+        u: &mut [[f64; D]; L],
+        a_norm: &mut [[f64; D]; L],
+        rng: &mut [CounterRng; L],
+    ) {
+        let mut z = [[0.0; 8]; L];
+        for l in 0..L {
+            Self::draw::<D>(&mut rng[l], &mut z[l]);
+        }
+        let (c, w) = self.coefficients_lanes(*chi);
+        for l in 0..L {
+            self.update::<D>(&c[l], w[l], &mut chi[l], &mut u[l], &mut a_norm[l], &z[l]);
+        }
+    }
+
+    /// The 1 + 2D normals of one step, the count known at compile time.
+    #[inline(always)]
+    fn draw<const D: usize>(rng: &mut CounterRng, z: &mut [f64; 8]) {
+        match D {
+            1 => z[..3].copy_from_slice(&rng.normals::<3>()),
+            2 => z[..5].copy_from_slice(&rng.normals::<5>()),
+            _ => z[..7].copy_from_slice(&rng.normals::<7>()),
+        }
+    }
+
+    /// One exact step of one tracer, drawing its 1 + 2D normals.
+    #[inline(always)]
+    pub fn step<const D: usize>(
+        &self,
+        chi: &mut f64,
+        u: &mut [f64; D],
+        a_norm: &mut [f64; D],
+        rng: &mut CounterRng,
+    ) {
+        let mut z = [0.0; 8];
+        Self::draw::<D>(rng, &mut z);
+        self.step_from::<D>(chi, u, a_norm, &z);
+    }
+
+    /// One exact step of one tracer with its normals given (`z[0]` for χ,
+    /// `z[1 + 2k]`, `z[2 + 2k]` for component k).
+    #[inline(always)]
+    pub fn step_from<const D: usize>(
+        &self,
+        chi: &mut f64,
+        u: &mut [f64; D],
+        a_norm: &mut [f64; D],
+        z: &[f64; 8],
+    ) {
+        let (c, w) = self.coefficients(*chi);
+        self.update::<D>(&c, w, chi, u, a_norm, z);
+    }
+
+    /// The update of one tracer with its coefficients at χ_n.
+    #[inline(always)]
+    fn update<const D: usize>(
+        &self,
+        c: &StepCoefficients,
+        w: f64,
+        chi: &mut f64,
+        u: &mut [f64; D],
+        a_norm: &mut [f64; D],
+        z: &[f64; 8],
+    ) {
+        let chi_n = *chi;
+        // In units of σ_u, a_phys/σ_u = √β · A: work with a' = √β A
+        // (σ_a/σ_u = √β), √β = w³ √β(⟨ε⟩).
+        let w3 = w * w * w;
+        let sb = self.sqrt_beta_mean * w3;
+        let inv_sb = self.inv_sqrt_beta_mean / w3;
+        for k in 0..D {
+            let un = u[k] * self.inv_sigma_u;
+            let an = sb * a_norm[k];
+            let mu_u = c.c0 * un + c.c1 * an;
+            let mu_a = -c.beta * c.c1 * un + (c.c0 - c.alpha * c.c1) * an;
+            let zu = z[1 + 2 * k];
+            let za = z[2 + 2 * k];
+            let un1 = mu_u + c.l11 * zu;
+            let an1 = mu_a + c.l21 * zu + c.l22 * za;
+            u[k] = self.sigma_u * un1;
+            a_norm[k] = an1 * inv_sb;
+        }
+        if !self.frozen {
+            *chi = self.chi_mean + (chi_n - self.chi_mean) * self.chi_decay + self.chi_noise * z[0];
+        }
     }
 }
 
@@ -394,4 +651,83 @@ pub fn step_euler<const D: usize>(
     }
     *chi = chi_new;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The pool's per-tracer coefficients (one exponential, four divisions)
+    /// are those of `step_coefficients` at T_L(χ), t_η(χ) to 1e-13
+    /// relative (Σ_uu and its factors to 1e-11, as conditioned), over ±8 standard deviations of χ and steps from 1e-6 to
+    /// 10 t_η(⟨ε⟩) at Rλ = 50 and 1000: every case of the three
+    /// (divided differences, series, P∞ − ΦP∞Φᵀ) is passed through.
+    #[test]
+    fn expm1_near_zero_is_exp_m1() {
+        for k in 0..=20000 {
+            let x = (k as f64 / 10000.0 - 1.0) / 32.0;
+            let (a, b) = (expm1_near_zero(x), x.exp_m1());
+            assert!(
+                (a - b).abs() <= 2.5e-16 * b.abs() || a == b,
+                "x = {x:e}: {a:e} vs {b:e}"
+            );
+        }
+        assert_eq!(expm1_near_zero(0.0), 0.0);
+        assert_eq!(expm1_near_zero(-3.0), (-3.0f64).exp_m1());
+    }
+
+    #[test]
+    fn pool_coefficients_are_the_exact_ones() {
+        let mut cases = [0usize; 2];
+        for rl in [50.0, 1000.0] {
+            let flow = ductmix_core::FlowParameters::from_r_lambda(
+                rl,
+                1.64e-5,
+                Default::default(),
+                Default::default(),
+            );
+            let m = ModelParams::from_flow(&flow);
+            let s = m.s2().sqrt();
+            for hr in [1e-6, 1e-3, 0.05, 0.2, 1.0, 10.0] {
+                let h = hr * m.t_eta_mean();
+                let k = ExactStep::new(&m, h);
+                for j in -80..=80 {
+                    let chi = m.chi_mean() + 0.1 * j as f64 * s;
+                    let (c, w) = k.coefficients(chi);
+                    let (tl, te) = m.time_scales(chi);
+                    let r = step_coefficients(tl, te, h);
+                    let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-300);
+                    assert!((w - (0.25 * chi).exp()).abs() < 1e-15 * w);
+                    // Σ_uu loses up to 3/(dh)² ε = 3e-13 near the divided
+                    // differences' threshold and about 1/(αh)³ ε = 2e-15
+                    // (times the χ tail's spread of rates) near the
+                    // series', in either computation: the two differ by
+                    // the rounding of T_L(χ), t_η(χ) amplified as much.
+                    for (name, a, b, tol) in [
+                        ("c0", c.c0, r.c0, 1e-13),
+                        ("c1", c.c1, r.c1, 1e-13),
+                        ("s_uu", c.s_uu, r.s_uu, 1e-11),
+                        ("s_aa", c.s_aa, r.s_aa, 1e-13),
+                        ("l11", c.l11, r.l11, 1e-11),
+                        ("l22", c.l22, r.l22, 1e-11),
+                    ] {
+                        // exp(λh) carries the rounding of λh times |λh|.
+                        let tol = tol * (1.0 + c.alpha * h);
+                        assert!(
+                            rel(a, b) < tol || (a - b).abs() < 1e-300,
+                            "{name} at Rλ {rl}, h = {hr} t_η, χ = {chi:.3}: {a:e} vs {b:e}"
+                        );
+                    }
+                    // Σ_ua relative to the scale √(Σ_uu Σ_aa).
+                    assert!((c.s_ua - r.s_ua).abs() <= 1e-13 * (r.s_uu * r.s_aa).sqrt());
+                    let dd = c.alpha * h < SERIES_THRESHOLD && {
+                        let (a, b) = (1.0 / tl, 1.0 / te);
+                        (a - b).abs() * h >= DIVIDED_DIFFERENCE_THRESHOLD
+                    };
+                    cases[dd as usize] += 1;
+                }
+            }
+        }
+        assert!(cases[0] > 100 && cases[1] > 100, "cases {cases:?}");
+    }
 }

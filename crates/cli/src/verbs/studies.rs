@@ -358,6 +358,7 @@ pub enum BenchArg {
     Flow,
     Memory,
     Multirate,
+    Busy,
     All,
 }
 
@@ -397,6 +398,10 @@ pub struct BenchArgs {
     /// (with run.sh) instead of benchmarking.
     #[arg(long, value_name = "DIR")]
     pub openfoam_case: Option<PathBuf>,
+    /// Another build of ductmix to alternate with this one (`bench busy`:
+    /// compares two builds in one sitting).
+    #[arg(long, value_name = "PATH")]
+    pub binary: Option<PathBuf>,
 }
 
 pub fn bench(a: BenchArgs) -> Result<(), CliError> {
@@ -410,6 +415,7 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
             BenchArg::Flow => T::Flow,
             BenchArg::Memory => T::Memory,
             BenchArg::Multirate => T::Multirate,
+            BenchArg::Busy => T::Busy,
             BenchArg::All => T::All,
         },
         smoke: a.smoke,
@@ -421,6 +427,7 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
         best: a.best,
         profile: a.profile,
         openfoam_case: a.openfoam_case,
+        binary: a.binary,
     };
     ductmix_bench::bench(&o)
 }

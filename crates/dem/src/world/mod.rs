@@ -262,6 +262,14 @@ impl<const D: usize> World<D> {
                     self.advance_multirate(n, mr, stop)
                 }
             }
+            // The fixed step's passes, too, run on the pool's threads: the
+            // thread that steps takes the first share of every pass itself,
+            // and on one thread the tracers' and the kicks' parallel
+            // iterators run inline instead of handing each pass to the
+            // pool's one worker and back.
+            _ if rayon::current_thread_index().is_none() => {
+                rayon::scope(|_| self.advance_fixed_polled(n, stop))
+            }
             _ => self.advance_fixed_polled(n, stop),
         }
     }

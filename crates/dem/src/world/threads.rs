@@ -37,7 +37,10 @@ pub(crate) static REGION_EPOCH: AtomicU64 = AtomicU64::new(0);
 pub(crate) const KEEP_AWAKE_MICROS: u64 = 200;
 
 /// Spins while `cond` holds, at most `KEEP_AWAKE_MICROS`; the clock is
-/// read once per 64 spins (a read costs more than the spin it bounds).
+/// read once per 64 spins (a read costs more than the spin it bounds), and
+/// the core is offered to the scheduler as often (`yield_now`: on an idle
+/// core it returns at once, on a busy machine another runnable thread,
+/// maybe this process's own late worker, gets the core instead of the spin).
 pub(crate) fn spin_while(cond: impl Fn() -> bool) {
     let t = std::time::Instant::now();
     let limit = std::time::Duration::from_micros(KEEP_AWAKE_MICROS);
@@ -51,23 +54,30 @@ pub(crate) fn spin_while(cond: impl Fn() -> bool) {
         if t.elapsed() >= limit {
             return;
         }
+        std::thread::yield_now();
     }
 }
 
 /// `f(i, item)` for every item, in parallel, with a stable mapping of items
-/// to threads: thread t of the current pool always takes the t-th contiguous
-/// share. The particle passes use it so that each core keeps its share of
-/// the particle arrays in its own cache from one pass to the next (with work
-/// stealing the shares wander between cores, and the data with them). The
-/// results are in item order, and items are fixed-size chunks, so nothing
-/// computed depends on the thread count. The workers wait for each other
-/// and for the next region spinning (`KEEP_AWAKE_MICROS`), as MPI ranks do.
+/// to threads where the threads keep pace: the items are split into one
+/// contiguous share per thread, and thread t of the current pool starts on
+/// the t-th share, so that each core keeps its share of the particle arrays
+/// in its own cache from one pass to the next (free work stealing would let
+/// the shares wander between cores, and the data with them). A thread that
+/// has finished its share takes the items left in the others' shares, one
+/// at a time from their fronts: on a busy machine a worker that the
+/// operating system has descheduled does not hold up the region, the
+/// threads that run do its share. The results are in item order and items
+/// are fixed-size chunks, so nothing computed depends on the thread count
+/// or on which thread took which item. Idle workers are kept awake between
+/// regions by bounded spinning (`KEEP_AWAKE_MICROS`), as MPI ranks poll.
 pub(crate) fn stable_chunk_map<T: Send, R: Send>(
     items: Vec<T>,
     f: impl Fn(usize, T) -> R + Sync,
 ) -> Vec<R> {
     let n = items.len();
-    if rayon::current_num_threads() <= 1 || n <= 1 {
+    let nt = rayon::current_num_threads();
+    if nt <= 1 || n <= 1 {
         return items
             .into_iter()
             .enumerate()
@@ -78,35 +88,50 @@ pub(crate) fn stable_chunk_map<T: Send, R: Send>(
         .into_iter()
         .map(|t| std::sync::Mutex::new(Some(t)))
         .collect();
-    let take = |i: usize| {
-        slots[i]
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .take()
-            .expect("each item is taken once")
+    let out: Vec<std::sync::Mutex<Option<R>>> =
+        (0..n).map(|_| std::sync::Mutex::new(None)).collect();
+    let ns = nt.min(n);
+    let next: Vec<AtomicUsize> = (0..ns).map(|s| AtomicUsize::new(s * n / ns)).collect();
+    let work = || {
+        let home = rayon::current_thread_index().unwrap_or(0) % ns;
+        for k in 0..ns {
+            let s = (home + k) % ns;
+            let end = (s + 1) * n / ns;
+            loop {
+                let i = next[s].fetch_add(1, Ordering::AcqRel);
+                if i >= end {
+                    break;
+                }
+                let item = slots[i]
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .take()
+                    .expect("each item is taken once");
+                let r = f(i, item);
+                *out[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            }
+        }
     };
     REGION_EPOCH.fetch_add(1, Ordering::AcqRel);
-    let done = AtomicUsize::new(0);
-    let shares: Vec<Vec<R>> = rayon::broadcast(|ctx| {
-        let (t, nt) = (ctx.index(), ctx.num_threads());
-        let r: Vec<R> = (t * n / nt..(t + 1) * n / nt)
-            .map(|i| f(i, take(i)))
-            .collect();
-        // Wait for the others spinning, not sleeping (see above), but not
-        // for long: with several worlds on one pool (tests run in parallel)
-        // a worker may be in another world's region, and rayon's own wait
-        // (which runs other jobs meanwhile) must take over.
-        done.fetch_add(1, Ordering::AcqRel);
-        spin_while(|| done.load(Ordering::Acquire) < nt);
-        r
+    rayon::scope(|sc| {
+        for _ in 1..ns {
+            sc.spawn(|_| work());
+        }
+        work();
     });
     let epoch = REGION_EPOCH.load(Ordering::Acquire);
-    for _ in 1..rayon::current_num_threads() {
+    for _ in 1..nt {
         rayon::spawn(move || {
             // A job that spins keeps its worker awake; it ends as soon as the
             // next region is posted, and the worker takes that at once.
             spin_while(|| REGION_EPOCH.load(Ordering::Acquire) == epoch);
         });
     }
-    shares.into_iter().flatten().collect()
+    out.into_iter()
+        .map(|m| {
+            m.into_inner()
+                .unwrap_or_else(|e| e.into_inner())
+                .expect("every item is done in the region")
+        })
+        .collect()
 }
