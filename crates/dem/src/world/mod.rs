@@ -33,7 +33,7 @@ use ductmix_turbulence::{Integrator, ModelParams, TracerPool};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 mod blocks;
 mod config;

@@ -84,33 +84,38 @@ pub(crate) fn stable_chunk_map<T: Send, R: Send>(
             .map(|(i, t)| f(i, t))
             .collect();
     }
-    let slots: Vec<std::sync::Mutex<Option<T>>> = items
-        .into_iter()
-        .map(|t| std::sync::Mutex::new(Some(t)))
-        .collect();
-    let out: Vec<std::sync::Mutex<Option<R>>> =
-        (0..n).map(|_| std::sync::Mutex::new(None)).collect();
+    // One queue per share: the share's items in order, with the index of
+    // the next. Its owner and a thief alike take the front item.
     let ns = nt.min(n);
-    let next: Vec<AtomicUsize> = (0..ns).map(|s| AtomicUsize::new(s * n / ns)).collect();
+    let mut items = items.into_iter();
+    let queues: Vec<std::sync::Mutex<(usize, std::vec::IntoIter<T>)>> = (0..ns)
+        .map(|s| {
+            let (lo, hi) = (s * n / ns, (s + 1) * n / ns);
+            let share: Vec<T> = items.by_ref().take(hi - lo).collect();
+            std::sync::Mutex::new((lo, share.into_iter()))
+        })
+        .collect();
+    let take = |s: usize| {
+        let mut q = queues[s].lock().unwrap_or_else(|e| e.into_inner());
+        let i = q.0;
+        q.1.next().map(|t| {
+            q.0 += 1;
+            (i, t)
+        })
+    };
+    let done: std::sync::Mutex<Vec<(usize, R)>> = std::sync::Mutex::new(Vec::with_capacity(n));
     let work = || {
         let home = rayon::current_thread_index().unwrap_or(0) % ns;
+        let mut mine = Vec::new();
         for k in 0..ns {
             let s = (home + k) % ns;
-            let end = (s + 1) * n / ns;
-            loop {
-                let i = next[s].fetch_add(1, Ordering::AcqRel);
-                if i >= end {
-                    break;
-                }
-                let item = slots[i]
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .take()
-                    .expect("each item is taken once");
-                let r = f(i, item);
-                *out[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+            while let Some((i, t)) = take(s) {
+                mine.push((i, f(i, t)));
             }
         }
+        done.lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .append(&mut mine);
     };
     REGION_EPOCH.fetch_add(1, Ordering::AcqRel);
     rayon::scope(|sc| {
@@ -127,11 +132,9 @@ pub(crate) fn stable_chunk_map<T: Send, R: Send>(
             spin_while(|| REGION_EPOCH.load(Ordering::Acquire) == epoch);
         });
     }
-    out.into_iter()
-        .map(|m| {
-            m.into_inner()
-                .unwrap_or_else(|e| e.into_inner())
-                .expect("every item is done in the region")
-        })
-        .collect()
+    let mut done = done.into_inner().unwrap_or_else(|e| e.into_inner());
+    // Back in item order (each index once).
+    done.sort_unstable_by_key(|(i, _)| *i);
+    debug_assert_eq!(done.len(), n);
+    done.into_iter().map(|(_, r)| r).collect()
 }
