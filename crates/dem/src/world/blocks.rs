@@ -231,8 +231,13 @@ impl<const D: usize> BlockKernel<'_, D> {
                 ts: &self.tracer[plo..phi],
             };
             // The fused pass runs only where every row is a live box
-            // particle without drag: the flat kick and drift.
-            res.drift = Some(dk.chunk::<false, true>(plo, rows));
+            // particle: the flat kick and drift, or with drag the same
+            // chunk as the separate drift pass.
+            res.drift = Some(if dk.fluid.drag.is_some() {
+                dk.chunk::<true, false>(plo, rows)
+            } else {
+                dk.chunk::<false, true>(plo, rows)
+            });
         }
     }
 
@@ -281,7 +286,7 @@ impl<const D: usize> World<D> {
     /// The forces at the current positions (`fused == false`), or the forces
     /// followed by the closing half kick of this step and the opening half
     /// kick and drift of the next, block by block (`fused == true`, only
-    /// where every row is a live box particle and there is no drag).
+    /// where every row is a live box particle).
     pub(super) fn block_pass(&mut self, fused: bool) -> Result<(), NumericalFailure> {
         let mg = self.weight();
         let Some(c) = self.cfg.contact else {

@@ -17,6 +17,49 @@ pub(crate) struct FluidAt<'a, const D: usize> {
     /// Particle-bound fluctuations at the previous and latest tracer time.
     pub(crate) local: Option<&'a BoundTracers<D>>,
     pub(crate) local_frac: f64,
+    /// The pool tracers' fluctuations gathered per particle (`SeenCache`),
+    /// where it is current.
+    pub(crate) seen: Option<&'a SeenCache<D>>,
+}
+
+/// The pool fluctuation seen by each particle at the two tracer times of
+/// the current interval, gathered in particle order when the pool advances
+/// (and carried along when the particles are reordered): the drift pass
+/// then reads them in sequence instead of two random places of the pool per
+/// particle and step (the pool is larger than the caches: on the paper's 2D
+/// scene at Rλ = 1000 those reads were a third of the step's time, for a
+/// pool that moves once per 126 steps). An entry holds the tracer it was
+/// gathered for: a particle bound anew, inserted or otherwise not matching
+/// reads the pool itself, so the numbers are the same either way
+/// (`base + frac·delta` is the interpolation's own arithmetic).
+#[derive(Debug, Clone, Default)]
+pub struct SeenCache<const D: usize> {
+    /// The pool's `steps_done` when gathered (valid only while equal).
+    pub(crate) pool_step: Option<u64>,
+    pub(crate) tracer: Vec<u32>,
+    /// The fluctuation at the previous tracer time [m/s].
+    pub(crate) base: Vec<Vect<D>>,
+    /// Latest minus previous [m/s].
+    pub(crate) delta: Vec<Vect<D>>,
+}
+
+impl<const D: usize> SeenCache<D> {
+    /// Reorder with the particles (`order[k]` = the old index of the new k)
+    /// of which there are `n`: particles inserted since the gather get
+    /// entries that match no tracer (they read the pool until the next).
+    pub(crate) fn permute(&mut self, order: &[usize], n: usize) {
+        if self.pool_step.is_none() {
+            return;
+        }
+        if self.tracer.len() != n {
+            self.tracer.resize(n, u32::MAX);
+            self.base.resize(n, Vect::<D>::zeros());
+            self.delta.resize(n, Vect::<D>::zeros());
+        }
+        self.tracer = order.par_iter().map(|&i| self.tracer[i]).collect();
+        self.base = order.par_iter().map(|&i| self.base[i]).collect();
+        self.delta = order.par_iter().map(|&i| self.delta[i]).collect();
+    }
 }
 
 impl<'a, const D: usize> FluidAt<'a, D> {
@@ -46,6 +89,7 @@ impl<'a, const D: usize> FluidAt<'a, D> {
                 Some(d) if d.tracer_step > 0.0 => 1.0 - (local_time - time) / d.tracer_step,
                 _ => 0.0,
             },
+            seen: None,
         }
     }
 
@@ -59,7 +103,10 @@ impl<'a, const D: usize> FluidAt<'a, D> {
             None => self.u_mean,
         };
         if let Some(pool) = self.pool {
-            us += World::<D>::tracer_velocity(pool, self.prev, self.frac, tracer);
+            us += match self.seen {
+                Some(c) if c.tracer.get(i) == Some(&tracer) => c.base[i] + self.frac * c.delta[i],
+                _ => World::<D>::tracer_velocity(pool, self.prev, self.frac, tracer),
+            };
         }
         if let Some(b) = self.local {
             us += b.seen(i, self.local_frac);
@@ -108,7 +155,7 @@ impl<const D: usize> World<D> {
     /// The fluid the particles see at `time` (within the current tracer
     /// intervals).
     pub(crate) fn fluid_at(&self, time: f64) -> FluidAt<'_, D> {
-        FluidAt::new(
+        let mut f = FluidAt::new(
             &self.cfg,
             self.pool.as_ref(),
             &self.pool_prev,
@@ -117,7 +164,42 @@ impl<const D: usize> World<D> {
             self.field.0.as_deref(),
             self.p.bound.as_ref(),
             self.local_time,
-        )
+        );
+        if let (Some(pool), Some(pool_step)) = (&self.pool, self.seen.pool_step) {
+            if pool_step == pool.steps_done {
+                f.seen = Some(&self.seen);
+            }
+        }
+        f
+    }
+
+    /// Gather the pool fluctuations each particle sees (`SeenCache`), in
+    /// particle order.
+    pub(crate) fn gather_seen(&mut self) {
+        let Some(pool) = &self.pool else {
+            return;
+        };
+        let prev = &self.pool_prev;
+        let c = &mut self.seen;
+        c.tracer.clone_from(&self.p.tracer);
+        let pairs: Vec<(Vect<D>, Vect<D>)> = self
+            .p
+            .tracer
+            .par_iter()
+            .map(|&t| {
+                let t = t as usize;
+                let mut a = Vect::<D>::zeros();
+                let mut d = Vect::<D>::zeros();
+                for k in 0..D {
+                    a[k] = prev[t * D + k];
+                    d[k] = pool.u[t * D + k] - a[k];
+                }
+                (a, d)
+            })
+            .collect();
+        c.base = pairs.iter().map(|p| p.0).collect();
+        c.delta = pairs.into_iter().map(|p| p.1).collect();
+        c.pool_step = Some(pool.steps_done);
     }
 
     /// Gravity g [m/s²] (zero without gravity).
@@ -178,12 +260,17 @@ impl<const D: usize> World<D> {
     /// Advance the tracer pool so that its latest time is ≥ the world time.
     pub(crate) fn advance_pool(&mut self) -> Result<(), NumericalFailure> {
         let t_now = self.time;
+        let mut moved = false;
         if let Some(pool) = self.pool.as_mut() {
             while self.pool_time < t_now {
                 self.pool_prev.clone_from(&pool.u);
                 pool.advance()?;
                 self.pool_time += pool.step;
+                moved = true;
             }
+        }
+        if moved && self.cfg.drag.is_some() {
+            self.gather_seen();
         }
         Ok(())
     }

@@ -105,6 +105,10 @@ pub struct World<const D: usize> {
     pub pool_prev: Vec<f64>,
     /// Pool time of `pool.u` [s].
     pub pool_time: f64,
+    /// The pool fluctuations per particle (`fluid::SeenCache`): derived
+    /// state, gathered again at the next pool step after a restore.
+    #[serde(skip)]
+    pub(crate) seen: fluid::SeenCache<D>,
     /// The duct field (duct scenes).
     #[serde(skip)]
     pub field: FieldHandle,
@@ -168,6 +172,7 @@ impl<const D: usize> World<D> {
             nbr: NeighborList::default(),
             pool,
             pool_prev,
+            seen: Default::default(),
             pool_time: 0.0,
             field: FieldHandle::default(),
             local_time: 0.0,
@@ -324,11 +329,8 @@ impl<const D: usize> World<D> {
             // The forces of the previous step (s > 0), its closing half
             // kick, the opening half kick and drift of this one, faces and
             // the displacement check: in one sweep over the blocks where
-            // every row is a live box particle without drag.
-            let fused = self.cfg.contact.is_some()
-                && self.cfg.drag.is_none()
-                && self.reservoir.is_none()
-                && self.dead == 0;
+            // every row is a live box particle (with or without drag).
+            let fused = self.cfg.contact.is_some() && self.reservoir.is_none() && self.dead == 0;
             if s == 0 {
                 self.drift(false)?;
             } else if fused {

@@ -401,7 +401,9 @@ impl<const D: usize> World<D> {
     fn compact(&mut self) {
         let keep: Vec<usize> = (0..self.p.len()).filter(|&i| self.p.alive[i]).collect();
         if keep.len() != self.p.len() {
+            let n = self.p.len();
             self.p.permute(&keep);
+            self.seen.permute(&keep, n);
         }
         self.dead = 0;
     }
@@ -425,6 +427,7 @@ impl<const D: usize> World<D> {
             fill[c] += 1;
         }
         self.p.permute(&order);
+        self.seen.permute(&order, cells.len());
         cstart
     }
 }
