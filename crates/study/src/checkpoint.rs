@@ -23,8 +23,11 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.bin";
 const MAGIC: &[u8; 8] = b"DUCTMIXK";
 
 /// The checkpoint format version. Raise it whenever a serialised type
-/// (`World`, the accumulators, `TracerRun`, ...) changes its fields.
-pub const FORMAT_VERSION: u32 = 4;
+/// (`World`, the accumulators, `TracerRun`, ...) changes its fields, or
+/// the meaning of the state it holds changes: 5 since the normals are the
+/// ziggurat on the Philox words (a stream position of version 4 would
+/// continue with other numbers than the run that wrote it).
+pub const FORMAT_VERSION: u32 = 5;
 
 const HEADER: usize = 8 + 4 + 1 + 1 + 2 + 8 + 8;
 
