@@ -125,6 +125,7 @@ pub fn bench(a: &BenchOptions) -> Result<(), CliError> {
             bench_pde(a.smoke, rep)?;
             bench_flow(a.smoke, rep)?;
             multirate::bench_multirate(a.smoke, rep, None)?;
+            busy::bench_busy(a.smoke, rep, a.binary.as_deref())?;
             bench_memory(a.smoke)?;
             println!();
             println!(
