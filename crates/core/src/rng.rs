@@ -176,26 +176,14 @@ impl CounterRng {
     /// words; rarely more blocks).
     #[inline(always)]
     pub fn normal_pair(&mut self) -> [f64; 2] {
-        let b = self.next_block();
-        let mut out = [0.0; 2];
-        for (o, &w) in out.iter_mut().zip(&b) {
-            *o = match crate::ziggurat::fast(w) {
-                Some(x) => x,
-                None => self.normal_slow(w, &mut None),
-            };
-        }
-        out
+        self.normals::<2>()
     }
 
     /// One standard normal (a block's first word; its second serves a
     /// rejection).
     #[inline]
     pub fn normal(&mut self) -> f64 {
-        let [w, s] = self.next_block();
-        match crate::ziggurat::fast(w) {
-            Some(x) => x,
-            None => self.normal_slow(w, &mut Some(s)),
-        }
+        self.normals::<1>()[0]
     }
 
     /// Fill `out` with standard normals: ⌈len/2⌉ blocks computed side by

@@ -67,18 +67,7 @@ pub fn step_coefficients(t_big: f64, t_small: f64, h: f64) -> StepCoefficients {
         // below it the series takes over.
         let ms = (lam_s * h).exp_m1();
         let mf = (lam_f * h).exp_m1();
-        let c1 = (ms - mf) / d;
-        let c0 = (1.0 + mf) - lam_f * c1;
-        let e_s = ms * (ms + 2.0) / (2.0 * lam_s);
-        let e_f = mf * (mf + 2.0) / (2.0 * lam_f);
-        let e_sf = (ms + mf + ms * mf) / (lam_s + lam_f);
-        let inv_d2 = 1.0 / (d * d);
-        let s_uu = (q * (e_s - 2.0 * e_sf + e_f) * inv_d2).max(0.0);
-        let s_ua = 0.5 * q * c1 * c1;
-        let s_aa =
-            (q * (lam_s * lam_s * e_s - 2.0 * lam_s * lam_f * e_sf + lam_f * lam_f * e_f) * inv_d2)
-                .max(0.0);
-        return with_cholesky(c0, c1, alpha, beta, s_uu, s_ua, s_aa);
+        return from_expm1(ms, mf, lam_s, lam_f, tmax, tmin, alpha, beta);
     }
     let ef = (lam_f * h).exp();
     // c1 = (e^{λ_s h} − e^{λ_f h})/d, written as E_f·expm1(dh)/d where the two
@@ -105,6 +94,37 @@ pub fn step_coefficients(t_big: f64, t_small: f64, h: f64) -> StepCoefficients {
             (beta * (1.0 - beta * c1 * c1 - c2 * c2)).max(0.0),
         )
     };
+    with_cholesky(c0, c1, alpha, beta, s_uu, s_ua, s_aa)
+}
+
+/// The coefficients of the divided-difference case from m_s = expm1(λ_s h)
+/// and m_f = expm1(λ_f h), the rates λ_s ≥ λ_f (< 0), their time scales
+/// t_max = −1/λ_s, t_min = −1/λ_f, α = −(λ_s + λ_f) and β = λ_s λ_f (see
+/// `step_coefficients`); E(2λ) = −m(m + 2) t/2 and E(λ_s + λ_f) =
+/// −(m_s + m_f + m_s m_f)/α.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub fn from_expm1(
+    ms: f64,
+    mf: f64,
+    ls: f64,
+    lf: f64,
+    tmax: f64,
+    tmin: f64,
+    alpha: f64,
+    beta: f64,
+) -> StepCoefficients {
+    let q = 2.0 * alpha * beta;
+    let inv_d = 1.0 / (ls - lf);
+    let c1 = (ms - mf) * inv_d;
+    let c0 = (1.0 + mf) - lf * c1;
+    let e_s = -0.5 * ms * (ms + 2.0) * tmax;
+    let e_f = -0.5 * mf * (mf + 2.0) * tmin;
+    let e_sf = -(ms + mf + ms * mf) / alpha;
+    let inv_d2 = inv_d * inv_d;
+    let s_uu = (q * (e_s - 2.0 * e_sf + e_f) * inv_d2).max(0.0);
+    let s_ua = 0.5 * q * c1 * c1;
+    let s_aa = (q * (ls * ls * e_s - 2.0 * ls * lf * e_sf + lf * lf * e_f) * inv_d2).max(0.0);
     with_cholesky(c0, c1, alpha, beta, s_uu, s_ua, s_aa)
 }
 

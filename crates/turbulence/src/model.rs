@@ -7,7 +7,7 @@
 //! N(u; 0, σ_u²) N(A; 0, 1) N(χ; μ, s²).
 
 use crate::exact::{
-    DIVIDED_DIFFERENCE_THRESHOLD, SERIES_THRESHOLD, StepCoefficients, step_coefficients,
+    DIVIDED_DIFFERENCE_THRESHOLD, SERIES_THRESHOLD, StepCoefficients, from_expm1, step_coefficients,
 };
 use ductmix_core::rng::{CounterRng, StreamKind};
 use ductmix_core::{FlowParameters, NumericalFailure};
@@ -305,7 +305,8 @@ impl<const D: usize> TracerPool<D> {
 }
 
 /// One exact step of one tracer (docs/turbulence.md §2.1-2.2). χ is frozen at χ_n
-/// for the (u, A) update, then advanced exactly.
+/// for the (u, A) update, then advanced exactly. (A pool steps its tracers
+/// with one [`ExactStep`] for all of them.)
 #[inline]
 pub fn step_exact<const D: usize>(
     m: &ModelParams,
@@ -321,23 +322,6 @@ pub fn step_exact<const D: usize>(
     };
     ExactStep::new(m, h).step::<D>(chi, u, a_norm, rng);
     Ok(())
-}
-
-/// The exact step with its 1 + 2D standard normals given (`z[0]` for χ,
-/// `z[1 + 2k]`, `z[2 + 2k]` for component k): the same arithmetic as
-/// [`step_exact`], for drawing the normals another way.
-#[inline(always)]
-pub fn step_exact_from<const D: usize>(
-    m: &ModelParams,
-    h: f64,
-    chi: &mut f64,
-    u: &mut [f64],
-    a_norm: &mut [f64],
-    z: &[f64; 8],
-) {
-    let u: &mut [f64; D] = u.try_into().expect("D velocity components");
-    let a_norm: &mut [f64; D] = a_norm.try_into().expect("D acceleration components");
-    ExactStep::new(m, h).step_from::<D>(chi, u, a_norm, z);
 }
 
 /// e^x − 1, by its Taylor polynomial to x⁷/7! where |x| < 2⁻⁶ (the
@@ -467,22 +451,8 @@ impl ExactStep {
             mf[l] = (lf[l] * h).exp_m1();
         }
         for l in 0..L {
-            let c = &mut out[l];
-            let (ms, mf, ls, lf) = (ms[l], mf[l], ls[l], lf[l]);
-            let q = 2.0 * c.alpha * c.beta;
-            let inv_d = 1.0 / (ls - lf);
-            c.c1 = (ms - mf) * inv_d;
-            c.c0 = (1.0 + mf) - lf * c.c1;
-            let e_s = -0.5 * ms * (ms + 2.0) * tmax[l];
-            let e_f = -0.5 * mf * (mf + 2.0) * tmin[l];
-            let e_sf = -(ms + mf + ms * mf) / c.alpha;
-            let inv_d2 = inv_d * inv_d;
-            c.s_uu = (q * (e_s - 2.0 * e_sf + e_f) * inv_d2).max(0.0);
-            c.s_ua = 0.5 * q * c.c1 * c.c1;
-            c.s_aa = (q * (ls * ls * e_s - 2.0 * ls * lf * e_sf + lf * lf * e_f) * inv_d2).max(0.0);
-            c.l11 = c.s_uu.sqrt();
-            c.l21 = if c.l11 > 0.0 { c.s_ua / c.l11 } else { 0.0 };
-            c.l22 = (c.s_aa - c.l21 * c.l21).max(0.0).sqrt();
+            let (alpha, beta) = (out[l].alpha, out[l].beta);
+            out[l] = from_expm1(ms[l], mf[l], ls[l], lf[l], tmax[l], tmin[l], alpha, beta);
         }
         for l in 0..L {
             if !divided[l] {

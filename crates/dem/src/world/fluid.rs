@@ -182,23 +182,24 @@ impl<const D: usize> World<D> {
         let prev = &self.pool_prev;
         let c = &mut self.seen;
         c.tracer.clone_from(&self.p.tracer);
-        let pairs: Vec<(Vect<D>, Vect<D>)> = self
+        let at = |t: u32, k: usize| (prev[t as usize * D + k], pool.u[t as usize * D + k]);
+        c.base = self
+            .p
+            .tracer
+            .par_iter()
+            .map(|&t| Vect::<D>::from_fn(|k, _| at(t, k).0))
+            .collect();
+        c.delta = self
             .p
             .tracer
             .par_iter()
             .map(|&t| {
-                let t = t as usize;
-                let mut a = Vect::<D>::zeros();
-                let mut d = Vect::<D>::zeros();
-                for k in 0..D {
-                    a[k] = prev[t * D + k];
-                    d[k] = pool.u[t * D + k] - a[k];
-                }
-                (a, d)
+                Vect::<D>::from_fn(|k, _| {
+                    let (a, b) = at(t, k);
+                    b - a
+                })
             })
             .collect();
-        c.base = pairs.iter().map(|p| p.0).collect();
-        c.delta = pairs.into_iter().map(|p| p.1).collect();
         c.pool_step = Some(pool.steps_done);
     }
 
