@@ -64,6 +64,9 @@ pub struct BenchOptions {
     /// Write the OpenFOAM case the flow benchmark compares with into this
     /// folder (with `run.sh`) instead of benchmarking.
     pub openfoam_case: Option<std::path::PathBuf>,
+    /// `bench flow`: run OpenFOAM on the same case this many times,
+    /// alternately with ductmix (`openfoam::side_by_side`).
+    pub openfoam_rounds: Option<usize>,
     /// Another build of ductmix, alternated with this one (`bench busy`).
     pub binary: Option<std::path::PathBuf>,
 }
@@ -115,7 +118,13 @@ pub fn bench(a: &BenchOptions) -> Result<(), CliError> {
         BenchTarget::Memory => bench_memory(a.smoke),
         BenchTarget::Effects => bench_effects(a.smoke, rep),
         BenchTarget::Pde => bench_pde(a.smoke, rep),
-        BenchTarget::Flow => bench_flow(a.smoke, rep),
+        BenchTarget::Flow => {
+            bench_flow(a.smoke, rep)?;
+            match a.openfoam_rounds {
+                Some(r) => openfoam::side_by_side(r.max(1), rep),
+                None => Ok(()),
+            }
+        }
         BenchTarget::Multirate => multirate::bench_multirate(a.smoke, rep, a.case.as_deref()),
         BenchTarget::Busy => busy::bench_busy(a.smoke, rep, a.binary.as_deref()),
         BenchTarget::All => {

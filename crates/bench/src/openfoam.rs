@@ -10,6 +10,7 @@
 //! (Debian's `openfoam` 1912: `apt-get install -y openfoam`). Recorded
 //! results: docs/meanflow.md §4.
 
+use ductmix_study::StudyError as CliError;
 use std::path::Path;
 
 /// The settings of the case.
@@ -223,9 +224,233 @@ pub fn write_case(dir: &Path, c: &DuctCase) -> std::io::Result<()> {
     Ok(())
 }
 
+/// One outer iteration of simpleFoam, read from its log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FoamIteration {
+    /// Initial residuals of Ux, k and ε.
+    pub residuals: [f64; 3],
+    /// The pressure gradient `meanVelocityForce` applies [m/s²].
+    pub pressure_gradient: f64,
+    /// simpleFoam's ExecutionTime (CPU seconds since start) at its end.
+    pub execution_seconds: f64,
+}
+
+/// The iterations of a simpleFoam log, in order (an iteration without all
+/// three residuals or a pressure gradient is skipped).
+pub fn parse_log(text: &str) -> Vec<FoamIteration> {
+    let mut out = Vec::new();
+    let mut res = [f64::NAN; 3];
+    let mut g = f64::NAN;
+    let number = |line: &str, key: &str| -> Option<f64> {
+        let at = line.find(key)? + key.len();
+        line[at..]
+            .trim_start()
+            .split([',', ' '])
+            .next()?
+            .parse()
+            .ok()
+    };
+    for line in text.lines() {
+        if line.starts_with("Time = ") {
+            res = [f64::NAN; 3];
+            g = f64::NAN;
+        } else if line.contains("Solving for ") {
+            let field = ["Ux", "k", "epsilon"]
+                .iter()
+                .position(|f| line.contains(&format!("Solving for {f},")));
+            if let (Some(i), Some(v)) = (field, number(line, "Initial residual =")) {
+                res[i] = v;
+            }
+        } else if line.contains("pressure gradient =") {
+            if let Some(v) = number(line, "pressure gradient =") {
+                g = v;
+            }
+        } else if line.starts_with("ExecutionTime =") {
+            if let Some(t) = number(line, "ExecutionTime =") {
+                if res.iter().all(|r| r.is_finite()) && g.is_finite() {
+                    out.push(FoamIteration {
+                        residuals: res,
+                        pressure_gradient: g,
+                        execution_seconds: t,
+                    });
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Is OpenFOAM's simpleFoam on the PATH once its environment is sourced?
+fn openfoam_available() -> bool {
+    std::process::Command::new("bash")
+        .arg("-c")
+        .arg("source /usr/share/openfoam/etc/bashrc 2>/dev/null; command -v simpleFoam")
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false)
+}
+
+/// ductmix's converged k-ε solve of the compared case (the quarter of the
+/// 100 × 160 grid), on one thread: (wall seconds, friction factor,
+/// iterations, the first iteration from which f stays within 1e-4 of its
+/// converged value).
+fn ductmix_solve() -> Result<(f64, f64, usize, usize), CliError> {
+    use ductmix_flow::*;
+    let c = DuctCase::default();
+    let duct = Duct {
+        width: c.width,
+        height: c.height,
+        viscosity: c.viscosity,
+        bulk_velocity: c.bulk_velocity,
+    };
+    let spec = GridSpec {
+        cells_y: c.cells_y / 2,
+        cells_z: c.cells_z / 2,
+        first_cell: c.first_cell,
+    };
+    let model = FlowModel::KEpsilon(LaunderSharma::default());
+    let s = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| CliError::Io(format!("thread pool: {e}")))?
+        .install(|| solve(&duct, &spec, &model, &Controls::default()))
+        .map_err(|e| CliError::Numerical(e.to_string()))?;
+    let f = s.friction_factor();
+    let fi = |g: f64| 2.0 * duct.hydraulic_diameter() * g / c.bulk_velocity.powi(2);
+    let within = s
+        .history
+        .iter()
+        .rposition(|h| (fi(h.1) / f - 1.0).abs() >= 1e-4)
+        .map_or(1, |i| s.history[(i + 1).min(s.history.len() - 1)].0);
+    Ok((s.total_seconds, f, s.iterations, within))
+}
+
+/// `bench flow --openfoam-rounds N`: OpenFOAM on the compared case with
+/// its residual criterion tightened to 1e-7, alternated with ductmix
+/// (`rep` solves before each OpenFOAM run and after the last). OpenFOAM's
+/// time is its CPU time at the first iteration where its usual criterion
+/// (Ux, k, ε initial residuals below 1e-6) holds, and its f is checked to be
+/// stable to 1e-4 against the f at 1e-7; ductmix's is the wall time of its
+/// whole solve to its own frozen criteria on one thread.
+pub fn side_by_side(rounds: usize, rep: usize) -> Result<(), CliError> {
+    if !openfoam_available() {
+        return Err(CliError::Input(
+            "--openfoam-rounds: simpleFoam not found after sourcing /usr/share/openfoam/etc/bashrc (Debian: apt-get install -y openfoam)".into(),
+        ));
+    }
+    let case = DuctCase {
+        residual: 1e-7,
+        ..DuctCase::default()
+    };
+    let dir = std::env::temp_dir().join(format!("ductmix-openfoam-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    write_case(&dir, &case)?;
+    let dh = 2.0 * case.width * case.height / (case.width + case.height);
+    let f_of = |g: f64| 2.0 * dh * g / case.bulk_velocity.powi(2);
+    println!(
+        "flow side by side: OpenFOAM simpleFoam LaunderSharmaKE on {} × {} (1 core) against ductmix on its {} × {} quarter (1 thread), {rounds} round(s), {rep} ductmix solves per round",
+        case.cells_y,
+        case.cells_z,
+        case.cells_y / 2,
+        case.cells_z / 2
+    );
+    let mut ours = Vec::new();
+    let mut theirs = Vec::new();
+    let ductmix_round = |ours: &mut Vec<(f64, f64, usize, usize)>| -> Result<(), CliError> {
+        for _ in 0..rep {
+            ours.push(ductmix_solve()?);
+        }
+        Ok(())
+    };
+    for round in 0..rounds {
+        ductmix_round(&mut ours)?;
+        let status = std::process::Command::new("bash")
+            .arg(dir.join("run.sh"))
+            .stdout(std::process::Stdio::null())
+            .status()
+            .map_err(|e| CliError::Io(format!("running OpenFOAM: {e}")))?;
+        let log = std::fs::read_to_string(dir.join("log.simpleFoam"))
+            .map_err(|e| CliError::Io(format!("reading the simpleFoam log: {e}")))?;
+        let its = parse_log(&log);
+        let last = its.last().copied().ok_or_else(|| {
+            CliError::Numerical(format!(
+                "simpleFoam ({status}) logged no iteration; see {}",
+                dir.join("log.simpleFoam").display()
+            ))
+        })?;
+        let at6 = its
+            .iter()
+            .position(|i| i.residuals.iter().all(|r| *r < 1e-6))
+            .unwrap_or(its.len() - 1);
+        let (f6, f7) = (
+            f_of(its[at6].pressure_gradient),
+            f_of(last.pressure_gradient),
+        );
+        println!(
+            "  round {}: OpenFOAM residuals < 1e-6 at iteration {} after {:.1} CPU s, f = {:.6e}; < 1e-7 at {} after {:.1} s, f = {:.6e} (relative change {:.1e})",
+            round + 1,
+            at6 + 1,
+            its[at6].execution_seconds,
+            f6,
+            its.len(),
+            last.execution_seconds,
+            f7,
+            (f6 / f7 - 1.0).abs()
+        );
+        theirs.push((
+            its[at6].execution_seconds,
+            f6,
+            at6 + 1,
+            (f6 / f7 - 1.0).abs(),
+        ));
+    }
+    ductmix_round(&mut ours)?;
+    let t_ours = median(ours.iter().map(|o| o.0).collect());
+    let t_theirs = median(theirs.iter().map(|o| o.0).collect());
+    let o = ours[0];
+    let th = theirs[0];
+    println!(
+        "{:>10} {:>14} {:>12} {:>14} {:>24}",
+        "code", "time [s]", "iterations", "f", "f within 1e-4 from it."
+    );
+    println!(
+        "{:>10} {:>14.2} {:>12} {:>14.6e} {:>24}",
+        "OpenFOAM", t_theirs, th.2, th.1, "(stable to 1e-4: see above)"
+    );
+    println!(
+        "{:>10} {:>14.3} {:>12} {:>14.6e} {:>24}",
+        "ductmix", t_ours, o.2, o.1, o.3
+    );
+    println!(
+        "  ductmix {:.0}× faster (medians of {} and {} solves); the friction factors differ by {:+.2} % (discretisation: quarter with symmetry planes against the full section)",
+        t_theirs / t_ours,
+        theirs.len(),
+        ours.len(),
+        100.0 * (o.1 / th.1 - 1.0)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_simplefoam_log_gives_residuals_gradient_and_time_per_iteration() {
+        let log = "Time = 1\n\nsmoothSolver:  Solving for Ux, Initial residual = 1, Final residual = 0.05, No Iterations 2\nsmoothSolver:  Solving for Uy, Initial residual = 0.3, Final residual = 0.01, No Iterations 2\nPressure gradient source: uncorrected Ubar = 4.2596, pressure gradient = 0.4489224975\nGAMG:  Solving for p, Initial residual = 1, Final residual = 0.05, No Iterations 3\nPressure gradient source: uncorrected Ubar = 4.2599, pressure gradient = 0.05000039851\nsmoothSolver:  Solving for epsilon, Initial residual = 0.2, Final residual = 0.01, No Iterations 3\nsmoothSolver:  Solving for k, Initial residual = 1.807063846e-05, Final residual = 1.6e-06, No Iterations 3\nExecutionTime = 0.39 s  ClockTime = 1 s\n\nTime = 2\nsmoothSolver:  Solving for Ux, Initial residual = 0.5, Final residual = 0.05, No Iterations 2\nExecutionTime = 0.5 s  ClockTime = 1 s\n";
+        let its = parse_log(log);
+        // The second iteration lacks k, ε and G: skipped.
+        assert_eq!(its.len(), 1);
+        assert_eq!(its[0].residuals, [1.0, 1.807063846e-05, 0.2]);
+        assert_eq!(its[0].pressure_gradient, 0.05000039851);
+        assert_eq!(its[0].execution_seconds, 0.39);
+    }
 
     #[test]
     fn grading_puts_the_first_cell_at_the_wall() {

@@ -20,12 +20,13 @@
 //! [`field::DuctField`] interpolates the solution for the particles
 //! (u, σ_u = √(2k/3) with a consistent gradient, ε, Rλ).
 
+pub mod anderson;
 pub mod correlations;
 pub mod field;
 pub mod solver;
 
 pub use field::{BoxView, CrossSectionView, DuctField};
 pub use solver::{
-    Controls, Duct, FlowError, FlowModel, FlowSolution, GridSpec, LaunderSharma, MixingLength,
-    solve, solve_stoppable,
+    Controls, Duct, FlowError, FlowModel, FlowSolution, GridSpec, KeGuess, LaunderSharma,
+    MixingLength, solve, solve_stoppable,
 };

@@ -1,6 +1,7 @@
 //! The finite-volume solver of the duct cross-section (one quarter: walls at
 //! y = 0 and z = 0, symmetry planes at y = W/2 and z = H/2).
 
+use crate::anderson::Anderson;
 use ductmix_core::grid::{CrossSection, one_sided_faces};
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
@@ -136,10 +137,39 @@ pub struct Controls {
     pub relax_mixing_length: f64,
     /// Patankar under-relaxation of k and ε̃; 0.95 (0.8 converges too, 2× slower).
     pub relax_turbulence: f64,
-    /// Scale of the initial k and ε̃ guess relative to the default
-    /// (k = 1.5 (0.05 U_b)², ε̃ = C_μ^¾ k^{3/2}/(0.07 D_H)); 1. Used by the
+    /// Scale of the initial k and ε̃ guess (k × s, ε̃ / s, so ν_t × s³)
+    /// relative to [`Controls::initial_guess`]; 1. Used by the
     /// poor-initial-guess test.
     pub initial_scale: f64,
+    /// k-ε: Anderson acceleration of the outer iteration over this many
+    /// past iterates (0: plain relaxed Picard iteration); 6. The relaxed
+    /// iteration contracts by ~0.96 per step near the solution, and Anderson
+    /// mixing takes the 50 × 80 case at 4.26 m/s from 552 to ~200 outer
+    /// iterations (docs/meanflow.md §1); depths 4-10 do about as well.
+    pub anderson_depth: usize,
+    /// ... switched on once every equation's scaled residual is below this;
+    /// 1e-2. Earlier, the iterate is far from the solution and may still
+    /// fall onto the model's laminar solution: the plain iteration finds
+    /// the turbulent branch first.
+    pub anderson_from_residual: f64,
+    /// k-ε: where the outer iteration starts; [`KeGuess::MixingLength`].
+    pub initial_guess: KeGuess,
+}
+
+/// The starting k and ε̃ of the k-ε iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum KeGuess {
+    /// Uniform: 5 % turbulence intensity, k = 1.5 (0.05 U_b)², and a length
+    /// scale of 0.07 D_H, ε̃ = C_μ^¾ k^{3/2}/(0.07 D_H) (OpenFOAM's usual
+    /// inlet estimate, and the peer case's initial field). The iteration
+    /// spends ~125 of its outer iterations growing the wall layers from it.
+    Uniform,
+    /// The local equilibrium (k = ν_t|∇u|/√C_μ, ε̃ = ν_t|∇u|²) of the
+    /// mixing-length solution on the same grid, converged loosely (|ΔG|/G
+    /// and residual below 1e-3, ~15 cheap iterations): the wall layers and
+    /// the core are already in place. The default; below the mixing-length
+    /// model's laminar switch (Re_DH 2300) the uniform guess is used.
+    MixingLength,
 }
 
 impl Default for Controls {
@@ -152,6 +182,9 @@ impl Default for Controls {
             relax_turbulence: 0.95,
             relax_mixing_length: 0.5,
             initial_scale: 1.0,
+            anderson_depth: 6,
+            anderson_from_residual: 1e-2,
+            initial_guess: KeGuess::MixingLength,
         }
     }
 }
@@ -227,10 +260,16 @@ pub struct FlowSolution {
     pub history: Vec<(usize, f64, f64)>,
     /// The laminar switch of the mixing-length model was engaged.
     pub laminar_switch: bool,
-    /// k-ε: the relaxation schedule entries used (1 = the requested ones).
+    /// k-ε: the restart schedule entries used (1 = the requested relaxation
+    /// from the requested guess; 2-3 stronger relaxations; 4-6 the same from
+    /// the uniform guess when the mixing-length one collapsed).
     pub relaxation_attempts: usize,
     /// Numeric factorisations done (symbolic: one).
     pub factorisations: usize,
+    /// Conjugate-gradient iterations of the solves that reused an earlier
+    /// factor as the preconditioner instead of factoring afresh.
+    #[serde(default)]
+    pub reused_factor_cg_iterations: usize,
     /// Wall time in the numeric factorisations and solves [s] and in total.
     pub factorisation_seconds: f64,
     pub total_seconds: f64,
@@ -452,15 +491,116 @@ impl Stencil {
         y
     }
 
-    fn factor_solve(&self, vals: &[f64], rhs: &[f64]) -> Result<Vec<f64>, String> {
+    fn factor(&self, vals: &[f64]) -> Result<Llt<usize, f64>, String> {
         let a = SparseColMat::new_from_argsort(self.sym_matrix.clone(), &self.argsort, vals)
             .map_err(|e| format!("matrix values: {e:?}"))?;
-        let llt = Llt::try_new_with_symbolic(self.symbolic.clone(), a.as_ref(), Side::Lower)
-            .map_err(|e| format!("Cholesky factorisation (matrix not positive definite): {e:?}"))?;
-        let b = Col::<f64>::from_fn(self.n, |i| rhs[i]);
-        let x = llt.solve(&b);
-        Ok((0..self.n).map(|i| x[i]).collect())
+        Llt::try_new_with_symbolic(self.symbolic.clone(), a.as_ref(), Side::Lower)
+            .map_err(|e| format!("Cholesky factorisation (matrix not positive definite): {e:?}"))
     }
+
+    /// Solve A x = b with the factor of an earlier matrix of the same
+    /// equation as the preconditioner of conjugate gradients, started from
+    /// `x0`; when there is no factor yet, or CG does not reach the
+    /// tolerance within [`REUSE_MAX_CG`] iterations (A has moved too far from
+    /// the factored matrix), A itself is factored and kept.
+    fn solve_reusing(
+        &self,
+        factor: &mut ReusedFactor,
+        vals: &[f64],
+        rhs: &[f64],
+        x0: &[f64],
+    ) -> Result<Vec<f64>, String> {
+        if let Some(llt) = &factor.llt {
+            if let Some((x, its)) = self.preconditioned_cg(vals, llt, rhs, x0, REUSE_TOLERANCE) {
+                factor.cg_iterations += its;
+                return Ok(x);
+            }
+        }
+        let llt = self.factor(vals)?;
+        let x = llt_solve(&llt, rhs);
+        factor.llt = Some(llt);
+        factor.factorisations += 1;
+        Ok(x)
+    }
+
+    /// Conjugate gradients on A x = b preconditioned by the Cholesky factor
+    /// `m` of a nearby SPD matrix: the iterations and x when ‖b − A x‖₂ ≤
+    /// `tolerance` ‖b‖₂, or `None` after [`REUSE_MAX_CG`].
+    fn preconditioned_cg(
+        &self,
+        vals: &[f64],
+        m: &Llt<usize, f64>,
+        b: &[f64],
+        x0: &[f64],
+        tolerance: f64,
+    ) -> Option<(Vec<f64>, usize)> {
+        let dot = |a: &[f64], c: &[f64]| -> f64 { a.iter().zip(c).map(|(x, y)| x * y).sum() };
+        let bnorm = dot(b, b).sqrt();
+        let mut x = x0.to_vec();
+        let ax = self.apply(vals, &x);
+        let mut r: Vec<f64> = b.iter().zip(&ax).map(|(a, c)| a - c).collect();
+        let tol = tolerance * bnorm;
+        if dot(&r, &r).sqrt() <= tol {
+            return Some((x, 0));
+        }
+        let mut z = llt_solve(m, &r);
+        let mut p = z.clone();
+        let mut rz = dot(&r, &z);
+        for i in 1..=REUSE_MAX_CG {
+            let q = self.apply(vals, &p);
+            let pq = dot(&p, &q);
+            if !(pq > 0.0 && rz.is_finite()) {
+                return None;
+            }
+            let alpha = rz / pq;
+            for j in 0..self.n {
+                x[j] += alpha * p[j];
+                r[j] -= alpha * q[j];
+            }
+            if dot(&r, &r).sqrt() <= tol {
+                return Some((x, i));
+            }
+            z = llt_solve(m, &r);
+            let rz_new = dot(&r, &z);
+            let beta = rz_new / rz;
+            rz = rz_new;
+            for j in 0..self.n {
+                p[j] = z[j] + beta * p[j];
+            }
+        }
+        None
+    }
+}
+
+/// Relative residual ‖b − A x‖₂/‖b‖₂ at which a solve with a reused factor
+/// stops; 1e-12, near the round-off of the direct solve on these
+/// wall-stretched grids, so that the outer iteration follows the path it
+/// takes with a fresh factor every time. Looser inner solves (measured on the
+/// 50 × 80 case: a fixed 1e-10, or a fraction 1e-4 to 1e-1 of the outer
+/// residual as inexact Newton methods choose it) cost more outer iterations
+/// than they save, because the Anderson mixing models the map from its
+/// history and inexact solves make that map noisy; below 1e-3 × the outer
+/// residual the outer iteration stalls.
+const REUSE_TOLERANCE: f64 = 1e-12;
+
+/// CG iterations allowed with a reused factor before A is factored afresh;
+/// 8. One iteration (a triangular solve pair and a product with A) costs
+/// about a tenth of a numeric factorisation on the 50 × 80 grid, and an old
+/// factor that needs more iterations than this is too far from A.
+const REUSE_MAX_CG: usize = 8;
+
+/// The factor kept for one equation across outer iterations.
+#[derive(Default)]
+struct ReusedFactor {
+    llt: Option<Llt<usize, f64>>,
+    factorisations: usize,
+    cg_iterations: usize,
+}
+
+fn llt_solve(llt: &Llt<usize, f64>, rhs: &[f64]) -> Vec<f64> {
+    let b = Col::<f64>::from_fn(rhs.len(), |i| rhs[i]);
+    let x = llt.solve(&b);
+    (0..rhs.len()).map(|i| x[i]).collect()
 }
 
 /// Cell-centre derivatives on the quarter grid: ∂/∂y and ∂/∂z with the wall
@@ -587,10 +727,12 @@ pub fn solve_stoppable(
         laminar_switch: false,
         relaxation_attempts: 0,
         factorisations: 0,
+        reused_factor_cg_iterations: 0,
         factorisation_seconds: 0.0,
         total_seconds: 0.0,
     };
     let mut fact_time = 0.0;
+    let u_factor = std::cell::RefCell::new(ReusedFactor::default());
     // The u equation for a given ν_t: A φ = V, G = U_b A / Σ φ V, u = G φ.
     let solve_u =
         |nu_t: &[f64], sol: &mut FlowSolution, fact_time: &mut f64| -> Result<(f64, f64), String> {
@@ -612,10 +754,22 @@ pub fn solve_stoppable(
             } else {
                 f64::INFINITY
             };
+            // φ = u/G of the last solve starts the reused-factor CG.
+            let x0: Vec<f64> = if sol.pressure_gradient > 0.0 {
+                sol.u.iter().map(|u| u / sol.pressure_gradient).collect()
+            } else {
+                vec![0.0; n]
+            };
             let t0 = std::time::Instant::now();
-            let phi = st.factor_solve(&vals, &st.volume)?;
+            let phi = {
+                let mut f = u_factor.borrow_mut();
+                let before = (f.factorisations, f.cg_iterations);
+                let phi = st.solve_reusing(&mut f, &vals, &st.volume, &x0)?;
+                sol.factorisations += f.factorisations - before.0;
+                sol.reused_factor_cg_iterations += f.cg_iterations - before.1;
+                phi
+            };
             *fact_time += t0.elapsed().as_secs_f64();
-            sol.factorisations += 1;
             let q: f64 = phi.iter().zip(&st.volume).map(|(a, b)| a * b).sum();
             let g = ub * area_total / q;
             for p in 0..n {
@@ -724,17 +878,49 @@ pub fn solve_stoppable(
             // from a poor guess, weak relaxation can fall onto it. A collapse
             // of the turbulence at a turbulent Re_DH restarts the iteration
             // from the guess with stronger relaxation (0.8/0.5, then 0.5/0.3).
+            let ml = MixingLength::default();
+            let guess = if ctl.initial_guess == KeGuess::MixingLength && re >= ml.laminar_below {
+                let loose = Controls {
+                    tolerance_pressure_gradient: 1e-3,
+                    tolerance_residual: 1e-3,
+                    max_iterations: 500,
+                    ..*ctl
+                };
+                match solve_stoppable(duct, spec, &FlowModel::MixingLength(ml), &loose, stop) {
+                    Ok(m) => Some((m.k, m.epsilon)),
+                    Err(FlowError::Stopped { iteration }) => {
+                        return Err(FlowError::Stopped { iteration });
+                    }
+                    // The uniform guess still works without it.
+                    Err(_) => None,
+                }
+            } else {
+                None
+            };
             let start = sol.clone();
-            let schedule = [
+            let relaxations = [
                 (ctl.relax_turbulence, ctl.relax_viscosity),
                 (ctl.relax_turbulence.min(0.8), ctl.relax_viscosity.min(0.5)),
                 (ctl.relax_turbulence.min(0.5), ctl.relax_viscosity.min(0.3)),
             ];
+            // Every relaxation from the requested guess, then (if that was the
+            // mixing-length one) every relaxation from the uniform guess: a
+            // scaled-down equilibrium guess can sit closer to the laminar
+            // branch than the uniform one does.
+            let guesses: Vec<Option<&(Vec<f64>, Vec<f64>)>> = match &guess {
+                Some(g) => vec![Some(g), None],
+                None => vec![None],
+            };
+            let schedule: Vec<_> = guesses
+                .iter()
+                .flat_map(|g| relaxations.iter().map(move |r| (*g, *r)))
+                .collect();
             let mut attempt = 0;
             loop {
+                let (g, (a_t, a_v)) = schedule[attempt];
                 let c = Controls {
-                    relax_turbulence: schedule[attempt].0,
-                    relax_viscosity: schedule[attempt].1,
+                    relax_turbulence: a_t,
+                    relax_viscosity: a_v,
                     ..*ctl
                 };
                 sol = start.clone();
@@ -745,6 +931,7 @@ pub fn solve_stoppable(
                     &st,
                     ls,
                     &c,
+                    g,
                     &mut sol,
                     &mut fact_time,
                     &solve_u,
@@ -752,9 +939,8 @@ pub fn solve_stoppable(
                 ) {
                     Ok(()) => break,
                     Err(Collapse::Failed(e)) => return Err(e),
-                    Err(Collapse::Relaminarised(it)) if attempt + 1 < schedule.len() => {
+                    Err(Collapse::Relaminarised(_)) if attempt + 1 < schedule.len() => {
                         sol.history.clear();
-                        let _ = it;
                         attempt += 1;
                     }
                     Err(Collapse::Relaminarised(it)) => {
@@ -762,7 +948,7 @@ pub fn solve_stoppable(
                             iteration: it,
                             cell: None,
                             message: format!(
-                                "the turbulence collapsed to the laminar solution at Re_DH = {re:.0} with every relaxation tried; start from a better guess (controls.initial_scale)"
+                                "the turbulence collapsed to the laminar solution at Re_DH = {re:.0} with every relaxation and starting guess tried; start from a better guess (controls.initial_scale)"
                             ),
                             last: Box::new(sol),
                         });
@@ -806,6 +992,7 @@ fn solve_ke(
     st: &Stencil,
     ls: &LaunderSharma,
     ctl: &Controls,
+    guess: Option<&(Vec<f64>, Vec<f64>)>,
     sol: &mut FlowSolution,
     fact_time: &mut f64,
     solve_u: &SolveU<'_>,
@@ -822,11 +1009,20 @@ fn solve_ke(
             message: msg,
             last: Box::new(sol.clone()),
         };
-    // Initial guess: 5 % turbulence intensity, length scale 0.07 D_H, scaled.
+    // The uniform guess: 5 % turbulence intensity, length scale 0.07 D_H, scaled.
     let k0 = 1.5 * (0.05 * ub).powi(2) * ctl.initial_scale;
     let e0 = ls.c_mu.powf(0.75) * k0.powf(1.5) / (0.07 * dh) / ctl.initial_scale;
-    let mut k = vec![k0; n];
-    let mut et = vec![e0; n];
+    let (mut k, mut et) = match guess {
+        Some((gk, ge)) => (
+            gk.iter()
+                .map(|v| (v * ctl.initial_scale).max(K_FLOOR))
+                .collect(),
+            ge.iter()
+                .map(|v| (v / ctl.initial_scale).max(EPS_FLOOR))
+                .collect(),
+        ),
+        None => (vec![k0; n], vec![e0; n]),
+    };
     let fmu = |k: f64, e: f64| {
         let rt = k * k / (nu * e);
         (-3.4 / (1.0 + rt / 50.0).powi(2)).exp()
@@ -841,11 +1037,23 @@ fn solve_ke(
     let a_v = ctl.relax_viscosity;
     let mut it = 0;
     let mut dk = vec![0.0; n];
+    let mut anderson = (ctl.anderson_depth > 0).then(|| Anderson::new(ctl.anderson_depth));
+    let mut accelerating = false;
+    let mut mixing_map: Option<MixingVariables> = None;
+    let mut best_residual = f64::INFINITY;
+    let mut eps_factor = ReusedFactor::default();
+    let mut k_factor = ReusedFactor::default();
+    // (factorisations, CG iterations) of the two already in `sol`.
+    let mut counted = (0, 0);
     loop {
         if stop() {
             return Err(Collapse::Failed(FlowError::Stopped { iteration: it }));
         }
         it += 1;
+        // The state this iteration maps.
+        let state = anderson
+            .as_ref()
+            .map(|_| [k.clone(), et.clone(), sol.nu_t.clone()]);
         let (res_u, change) =
             solve_u(&sol.nu_t.clone(), sol, fact_time).map_err(|m| fail(it, None, m, sol))?;
         let (uy, uz, uyy, uzz) = derivatives(grid, &sol.u, 0.0);
@@ -880,20 +1088,23 @@ fn solve_ke(
         let vals_e = st.assemble(&gamma_e, &gw, &sp_e);
         let res_e = scaled_residual(st, &vals_e, &et, &su_e, EPS_FLOOR);
         let t0 = std::time::Instant::now();
-        let new_e =
-            relaxed_solve(st, vals_e, &et, &su_e, a_t).map_err(|m| fail(it, None, m, sol))?;
+        let new_e = relaxed_solve(st, &mut eps_factor, vals_e, &et, &su_e, a_t)
+            .map_err(|m| fail(it, None, m, sol))?;
         *fact_time += t0.elapsed().as_secs_f64();
-        sol.factorisations += 1;
         // k equation: −∇·((ν + ν_t/σ_k)∇k) + (ε̃_old + D)/k_old k = P.
         let gamma_k: Vec<f64> = sol.nu_t.iter().map(|t| nu + t / ls.sigma_k).collect();
         let sp_k: Vec<f64> = (0..n).map(|p| (et[p] + dk[p]) / k[p]).collect();
         let vals_k = st.assemble(&gamma_k, &gw, &sp_k);
         let res_k = scaled_residual(st, &vals_k, &k, &prod, K_FLOOR);
         let t0 = std::time::Instant::now();
-        let new_k =
-            relaxed_solve(st, vals_k, &k, &prod, a_t).map_err(|m| fail(it, None, m, sol))?;
+        let new_k = relaxed_solve(st, &mut k_factor, vals_k, &k, &prod, a_t)
+            .map_err(|m| fail(it, None, m, sol))?;
         *fact_time += t0.elapsed().as_secs_f64();
-        sol.factorisations += 1;
+        let tally = |f: &ReusedFactor| (f.factorisations, f.cg_iterations);
+        let now = (tally(&eps_factor), tally(&k_factor));
+        sol.factorisations += now.0.0 + now.1.0 - counted.0;
+        sol.reused_factor_cg_iterations += now.0.1 + now.1.1 - counted.1;
+        counted = (now.0.0 + now.1.0, now.0.1 + now.1.1);
         for p in 0..n {
             et[p] = new_e[p].max(EPS_FLOOR);
             k[p] = new_k[p].max(K_FLOOR);
@@ -911,6 +1122,34 @@ fn solve_ke(
             sol.nu_t[p] = (1.0 - a_v) * sol.nu_t[p] + a_v * tn[p];
         }
         let res = res_u.max(res_e).max(res_k);
+        if let (Some(aa), Some(x)) = (anderson.as_mut(), state) {
+            accelerating |= res < ctl.anderson_from_residual;
+            if accelerating {
+                // A residual ten times the best since the last restart means
+                // the history no longer describes the map: start it afresh.
+                if res > 10.0 * best_residual {
+                    aa.restart();
+                    best_residual = res;
+                }
+                best_residual = best_residual.min(res);
+                let map = *mixing_map.get_or_insert_with(|| MixingVariables::of(&x));
+                let next = aa.next(&map.forward(&x), &map.forward(&[&k, &et, &sol.nu_t]));
+                map.inverse(&next, [&mut k, &mut et, &mut sol.nu_t]);
+                if let Some(p) = (0..n)
+                    .find(|&p| !(k[p].is_finite() && et[p].is_finite() && sol.nu_t[p].is_finite()))
+                {
+                    return Err(Collapse::Failed(fail(
+                        it,
+                        Some(p),
+                        format!(
+                            "non-finite k = {}, ε̃ = {} or ν_t = {} after Anderson mixing",
+                            k[p], et[p], sol.nu_t[p]
+                        ),
+                        sol,
+                    )));
+                }
+            }
+        }
         if duct.reynolds() > 4000.0 && it > 20 && sol.nu_t.iter().all(|&v| v < 0.01 * nu) {
             return Err(Collapse::Relaminarised(it));
         }
@@ -945,6 +1184,55 @@ fn solve_ke(
     Ok(())
 }
 
+/// The variables of the Anderson mixing of the k-ε state: s = ln(φ + δ) for
+/// φ = k, ε̃, ν_t, with δ a fixed fraction [`MIXING_SHIFT`] of the field's
+/// largest value when the mixing starts. Logarithms weigh relative changes
+/// alike in the wall layers and the core and keep every mixed iterate
+/// positive above the shift; the shift keeps the cells near the floors (the
+/// sublayer corner at 1 m/s, k ~ 1e-14) out of the least-squares problem:
+/// as plain logarithms, their jumps between 1e-14 and 1e-12 were the
+/// largest entries of the residual and stalled the mixing near 1e-8.
+#[derive(Debug, Clone, Copy)]
+struct MixingVariables {
+    shift: [f64; 3],
+}
+
+/// See [`MixingVariables`]; 1e-3. Measured on the 30 × 50 and 50 × 80
+/// quarters at 1.0 and 4.26 m/s: plain logarithms (shift → 0) took 217-242
+/// outer iterations at 1.0 m/s, 1e-8 144-451, 1e-4 114-175, 1e-3 113-163
+/// (87-112 at 4.26 m/s). Below the shift the variable is nearly linear in
+/// φ, so a mixed value there can fall below zero: the floors catch it.
+const MIXING_SHIFT: f64 = 1e-3;
+
+impl MixingVariables {
+    fn of<V: AsRef<[f64]>>(state: &[V; 3]) -> Self {
+        let shift = std::array::from_fn(|i| {
+            let m = state[i].as_ref().iter().fold(0.0f64, |a, b| a.max(*b));
+            (MIXING_SHIFT * m).max(f64::MIN_POSITIVE)
+        });
+        Self { shift }
+    }
+    fn forward<V: AsRef<[f64]>>(&self, state: &[V; 3]) -> Vec<f64> {
+        (0..3)
+            .flat_map(|i| {
+                state[i]
+                    .as_ref()
+                    .iter()
+                    .map(move |v| (v + self.shift[i]).ln())
+            })
+            .collect()
+    }
+    fn inverse(&self, s: &[f64], out: [&mut Vec<f64>; 3]) {
+        let n = s.len() / 3;
+        let floors = [K_FLOOR, EPS_FLOOR, 0.0];
+        for (i, o) in out.into_iter().enumerate() {
+            for p in 0..n {
+                o[p] = (s[i * n + p].exp() - self.shift[i]).max(floors[i]);
+            }
+        }
+    }
+}
+
 /// ‖A φ − b‖∞ / max(‖b‖∞, ‖diag(A) φ‖∞): the residual of the current
 /// iterate. A cell held at the floor whose equation asks for a still lower
 /// value (A φ − b > 0) satisfies the bound constraint and counts as converged
@@ -968,6 +1256,7 @@ fn scaled_residual(st: &Stencil, vals: &[f64], phi: &[f64], src: &[f64], floor: 
 /// to the right-hand side (keeps the M-matrix), then solve.
 fn relaxed_solve(
     st: &Stencil,
+    factor: &mut ReusedFactor,
     mut vals: Vec<f64>,
     old: &[f64],
     src: &[f64],
@@ -980,7 +1269,7 @@ fn relaxed_solve(
         vals[d] = ap / alpha;
         rhs[p] = src[p] * st.volume[p] + (1.0 - alpha) / alpha * ap * old[p];
     }
-    st.factor_solve(&vals, &rhs)
+    st.solve_reusing(factor, &vals, &rhs, old)
 }
 
 #[cfg(test)]

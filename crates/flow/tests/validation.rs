@@ -194,6 +194,64 @@ fn launder_sharma_matches_openfoam_on_the_same_grid() {
     }
 }
 
+/// The Anderson mixing, the mixing-length starting guess and the reused
+/// factors (conjugate gradients preconditioned by an earlier Cholesky factor)
+/// change the path of the outer iteration, not its fixed point: f and u agree
+/// with the plain relaxed Picard iteration from the uniform guess, a fresh
+/// factor every time being the limit of the reuse, to 1e-6, in less than half
+/// its outer iterations and a quarter of its factorisations, at both speeds.
+#[test]
+fn the_accelerated_iteration_converges_to_the_plain_iterations_solution() {
+    for u in [4.26, 1.0] {
+        let g = grid(30, 50, 6e-5);
+        let plain = solve(
+            &duct(u),
+            &g,
+            &ke(),
+            &Controls {
+                anderson_depth: 0,
+                initial_guess: KeGuess::Uniform,
+                ..Controls::default()
+            },
+        )
+        .unwrap();
+        let fast = run(u, g, ke());
+        let df = (fast.friction_factor() / plain.friction_factor() - 1.0).abs();
+        let umax = plain.u.iter().fold(0.0f64, |a, b| a.max(*b));
+        let du = fast
+            .u
+            .iter()
+            .zip(&plain.u)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max)
+            / umax;
+        let kmax = plain.k.iter().fold(0.0f64, |a, b| a.max(*b));
+        let dk = fast
+            .k
+            .iter()
+            .zip(&plain.k)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max)
+            / kmax;
+        println!(
+            "U {u}: f {:.10} vs {:.10} ({df:.1e}), u {du:.1e}, k {dk:.1e}; iterations {} vs {}, factorisations {} vs {} (+{} CG iterations)",
+            fast.friction_factor(),
+            plain.friction_factor(),
+            fast.iterations,
+            plain.iterations,
+            fast.factorisations,
+            plain.factorisations,
+            fast.reused_factor_cg_iterations
+        );
+        assert!(
+            df < 1e-6 && du < 1e-6 && dk < 1e-5,
+            "U {u}: {df:e} {du:e} {dk:e}"
+        );
+        assert!(2 * fast.iterations < plain.iterations);
+        assert!(4 * fast.factorisations < plain.factorisations);
+    }
+}
+
 #[test]
 fn the_mid_wall_profile_follows_the_log_law() {
     // u⁺ = ln(y⁺)/0.41 + 5.2 between y⁺ = 30 and y = 0.2 (W/2).

@@ -398,6 +398,11 @@ pub struct BenchArgs {
     /// (with run.sh) instead of benchmarking.
     #[arg(long, value_name = "DIR")]
     pub openfoam_case: Option<PathBuf>,
+    /// `bench flow`: run OpenFOAM's simpleFoam on the same case (needs
+    /// Debian's `openfoam`) N times alternately with ductmix, and compare
+    /// the times to the friction factor each converges to.
+    #[arg(long, value_name = "N")]
+    pub openfoam_rounds: Option<usize>,
     /// Another build of ductmix to alternate with this one (`bench busy`:
     /// compares two builds in one sitting).
     #[arg(long, value_name = "PATH")]
@@ -427,6 +432,7 @@ pub fn bench(a: BenchArgs) -> Result<(), CliError> {
         best: a.best,
         profile: a.profile,
         openfoam_case: a.openfoam_case,
+        openfoam_rounds: a.openfoam_rounds,
         binary: a.binary,
     };
     ductmix_bench::bench(&o)
