@@ -116,7 +116,7 @@ pub fn bench(a: &BenchOptions) -> Result<(), CliError> {
         BenchTarget::Tracers => bench_tracers(a.smoke, rep),
         BenchTarget::Dem => bench_dem(&a),
         BenchTarget::Memory => bench_memory(a.smoke),
-        BenchTarget::Effects => bench_effects(a.smoke, rep),
+        BenchTarget::Effects => bench_effects(a.smoke, rep, a.profile),
         BenchTarget::Pde => bench_pde(a.smoke, rep),
         BenchTarget::Flow => {
             bench_flow(a.smoke, rep)?;
@@ -130,7 +130,7 @@ pub fn bench(a: &BenchOptions) -> Result<(), CliError> {
         BenchTarget::All => {
             bench_tracers(a.smoke, rep)?;
             bench_dem(&a)?;
-            bench_effects(a.smoke, rep)?;
+            bench_effects(a.smoke, rep, a.profile)?;
             bench_pde(a.smoke, rep)?;
             bench_flow(a.smoke, rep)?;
             multirate::bench_multirate(a.smoke, rep, None)?;
@@ -885,7 +885,7 @@ fn bench_memory(smoke: bool) -> Result<(), CliError> {
 
 /// Cost per particle-step of the paper's 2D scene at Rλ = 1000 with every
 /// effect on, against the same scene with collisions only.
-fn bench_effects(smoke: bool, rep: usize) -> Result<(), CliError> {
+fn bench_effects(smoke: bool, rep: usize, profile: bool) -> Result<(), CliError> {
     let path = std::path::Path::new("configs/paper-2d.toml");
     let mut overrides = vec!["flow.r_lambda=1000".to_string()];
     if smoke {
@@ -908,10 +908,27 @@ fn bench_effects(smoke: bool, rep: usize) -> Result<(), CliError> {
             w.fill_random().map_err(CliError::Input)?;
             w.advance(10).map_err(CliError::from)?;
             n = w.box_count();
+            if profile {
+                w.profile = Some(Default::default());
+            }
             let t = Instant::now();
             w.advance(steps).map_err(CliError::from)?;
             rates.push(w.p.len() as f64 * steps as f64 / t.elapsed().as_secs_f64());
             builds = w.nbr.builds;
+            if let Some(p) = w.profile {
+                let ps = p.particle_steps * 1e-9;
+                println!(
+                    "  {}: ns/particle-step: forces+drift {:.1}, tracers+inflow {:.1}, neighbour-list builds {:.1}",
+                    if all {
+                        "all effects"
+                    } else {
+                        "collisions only"
+                    },
+                    p.forces_drift_s / ps,
+                    (p.pool_rebuild_s - p.rebuild_s) / ps,
+                    p.rebuild_s / ps
+                );
+            }
         }
         Ok((median(rates), n, builds))
     };

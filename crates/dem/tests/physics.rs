@@ -442,6 +442,81 @@ fn neighbour_list_matches_all_pairs() {
     check::<2>([30.0 * R, 5.0 * R], 15, 0.1); // walls 5 r apart
 }
 
+/// Between builds the list must still hold every pair that touches: the
+/// rebuild criterion bounds each particle's displacement relative to the
+/// common motion, and a reflection on a side face counts only on its axis.
+/// Checked against all pairs after every step of a gas streaming at 2 m/s
+/// along the periodic x with a random 0.5 m/s, falling under gravity onto a
+/// reflecting floor (the common motion has a component normal to the face,
+/// so a particle bouncing up moves against it), with the paper's thin skin.
+#[test]
+fn the_list_holds_every_touching_pair_between_builds_with_reflecting_faces() {
+    fn run<const D: usize>(lengths: [f64; D], seed: u64) {
+        let mut faces = vec![[FaceKind::Periodic; 2], [FaceKind::Reflecting; 2]];
+        if D == 3 {
+            faces.push([FaceKind::Reflecting; 2]);
+        }
+        let mut g = vec![0.0; D];
+        g[1] = -2e4; // [m/s²]: 0.5 m/s of fall per ~64 steps
+        let cfg = WorldConfig {
+            volume_fraction: 0.3,
+            seed,
+            inflow_velocity: 0.0,
+            gravity: Some(g),
+            ..WorldConfig::collisions_only(
+                lengths,
+                faces,
+                R,
+                mass(),
+                contact_time() / 20.0,
+                Some(ContactLaw::paper(R)),
+            )
+        };
+        let mut w = World::<D>::new(cfg).unwrap();
+        w.fill_random().unwrap();
+        let mut rng = ductmix_core::CounterRng::new(seed, ductmix_core::rng::StreamKind::Test, 2);
+        for v in w.p.v.iter_mut() {
+            for k in 0..D {
+                v[k] = 0.5 * rng.normal();
+            }
+            v[0] += 2.0;
+        }
+        let n = w.p.len();
+        let b0 = w.nbr.builds;
+        let mut touching = 0usize;
+        for step in 0..1500 {
+            w.step_once().unwrap();
+            let mut listed = std::collections::HashSet::new();
+            for i in 0..n {
+                for &j in &w.nbr.index[w.nbr.start[i] as usize..w.nbr.start[i + 1] as usize] {
+                    listed.insert((i as u32, j));
+                }
+            }
+            for i in 0..n {
+                for j in i + 1..n {
+                    let mut d = w.p.x[i] - w.p.x[j];
+                    d[0] -= lengths[0] * (d[0] / lengths[0]).round();
+                    if d.norm_squared() < 4.0 * R * R {
+                        touching += 1;
+                        assert!(
+                            listed.contains(&(i as u32, j as u32)),
+                            "{D}D step {step}: touching pair ({i}, {j}) at {:.3} r is not in the list",
+                            d.norm() / R
+                        );
+                    }
+                }
+            }
+        }
+        let builds = w.nbr.builds - b0;
+        // The check means something: pairs touched, and the list was used
+        // across many steps between builds.
+        assert!(touching > 100, "{D}D: only {touching} touching pairs");
+        assert!(builds > 5 && builds < 500, "{D}D: {builds} builds");
+    }
+    run::<2>([60.0 * R, 20.0 * R], 21);
+    run::<3>([30.0 * R, 12.0 * R, 12.0 * R], 22);
+}
+
 /// `advance(n)` (forces and drift fused into one sweep over the blocks)
 /// gives bit for bit the state of n calls of `step_once` (separate passes),
 /// and the same at 1, 2 and 3 threads, with contacts across the threads'

@@ -26,8 +26,11 @@ const MAGIC: &[u8; 8] = b"DUCTMIXK";
 /// (`World`, the accumulators, `TracerRun`, ...) changes its fields, or
 /// the meaning of the state it holds changes: 5 since the normals are the
 /// ziggurat on the Philox words (a stream position of version 4 would
-/// continue with other numbers than the run that wrote it).
-pub const FORMAT_VERSION: u32 = 5;
+/// continue with other numbers than the run that wrote it); 6 since the
+/// neighbour list's displacement bound counts a reflection per mirrored
+/// axis (a version 5 bound would rebuild, and so reorder storage, at other
+/// steps than a fresh run of this version).
+pub const FORMAT_VERSION: u32 = 6;
 
 const HEADER: usize = 8 + 4 + 1 + 1 + 2 + 8 + 8;
 

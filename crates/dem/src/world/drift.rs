@@ -22,31 +22,50 @@ pub(crate) struct DriftChunk<const D: usize> {
 }
 
 /// Adds a particle's velocity v to the sum and raises the largest squared
-/// deviation |v − v̄|² of the pass. A mirrored particle moved at most |v| dt,
-/// so its bound is |v| + |v̄| ≤ √(2(|v|² + |v̄|²)) (its velocity was
-/// reversed). Squares here, one root per chunk.
+/// deviation of the pass (squares here, one root per chunk).
 #[inline(always)]
 pub(crate) fn deviation<const D: usize>(
     v: &[f64],
     vbar: &[f64; D],
-    vbar2: f64,
-    mirrored: bool,
+    mirrored: u8,
     velocity_sum: &mut [f64; D],
     max_dev2: &mut f64,
 ) {
     let mut dev2 = 0.0;
-    let mut vi2 = 0.0;
     for k in 0..D {
         velocity_sum[k] += v[k];
         dev2 += (v[k] - vbar[k]) * (v[k] - vbar[k]);
-        vi2 += v[k] * v[k];
     }
-    if mirrored {
-        dev2 = 2.0 * (vi2 + vbar2);
+    if mirrored != 0 {
+        dev2 = mirrored_deviation2(v, vbar, mirrored);
     }
     if dev2 > *max_dev2 {
         *max_dev2 = dev2;
     }
+}
+
+/// The squared bound on a step's displacement relative to the common motion
+/// v̄ dt, over dt², of a particle mirrored on the axes of the bit mask
+/// `mirrored` (v its velocity after the reflection). On a mirrored axis the
+/// particle was within |v_k| dt of the face and ends on the same side of it,
+/// so it moved at most |v_k| dt there and |v_k| + |v̄_k| bounds the deviation;
+/// on the other axes the velocity is unchanged and the deviation is
+/// v_k − v̄_k as for any particle. (A bound over all axes at once,
+/// 2(|v|² + |v̄|²), counted the streamwise |v_x| + |v̄_x| ≈ 2 U for every
+/// particle reflected on a side wall: on the paper's 2D scene at Rλ = 1000
+/// it set the list's rebuild rate, 350 builds in 2,000 steps against 86.)
+#[inline]
+pub(crate) fn mirrored_deviation2<const D: usize>(v: &[f64], vbar: &[f64; D], mirrored: u8) -> f64 {
+    let mut dev2 = 0.0;
+    for k in 0..D {
+        let d = if mirrored & (1 << k) != 0 {
+            v[k].abs() + vbar[k].abs()
+        } else {
+            v[k] - vbar[k]
+        };
+        dev2 += d * d;
+    }
+    dev2
 }
 
 /// A slice of vectors as the flat slice of their components (nalgebra's
@@ -93,15 +112,15 @@ pub(crate) struct DriftKernel<'a, const D: usize> {
 impl<const D: usize> DriftKernel<'_, D> {
     /// The faces for a particle that left the interior `inside_lo..inside_hi`
     /// on some axis: periodic wrap, reflection, outflow, wall escape.
-    /// Returns the event flags, the axis of an escape and whether the
-    /// particle was mirrored.
+    /// Returns the event flags, the axis of an escape and the axes on which
+    /// the particle was mirrored (bit k for axis k).
     #[cold]
     #[inline(never)]
-    pub(crate) fn faces(&self, x: &mut [f64; D], v: &mut [f64; D]) -> (u8, u8, bool) {
+    pub(crate) fn faces(&self, x: &mut [f64; D], v: &mut [f64; D]) -> (u8, u8, u8) {
         let (r, lengths, faces) = (self.r, self.lengths, self.faces);
         let mut ev = 0u8;
         let mut axis = 0u8;
-        let mut mirrored = false;
+        let mut mirrored = 0u8;
         for k in 0..D {
             let [fmin, fmax] = faces[k];
             let l = lengths[k];
@@ -119,7 +138,7 @@ impl<const D: usize> DriftKernel<'_, D> {
                     FaceKind::Reflecting | FaceKind::Inflow => {
                         x[k] = 2.0 * lo - x[k];
                         v[k] = -v[k];
-                        mirrored = true;
+                        mirrored |= 1 << k;
                         if fmin == FaceKind::Reflecting {
                             ev |= EV_REBIND;
                         }
@@ -137,7 +156,7 @@ impl<const D: usize> DriftKernel<'_, D> {
                     FaceKind::Reflecting => {
                         x[k] = 2.0 * hi - x[k];
                         v[k] = -v[k];
-                        mirrored = true;
+                        mirrored |= 1 << k;
                         ev |= EV_REBIND;
                     }
                     FaceKind::Wall if x[k] > l => {
@@ -171,7 +190,6 @@ impl<const D: usize> DriftKernel<'_, D> {
         let track = self.track;
         let vbar: [f64; D] = self.vbar.into();
         let v_res: [f64; D] = self.v_res.into();
-        let vbar2: f64 = vbar.iter().map(|c| c * c).sum();
         let close = self.close_previous;
         let mut velocity_sum = [0.0f64; D];
         let mut events = Vec::new();
@@ -222,7 +240,7 @@ impl<const D: usize> DriftKernel<'_, D> {
                 for k in 0..D {
                     inside &= (xc[k] >= self.inside_lo[k]) & (xc[k] < self.inside_hi[k]);
                 }
-                let (mut ev, mut axis, mut mirrored) = (0u8, 0u8, false);
+                let (mut ev, mut axis, mut mirrored) = (0u8, 0u8, 0u8);
                 if !inside {
                     if !xc.iter().all(|c| c.is_finite()) {
                         poison = f64::NAN;
@@ -237,7 +255,7 @@ impl<const D: usize> DriftKernel<'_, D> {
                     vc.copy_from_slice(&v);
                 }
                 if track {
-                    deviation(vc, &vbar, vbar2, mirrored, &mut velocity_sum, &mut max_dev2);
+                    deviation(vc, &vbar, mirrored, &mut velocity_sum, &mut max_dev2);
                 }
                 if ev != 0 {
                     events.push(((base + li) as u32, ev, axis));
@@ -284,7 +302,7 @@ impl<const D: usize> DriftKernel<'_, D> {
             }
             let mut ev = 0u8;
             let mut axis = 0u8;
-            let mut mirrored = false;
+            let mut mirrored = 0u8;
             if sp == RESERVOIR {
                 x[0] += dt * uin;
                 if x[0] >= 0.0 {
@@ -307,14 +325,7 @@ impl<const D: usize> DriftKernel<'_, D> {
             }
             if track {
                 let vi = if sp == RESERVOIR { v_res } else { v };
-                deviation(
-                    &vi,
-                    &vbar,
-                    vbar2,
-                    mirrored,
-                    &mut velocity_sum,
-                    &mut max_dev2,
-                );
+                deviation(&vi, &vbar, mirrored, &mut velocity_sum, &mut max_dev2);
             }
             xs[li] = x.into();
             vs[li] = v.into();

@@ -88,6 +88,8 @@ pub struct PhaseTimes {
     pub forces_drift_s: f64,
     /// Tracer updates, reservoir, insertion and neighbour-list builds [s].
     pub pool_rebuild_s: f64,
+    /// ... of which the neighbour-list builds (with the sort by cell) [s].
+    pub rebuild_s: f64,
     /// Particle-steps timed [-].
     pub particle_steps: f64,
 }
@@ -317,7 +319,7 @@ impl<const D: usize> World<D> {
         // With profiling on, the wall time of each phase is accumulated.
         let prof = self.profile.is_some();
         let now = || prof.then(std::time::Instant::now);
-        let mut tt = [0.0f64; 2];
+        let mut tt = [0.0f64; 3];
         let mut done = n;
         for s in 0..n {
             if s > 0 && stop.is_some_and(|f| f.load(Ordering::Relaxed)) {
@@ -344,18 +346,21 @@ impl<const D: usize> World<D> {
             self.advance_local()?;
             self.refill_reservoir();
             self.insert_duct();
+            let t2 = now();
             if self.need_rebuild || self.dead * 8 > self.p.len() || self.drift_bound > half_skin {
                 self.rebuild();
                 self.check_approach()?;
             }
-            if let (Some(t0), Some(t1)) = (t0, t1) {
+            if let (Some(t0), Some(t1), Some(t2)) = (t0, t1, t2) {
                 tt[0] += (t1 - t0).as_secs_f64();
                 tt[1] += t1.elapsed().as_secs_f64();
+                tt[2] += t2.elapsed().as_secs_f64();
             }
         }
         if let Some(p) = &mut self.profile {
             p.forces_drift_s += tt[0];
             p.pool_rebuild_s += tt[1];
+            p.rebuild_s += tt[2];
             p.particle_steps += done as f64 * self.p.len() as f64;
         }
         self.compute_forces()?;

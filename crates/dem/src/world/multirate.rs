@@ -1177,7 +1177,6 @@ impl<const D: usize> World<D> {
         let mut v_res = Vect::<D>::zeros();
         v_res[0] = uin;
         let vbar = self.mean_velocity;
-        let vbar2 = vbar.norm_squared();
         let pool_len = self.pool.as_ref().map(|p| p.len() as u64);
         let mut wall = [[false; 2]; D];
         for ax in 0..D {
@@ -1189,7 +1188,7 @@ impl<const D: usize> World<D> {
             // Opening half kick, drift, faces.
             velocity_sum = Vect::zeros();
             for li in 0..idx.len() {
-                let mut mirrored = false;
+                let mut mirrored = 0u8;
                 if species[li] == RESERVOIR {
                     x[li][0] += dt * uin;
                     if x[li][0] >= 0.0 {
@@ -1252,8 +1251,9 @@ impl<const D: usize> World<D> {
                     images.apply(&mut d);
                     left_reach = d.norm() > g.reach[li] + s as f64 * round_off;
                 }
-                let dev = if mirrored {
-                    (2.0 * (vi.norm_squared() + vbar2)).sqrt()
+                let dev = if mirrored != 0 {
+                    let vb: [f64; D] = vbar.into();
+                    super::drift::mirrored_deviation2(vi.as_slice(), &vb, mirrored).sqrt()
                 } else {
                     (vi - vbar).norm()
                 };
