@@ -894,16 +894,15 @@ fn bench_effects(smoke: bool, rep: usize, profile: bool) -> Result<(), CliError>
     let scene = ductmix_scene::load_scene_file(path, &overrides).map_err(CliError::from)?;
     let resolved = ductmix_scene::resolve(&scene, path.parent()).map_err(CliError::from)?;
     let steps = if smoke { 50 } else { 2000 };
+    // One timed run (particle-steps/s, box particles, list builds).
     let time = |all: bool| -> Result<(f64, usize, u64), CliError> {
         let mut cfg = ductmix_study::build::config_from_scene::<2>(&resolved);
         if !all {
             cfg.drag = None;
             cfg.turbulence = None;
         }
-        let mut rates = Vec::new();
-        let mut n = 0;
-        let mut builds = 0;
-        for _ in 0..rep {
+        let (rate, n, builds);
+        {
             let mut w = World::<2>::new(cfg.clone()).map_err(CliError::Input)?;
             w.fill_random().map_err(CliError::Input)?;
             w.advance(10).map_err(CliError::from)?;
@@ -913,7 +912,7 @@ fn bench_effects(smoke: bool, rep: usize, profile: bool) -> Result<(), CliError>
             }
             let t = Instant::now();
             w.advance(steps).map_err(CliError::from)?;
-            rates.push(w.p.len() as f64 * steps as f64 / t.elapsed().as_secs_f64());
+            rate = w.p.len() as f64 * steps as f64 / t.elapsed().as_secs_f64();
             builds = w.nbr.builds;
             if let Some(p) = w.profile {
                 let ps = p.particle_steps * 1e-9;
@@ -930,21 +929,37 @@ fn bench_effects(smoke: bool, rep: usize, profile: bool) -> Result<(), CliError>
                 );
             }
         }
-        Ok((median(rates), n, builds))
+        Ok((rate, n, builds))
     };
-    let (full, n, b_full) = time(true)?;
-    let (bare, _, b_bare) = time(false)?;
+    // Alternated, so that both see the same machine (it is shared and its
+    // speed drifts by ±15 % between rounds); the median of each.
+    let (mut fulls, mut bares, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut n, mut b_full, mut b_bare) = (0, 0, 0);
+    for _ in 0..rep {
+        let (f, nn, bf) = time(true)?;
+        let (b, _, bb) = time(false)?;
+        fulls.push(f);
+        bares.push(b);
+        ratios.push(b / f);
+        (n, b_full, b_bare) = (nn, bf, bb);
+    }
+    let (full, bare) = (median(fulls), median(bares));
     println!(
-        "effects (configs/paper-2d.toml at Rλ = 1000, {n} disks, {steps} steps, all threads; median of {rep}):"
+        "effects (configs/paper-2d.toml at Rλ = 1000, {n} disks, {steps} steps, all threads; median of {rep} alternated rounds):"
     );
     println!(
-        "  collisions + quadratic drag + turbulence: {full:.4e} particle-steps/s; collisions only: {bare:.4e}; cost ratio all/collisions-only = {:.2}; neighbour-list builds {b_full} vs {b_bare}",
-        bare / full
+        "  collisions + quadratic drag + turbulence: {full:.4e} particle-steps/s; collisions only: {bare:.4e}; cost ratio all/collisions-only = {:.2} (per round {}); neighbour-list builds {b_full} vs {b_bare}",
+        median(ratios.clone()),
+        ratios
+            .iter()
+            .map(|r| format!("{r:.2}"))
+            .collect::<Vec<_>>()
+            .join(" ")
     );
     summary_row(
         "effects",
         format!("{full:.3e} p-steps/s"),
-        format!("{:.2}", bare / full),
+        format!("{:.2}", median(ratios)),
         "cost of all effects / collisions only",
     );
     Ok(())

@@ -347,8 +347,8 @@ impl<const D: usize> World<D> {
     /// by cell (locality, and the half list's block structure), search the
     /// cells in parallel blocks, assemble the list.
     pub fn rebuild(&mut self) {
-        self.compact();
         if self.cfg.contact.is_none() {
+            self.compact();
             self.drift_bound = 0.0;
             self.need_rebuild = false;
             return;
@@ -360,7 +360,8 @@ impl<const D: usize> World<D> {
             .unwrap_or(0.0);
         let rc = self.cutoff();
         let periodic = self.periodic();
-        let grid = CellGrid::new(self.cfg.lengths, periodic, rc, upstream, self.p.len());
+        let live = self.p.len() - self.p.alive.iter().filter(|a| !**a).count();
+        let grid = CellGrid::new(self.cfg.lengths, periodic, rc, upstream, live);
         let cstart = self.sort_by_cell(&grid);
         let rows = grid.forward_rows();
         let search = CellSearch {
@@ -408,26 +409,41 @@ impl<const D: usize> World<D> {
         self.dead = 0;
     }
 
-    /// Reorder storage by cell (a stable counting sort: ties keep their
-    /// index order); returns the first particle of each cell and the end.
+    /// Drop removed particles and reorder storage by cell, in one
+    /// permutation (a stable counting sort: ties keep their index order);
+    /// returns the first particle of each cell and the end. (Compacting
+    /// first and sorting then moved every array twice per build: on the
+    /// paper's 2D scene with outflow that was a fifth of a build.)
     fn sort_by_cell(&mut self, grid: &CellGrid<D>) -> Vec<u32> {
-        let cells: Vec<usize> = self.p.x.par_iter().map(|x| grid.cell_of(x)).collect();
+        let alive = &self.p.alive;
+        let cells: Vec<usize> = self
+            .p
+            .x
+            .par_iter()
+            .zip(alive.par_iter())
+            .map(|(x, &a)| if a { grid.cell_of(x) } else { usize::MAX })
+            .collect();
         let total = grid.cells();
         let mut cstart = vec![0u32; total + 1];
         for &c in &cells {
-            cstart[c + 1] += 1;
+            if c != usize::MAX {
+                cstart[c + 1] += 1;
+            }
         }
         for c in 0..total {
             cstart[c + 1] += cstart[c];
         }
         let mut fill = cstart.clone();
-        let mut order = vec![0usize; cells.len()];
+        let mut order = vec![0usize; cstart[total] as usize];
         for (i, &c) in cells.iter().enumerate() {
-            order[fill[c] as usize] = i;
-            fill[c] += 1;
+            if c != usize::MAX {
+                order[fill[c] as usize] = i;
+                fill[c] += 1;
+            }
         }
         self.p.permute(&order);
         self.seen.permute(&order, cells.len());
+        self.dead = 0;
         cstart
     }
 }
