@@ -364,10 +364,26 @@ fn walled_gas<const D: usize>(lengths: [f64; D], phi: f64, seed: u64) -> World<D
     if D == 3 {
         faces.push([FaceKind::Periodic; 2]);
     }
+    gas(lengths, faces, phi, seed, None, 0.05, 0.0)
+}
+
+/// A random fill at ρv = `phi` in a box of `lengths` and `faces`, with the
+/// paper's contact law at t_c/20, `gravity` [m/s²], velocities normal with
+/// `sigma` [m/s] per component plus `stream` [m/s] along x.
+fn gas<const D: usize>(
+    lengths: [f64; D],
+    faces: Vec<[FaceKind; 2]>,
+    phi: f64,
+    seed: u64,
+    gravity: Option<Vec<f64>>,
+    sigma: f64,
+    stream: f64,
+) -> World<D> {
     let cfg = WorldConfig {
         volume_fraction: phi,
         seed,
         inflow_velocity: 0.0,
+        gravity,
         ..WorldConfig::collisions_only(
             lengths,
             faces,
@@ -382,8 +398,9 @@ fn walled_gas<const D: usize>(lengths: [f64; D], phi: f64, seed: u64) -> World<D
     let mut rng = ductmix_core::CounterRng::new(seed, ductmix_core::rng::StreamKind::Test, 1);
     for v in w.p.v.iter_mut() {
         for k in 0..D {
-            v[k] = 0.05 * rng.normal();
+            v[k] = sigma * rng.normal();
         }
+        v[0] += stream;
     }
     w
 }
@@ -458,29 +475,7 @@ fn the_list_holds_every_touching_pair_between_builds_with_reflecting_faces() {
         }
         let mut g = vec![0.0; D];
         g[1] = -2e4; // [m/s²]: 0.5 m/s of fall per ~64 steps
-        let cfg = WorldConfig {
-            volume_fraction: 0.3,
-            seed,
-            inflow_velocity: 0.0,
-            gravity: Some(g),
-            ..WorldConfig::collisions_only(
-                lengths,
-                faces,
-                R,
-                mass(),
-                contact_time() / 20.0,
-                Some(ContactLaw::paper(R)),
-            )
-        };
-        let mut w = World::<D>::new(cfg).unwrap();
-        w.fill_random().unwrap();
-        let mut rng = ductmix_core::CounterRng::new(seed, ductmix_core::rng::StreamKind::Test, 2);
-        for v in w.p.v.iter_mut() {
-            for k in 0..D {
-                v[k] = 0.5 * rng.normal();
-            }
-            v[0] += 2.0;
-        }
+        let mut w = gas(lengths, faces, 0.3, seed, Some(g), 0.5, 2.0);
         let n = w.p.len();
         let b0 = w.nbr.builds;
         let mut touching = 0usize;
