@@ -144,8 +144,9 @@ pub struct Controls {
     /// k-ε: Anderson acceleration of the outer iteration over this many
     /// past iterates (0: plain relaxed Picard iteration); 6. The relaxed
     /// iteration contracts by ~0.96 per step near the solution, and Anderson
-    /// mixing takes the 50 × 80 case at 4.26 m/s from 552 to ~200 outer
-    /// iterations (docs/meanflow.md §1); depths 4-10 do about as well.
+    /// mixing takes the 50 × 80 case at 4.26 m/s from 552 to 207 outer
+    /// iterations from the uniform guess, 122 with the mixing-length guess
+    /// (docs/meanflow.md §5); depths 4-10 do about as well.
     pub anderson_depth: usize,
     /// ... switched on once every equation's scaled residual is below this;
     /// 1e-2. Earlier, the iterate is far from the solution and may still
