@@ -10,6 +10,7 @@
 //! (Debian's `openfoam` 1912: `apt-get install -y openfoam`). Recorded
 //! results: docs/meanflow.md §4.
 
+use super::median;
 use ductmix_study::StudyError as CliError;
 use std::path::Path;
 
@@ -309,11 +310,7 @@ fn ductmix_solve() -> Result<(f64, f64, usize, usize), CliError> {
         first_cell: c.first_cell,
     };
     let model = FlowModel::KEpsilon(LaunderSharma::default());
-    let s = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .map_err(|e| CliError::Io(format!("thread pool: {e}")))?
-        .install(|| solve(&duct, &spec, &model, &Controls::default()))
+    let s = super::in_pool(1, || solve(&duct, &spec, &model, &Controls::default()))
         .map_err(|e| CliError::Numerical(e.to_string()))?;
     let f = s.friction_factor();
     let fi = |g: f64| 2.0 * duct.hydraulic_diameter() * g / c.bulk_velocity.powi(2);
@@ -430,11 +427,6 @@ pub fn side_by_side(rounds: usize, rep: usize) -> Result<(), CliError> {
     );
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
 }
 
 #[cfg(test)]

@@ -217,22 +217,16 @@ fn the_accelerated_iteration_converges_to_the_plain_iterations_solution() {
         .unwrap();
         let fast = run(u, g, ke());
         let df = (fast.friction_factor() / plain.friction_factor() - 1.0).abs();
-        let umax = plain.u.iter().fold(0.0f64, |a, b| a.max(*b));
-        let du = fast
-            .u
-            .iter()
-            .zip(&plain.u)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max)
-            / umax;
-        let kmax = plain.k.iter().fold(0.0f64, |a, b| a.max(*b));
-        let dk = fast
-            .k
-            .iter()
-            .zip(&plain.k)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max)
-            / kmax;
+        // The largest difference relative to the field's largest value.
+        let rel = |a: &[f64], b: &[f64]| {
+            let max = b.iter().fold(0.0f64, |m, v| m.max(*v));
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max)
+                / max
+        };
+        let (du, dk) = (rel(&fast.u, &plain.u), rel(&fast.k, &plain.k));
         println!(
             "U {u}: f {:.10} vs {:.10} ({df:.1e}), u {du:.1e}, k {dk:.1e}; iterations {} vs {}, factorisations {} vs {} (+{} CG iterations)",
             fast.friction_factor(),
