@@ -237,13 +237,28 @@ fn batch_error(v: &[f64]) -> f64 {
 /// Dispersion coefficient of one slice (eq. 31).
 #[derive(Debug, Clone, Serialize)]
 pub struct DispersionFit {
-    /// D [m²/s] (NaN if fewer than 3 usable boxes).
+    /// D [m²/s] (NaN when the profile supports no fit: `rejected` says why).
     pub coefficient: f64,
     pub boxes_used: usize,
     pub r2: f64,
+    /// Why the slice has no D (too few unsaturated boxes, a profile too flat
+    /// to resolve, a line that explains too little of it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rejected: Option<String>,
 }
 
+/// Least variation of ρ_i,1 across the boxes used that an erf fit may
+/// resolve: a flatter profile is already mixed (or not yet spread) and its
+/// fitted slope is dominated by counting noise, so that D runs to 1e24 m²/s.
+pub const DISPERSION_MIN_RANGE: f64 = 0.2;
+/// Least R² of the erf⁻¹(1 − 2ρ) line for its slope to be read as D.
+pub const DISPERSION_MIN_R2: f64 = 0.5;
+
 /// Fit D from ρ_{i,1}(y) at slice x: erf⁻¹(1 − 2ρ) = (y − y0)/(2√(D x/u)).
+/// The fit is rejected (D = NaN, with the reason) when fewer than three
+/// boxes are unsaturated and populated, when ρ_i,1 varies by less than
+/// [`DISPERSION_MIN_RANGE`] across them, or when the line's R² is below
+/// [`DISPERSION_MIN_R2`].
 pub fn fit_dispersion(
     y: &[f64],
     rho1: &[f64],
@@ -252,30 +267,77 @@ pub fn fit_dispersion(
     u: f64,
     min_count: f64,
 ) -> DispersionFit {
-    let pts: Vec<(f64, f64)> = y
+    let used: Vec<(f64, f64)> = y
         .iter()
         .zip(rho1)
         .zip(counts)
         .filter(|((_, r), c)| r.is_finite() && **r > 0.01 && **r < 0.99 && c[0] + c[1] >= min_count)
-        .map(|((y, r), _)| (*y, erf_inv(1.0 - 2.0 * r)))
+        .map(|((y, r), _)| (*y, *r))
         .collect();
-    if pts.len() < 3 || x <= 0.0 {
-        return DispersionFit {
-            coefficient: f64::NAN,
-            boxes_used: pts.len(),
-            r2: f64::NAN,
-        };
-    }
-    let f = linear_fit(&pts);
-    let d = if f.slope > 0.0 {
-        u / (4.0 * x * f.slope * f.slope)
-    } else {
-        f64::NAN
+    let reject = |n: usize, r2: f64, why: String| DispersionFit {
+        coefficient: f64::NAN,
+        boxes_used: n,
+        r2,
+        rejected: Some(why),
     };
+    if x <= 0.0 {
+        return reject(
+            used.len(),
+            f64::NAN,
+            "the slice is at the inflow face".into(),
+        );
+    }
+    if used.len() < 3 {
+        return reject(
+            used.len(),
+            f64::NAN,
+            format!(
+                "{} of {} boxes have 0.01 < ρ_i,1 < 0.99 and at least {min_count} particles (3 needed): the profile is saturated (not yet spread) or sparse",
+                used.len(),
+                y.len()
+            ),
+        );
+    }
+    let (lo, hi) = used
+        .iter()
+        .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+    if hi - lo < DISPERSION_MIN_RANGE {
+        return reject(
+            used.len(),
+            f64::NAN,
+            format!(
+                "ρ_i,1 varies by {:.3} (< {DISPERSION_MIN_RANGE}) across the slice: the profile is already mixed and an erf fit cannot resolve D",
+                hi - lo
+            ),
+        );
+    }
+    let pts: Vec<(f64, f64)> = used
+        .iter()
+        .map(|&(y, r)| (y, erf_inv(1.0 - 2.0 * r)))
+        .collect();
+    let f = linear_fit(&pts);
+    if !(f.r2 >= DISPERSION_MIN_R2) {
+        return reject(
+            used.len(),
+            f.r2,
+            format!(
+                "the erf⁻¹ line explains R² = {:.2} (< {DISPERSION_MIN_R2}) of the profile",
+                f.r2
+            ),
+        );
+    }
+    if !(f.slope > 0.0) {
+        return reject(
+            used.len(),
+            f.r2,
+            "species 1 does not fall off across y as the inflow set it (erf slope ≤ 0)".into(),
+        );
+    }
     DispersionFit {
-        coefficient: d,
-        boxes_used: pts.len(),
+        coefficient: u / (4.0 * x * f.slope * f.slope),
+        boxes_used: used.len(),
         r2: f.r2,
+        rejected: None,
     }
 }
 
@@ -365,11 +427,72 @@ impl MixingResult {
 
     /// D at the slice nearest to x_ref.
     pub fn dispersion_at(&self, x_ref: f64) -> f64 {
+        self.slice_near(x_ref)
+            .map(|s| s.dispersion.coefficient)
+            .unwrap_or(f64::NAN)
+    }
+
+    fn slice_near(&self, x_ref: f64) -> Option<&SliceResult> {
         self.slices
             .iter()
             .min_by(|a, b| (a.x - x_ref).abs().total_cmp(&(b.x - x_ref).abs()))
-            .map(|s| s.dispersion.coefficient)
-            .unwrap_or(f64::NAN)
+    }
+
+    /// Why D at the slice nearest x_ref is undefined (None when it is not).
+    pub fn dispersion_reason(&self, x_ref: f64) -> Option<String> {
+        if self.samples == 0 {
+            return Some("no analysis sample was taken".into());
+        }
+        match self.slice_near(x_ref) {
+            None => Some("no slices".into()),
+            Some(s) => s
+                .dispersion
+                .rejected
+                .as_ref()
+                .map(|r| format!("slice x = {:.4e} m: {r}", s.x)),
+        }
+    }
+
+    /// Why dΛ/dx is undefined (None when it is not).
+    pub fn slope_reason(&self) -> Option<String> {
+        if self.mixing_slope.is_finite() {
+            return None;
+        }
+        Some(if self.slices.is_empty() {
+            "no slices".into()
+        } else if self.slices.iter().all(|s| !s.lambda.is_finite()) {
+            format!("no particle reached a slice in {} samples", self.samples)
+        } else {
+            format!(
+                "{} slices with Λ below 0.9 n_s = {} (2 needed for a line)",
+                self.mixing_fit_points, self.lambda_limit
+            )
+        })
+    }
+
+    /// Why x_90 is undefined (None when Λ reaches 0.9 n_s in the box).
+    pub fn x90_reason(&self) -> Option<String> {
+        if self.mixing_length_90.is_finite() {
+            return None;
+        }
+        if self.samples == 0 {
+            return Some("no analysis sample was taken".into());
+        }
+        let Some(last) = self.slices.iter().rev().find(|s| s.lambda.is_finite()) else {
+            return Some("no particle reached a slice".into());
+        };
+        let ext = self.mixing_length_90_extrapolated();
+        Some(if ext.is_finite() {
+            format!(
+                "beyond the box: Λ reaches {:.3} of 0.9 n_s = {} at the last slice (x = {:.4e} m); the linear fit reaches it at x = {:.4e} m (mixing_length_90_extrapolated)",
+                last.lambda, self.lambda_limit, last.x, ext
+            )
+        } else {
+            format!(
+                "beyond the box: Λ reaches {:.3} of 0.9 n_s = {} at the last slice (x = {:.4e} m), and no rising fit extrapolates it",
+                last.lambda, self.lambda_limit, last.x
+            )
+        })
     }
 }
 

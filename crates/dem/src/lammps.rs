@@ -62,7 +62,17 @@ pub fn parse(text: &str) -> Result<DataFile, String> {
                 }
                 boxed[k] = true;
             }
-            (["Atoms", ..], _) => section = "atoms",
+            (["Atoms", ..], _) => {
+                // LAMMPS's write_data names the style: `Atoms # atomic`.
+                let style = raw.split_once('#').map(|(_, s)| s.trim()).unwrap_or("");
+                if !style.is_empty() && style != "sphere" {
+                    return Err(format!(
+                        "line {}: the Atoms section is atom_style {style}; ductmix reads atom_style sphere (id type diameter density x y z): write the file from a LAMMPS run with `atom_style sphere`",
+                        ln + 1
+                    ));
+                }
+                section = "atoms"
+            }
             (["Velocities"], _) => section = "velocities",
             (_, "atoms") if w.len() >= 7 => {
                 let id = w[0].parse::<u64>().map_err(|_| bad("bad atom id"))?;
@@ -234,4 +244,24 @@ pub fn load_data<const D: usize>(w: &mut crate::World<D>, data: &DataFile) -> Re
         w.add_particle(x, v, Some(if a.kind == 2 { 2 } else { 1 }));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SPHERE: &str = "x\n\n2 atoms\n2 atom types\n\n0 1e-3 xlo xhi\n0 1e-3 ylo yhi\n-1e-5 1e-5 zlo zhi\n\nAtoms # sphere\n\n1 1 2e-5 3000 1e-4 1e-4 0 0 0 0\n2 2 2e-5 3000 3e-4 1e-4 0 0 0 0\n";
+
+    #[test]
+    fn another_atom_style_is_refused_by_name() {
+        assert_eq!(parse(SPHERE).unwrap().atoms.len(), 2);
+        // An atomic file with image flags has 8 columns: its x would be read
+        // as a diameter without the style check.
+        let atomic = "x\n\n2 atoms\n2 atom types\n\n0 1e-3 xlo xhi\n0 1e-3 ylo yhi\n-1e-5 1e-5 zlo zhi\n\nAtoms # atomic\n\n1 1 1e-4 1e-4 0 0 0 0\n2 2 3e-4 1e-4 0 0 0 0\n";
+        let e = parse(atomic).unwrap_err();
+        assert!(
+            e.contains("atom_style atomic") && e.contains("line 10"),
+            "{e}"
+        );
+    }
 }

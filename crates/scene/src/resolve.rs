@@ -1052,6 +1052,7 @@ fn check_analysis(s: &Scene, d: usize, inflow_velocity: f64) -> Result<(), Input
         ));
     }
     positive("output.checkpoint_interval", s.output.checkpoint_interval)?;
+    positive("output.overlap_warning", s.output.overlap_warning)?;
     if s.output.time_series_rows > 1_000_000 {
         return Err(InputError::new(
             "output.time_series_rows",

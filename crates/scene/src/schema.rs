@@ -819,9 +819,22 @@ pub struct Output {
     /// Snapshots (SVG) written over the run; default 1 (at the end).
     #[serde(default = "Output::d_snap")]
     pub snapshots: usize,
-    /// Also write legacy VTK snapshots for ParaView.
+    /// Also write every snapshot (and the final state) as VTK XML PolyData,
+    /// `particles_NNN.vtp`, with the collection `particles.pvd` that
+    /// ParaView plays; off by default (a 3D snapshot is MBs).
     #[serde(default)]
     pub vtk: bool,
+    /// Also write every snapshot (and the final state) as a LAMMPS `dump
+    /// custom` text file, `particles_NNN.lammpstrj` (OVITO reads the
+    /// sequence); off by default.
+    #[serde(default)]
+    pub lammps_dump: bool,
+    /// Also write the state as a LAMMPS data file (`atom_style sphere`,
+    /// with velocities): `state.data` at the end and `state_NNN.data` at
+    /// every snapshot. LAMMPS reads it with `read_data`, and a new scene
+    /// starts from it with `initial = "lammps-data"`; off by default.
+    #[serde(default)]
+    pub lammps_data: bool,
     /// Time-series rows over the run; default 200.
     #[serde(default = "Output::d_rows")]
     pub time_series_rows: usize,
@@ -829,6 +842,12 @@ pub struct Output {
     /// also written on SIGINT or SIGTERM.
     #[serde(default = "Output::d_ckpt")]
     pub checkpoint_interval: f64,
+    /// The 99th percentile of the overlap δ/r above which a run warns that
+    /// its contacts leave the small-overlap regime the linear spring-dashpot
+    /// models [-]; default 0.05 (5 % of the radius, where the contact force
+    /// of real grains is already far from linear).
+    #[serde(default = "Output::d_overlap")]
+    pub overlap_warning: f64,
 }
 
 impl Output {
@@ -841,6 +860,9 @@ impl Output {
     fn d_ckpt() -> f64 {
         300.0
     }
+    fn d_overlap() -> f64 {
+        0.05
+    }
 }
 
 impl Default for Output {
@@ -848,8 +870,11 @@ impl Default for Output {
         Self {
             snapshots: Self::d_snap(),
             vtk: false,
+            lammps_dump: false,
+            lammps_data: false,
             time_series_rows: Self::d_rows(),
             checkpoint_interval: Self::d_ckpt(),
+            overlap_warning: Self::d_overlap(),
         }
     }
 }

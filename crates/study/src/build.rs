@@ -199,6 +199,28 @@ pub fn world_with_duct<const D: usize>(
     Ok(w)
 }
 
+/// Open and check the initial-state file of a scene (`initial =
+/// "lammps-data"`) as a run would: the same parsing, density and fit to the
+/// box (a world is built and dropped). Returns a one-line description, or
+/// None for scenes without a file. Duct scenes are checked without their
+/// solved field (it does not enter the file's checks).
+pub fn check_initial_data(r: &Resolved) -> Result<Option<String>, String> {
+    if r.scene.particles.initial != InitialState::LammpsData {
+        return Ok(None);
+    }
+    let path = r.initial_data.as_ref().ok_or("initial_data missing")?;
+    let mut r2 = r.clone();
+    r2.duct_flow = None;
+    let n = match r.scene.dimension {
+        2 => world_with_duct::<2>(&r2, None)?.p.len(),
+        _ => world_with_duct::<3>(&r2, None)?.p.len(),
+    };
+    Ok(Some(format!(
+        "initial state {}: {n} atoms, atom_style sphere, fits the box",
+        path.display()
+    )))
+}
+
 /// Solve the duct flow a scene asks for; `ctl`'s stop request is honoured
 /// between outer iterations.
 pub fn solve_duct(df: &DuctFlowResolved, ctl: &RunControl) -> Result<FlowSolution, FlowError> {

@@ -33,6 +33,7 @@ pub mod observers;
 pub mod outdir;
 pub mod outputs;
 pub mod paper;
+pub mod particle_files;
 pub mod pde;
 pub mod report;
 pub mod run;

@@ -87,6 +87,9 @@ pub struct Snapshot {
     pub time: f64,
     /// x, y, z, species of the box particles.
     pub table: CsvTable,
+    /// Everything the particle files hold (with `output.vtk` or
+    /// `output.lammps_dump`).
+    pub particles: Option<crate::particle_files::ParticleRows>,
 }
 
 /// The particle flux through the outflow face per y-bin, counted after the
@@ -201,10 +204,14 @@ impl Observers {
         }
         if step % sch.snap_every == 0 && step != sch.steps {
             self.snap_no += 1;
+            let o = &r.scene.output;
             return Some(Snapshot {
                 number: self.snap_no,
                 time: w.time,
                 table: snapshot_table(w),
+                particles: (o.vtk || o.lammps_dump || o.lammps_data).then(|| {
+                    crate::particle_files::ParticleRows::of_world(w, r.scene.particles.density)
+                }),
             });
         }
         None

@@ -4,20 +4,25 @@
 
 use crate::error::{StudyError, StudyResult};
 use crate::observers::{Snapshot, snapshot_table};
+use crate::particle_files::{self, ParticleRows};
 use crate::run::RunReport;
-use ductmix_core::output::{CsvTable, write_atomic};
-use ductmix_dem::World;
+use ductmix_core::output::CsvTable;
 use ductmix_figures::FigureSpec;
+use ductmix_scene::schema::Output;
 use std::path::Path;
 
-/// A snapshot's CSV and its figure (the particles seen from above).
+/// A snapshot's CSV and its figure (the particles seen from above), and
+/// the particle files `output` asks for (`vtk`: `particles_NNN.vtp` and the
+/// `particles.pvd` collection; `lammps_dump`: `particles_NNN.lammpstrj`;
+/// `lammps_data`: `state_NNN.data`; the final state is `particles_final.*`
+/// and `state.data`).
 pub fn write_snapshot(
     dir: &Path,
     stem: &str,
     snap: &Snapshot,
     caption: &str,
-    lx: f64,
-    ly: f64,
+    (lx, ly): (f64, f64),
+    output: &Output,
 ) -> StudyResult<()> {
     let spec = FigureSpec::snapshot(
         &format!("{stem}.csv"),
@@ -27,35 +32,28 @@ pub fn write_snapshot(
         ly,
     );
     spec.write_all(dir, stem, &snap.table)
-        .map_err(StudyError::Io)
-}
-
-/// The box particles as legacy VTK points with their species.
-pub fn write_vtk<const D: usize>(w: &World<D>, path: &Path) -> StudyResult<()> {
-    let idx: Vec<usize> = (0..w.p.len())
-        .filter(|&i| w.p.alive[i] && w.p.species[i] != 0)
-        .collect();
-    let mut s = format!(
-        "# vtk DataFile Version 3.0\nductmix particles\nASCII\nDATASET POLYDATA\nPOINTS {} double\n",
-        idx.len()
-    );
-    for &i in &idx {
-        let x = w.p.x[i];
-        s.push_str(&format!(
-            "{:e} {:e} {:e}\n",
-            x[0],
-            x[1],
-            if D == 3 { x[2] } else { 0.0 }
-        ));
+        .map_err(StudyError::Io)?;
+    if let Some(rows) = &snap.particles {
+        let tag = if snap.number == 0 {
+            "final".to_string()
+        } else {
+            format!("{:03}", snap.number)
+        };
+        if output.vtk {
+            particle_files::write_vtp(dir, &tag, rows)?;
+        }
+        if output.lammps_dump {
+            particle_files::write_lammps_dump(dir, &tag, rows)?;
+        }
+        if output.lammps_data {
+            let name = if snap.number == 0 {
+                "state.data".to_string()
+            } else {
+                format!("state_{tag}.data")
+            };
+            particle_files::write_lammps_data(dir, &name, rows)?;
+        }
     }
-    s.push_str(&format!(
-        "POINT_DATA {}\nSCALARS species int 1\nLOOKUP_TABLE default\n",
-        idx.len()
-    ));
-    for &i in &idx {
-        s.push_str(&format!("{}\n", w.p.species[i]));
-    }
-    write_atomic(path, s.as_bytes())?;
     Ok(())
 }
 
@@ -72,25 +70,60 @@ pub fn write_run<const D: usize>(rep: &RunReport<D>, dir: &Path) -> StudyResult<
         number: 0,
         time: w.time,
         table: snapshot_table(w),
+        particles: (s.output.vtk || s.output.lammps_dump || s.output.lammps_data)
+            .then(|| ParticleRows::of_world(w, s.particles.density)),
     };
-    write_snapshot(dir, "snapshot", &last, caption, lx, ly)?;
-    if s.output.vtk {
-        write_vtk(w, &dir.join("snapshot.vtk"))?;
-    }
+    write_snapshot(dir, "snapshot", &last, caption, (lx, ly), &s.output)?;
     let fspec =
         |csv: &str, title: &str, x: &str, xl: &str, yl: &str, curves: &[(&str, &str, bool)]| {
             FigureSpec::xy(csv, title, caption, x, xl, yl, curves)
         };
     let io = StudyError::Io;
-    fspec(
+    // The time series with the target count (ρv V_box/V_p) beside the
+    // particle count, drawn as four panels of what the CSV holds.
+    let target = s.particles.volume_fraction * r.box_volume / r.particle_volume;
+    let mut header: Vec<&str> = rep.series.header.iter().map(|h| h.as_str()).collect();
+    header.insert(2, "particles_target");
+    let mut ts = CsvTable::new(&header);
+    for row in &rep.series.rows {
+        let mut row = row.clone();
+        row.insert(2, target);
+        ts.push(row);
+    }
+    let panel = |title: &str, yl: &str, curves: &[(&str, &str, bool)]| {
+        FigureSpec::xy("time_series.csv", title, "", "t", "t [s]", yl, curves)
+    };
+    FigureSpec::panels(
         "time_series.csv",
-        "Particles in the box",
-        "t",
-        "t [s]",
-        "count",
-        &[("particles", "particles", false)],
+        "Time series of the box",
+        caption,
+        vec![
+            panel(
+                "(a) particles in the box",
+                "count",
+                &[
+                    ("particles", "particles", false),
+                    ("particles_target", "target ρv V_box/V_p", false),
+                ],
+            ),
+            panel(
+                "(b) kinetic energy of the box particles",
+                "E_kin [J]",
+                &[("kinetic_energy", "kinetic energy", false)],
+            ),
+            panel(
+                "(c) contacts per particle",
+                "contacts per particle",
+                &[("contacts_per_particle", "contacts per particle", false)],
+            ),
+            panel(
+                "(d) largest overlap",
+                "δ_max / r",
+                &[("max_overlap_ratio", "largest overlap δ/r", false)],
+            ),
+        ],
     )
-    .write_all(dir, "time_series", &rep.series)
+    .write_all(dir, "time_series", &ts)
     .map_err(io)?;
     let res = &rep.mixing;
     let mut lam = CsvTable::new(&["x", "lambda", "lambda_stderr", "lambda_fit", "dispersion"]);
@@ -107,13 +140,16 @@ pub fn write_run<const D: usize>(rep: &RunReport<D>, dir: &Path) -> StudyResult<
         "lambda.csv",
         "Mixing zone Λ(x)",
         "x",
-        "x [m]",
+        "x [mm]",
         "Λ",
         &[
-            ("lambda", "Λ (particles)", true),
+            ("lambda", "Λ (particles, ± standard error)", true),
             ("lambda_fit", "linear fit (Λ < 0.9 n_s)", false),
         ],
     )
+    .with_errors(&[("lambda", "lambda_stderr")])
+    .grouped(&[("lambda", "particles"), ("lambda_fit", "particles")])
+    .x_in_mm()
     .write_all(dir, "lambda", &lam)
     .map_err(io)?;
     if !res.slices.is_empty() {
@@ -134,11 +170,12 @@ pub fn write_run<const D: usize>(rep: &RunReport<D>, dir: &Path) -> StudyResult<
         fspec(
             "mu.csv",
             &format!(
-                "µ_i across slices x = {:.4} m and {:.4} m",
-                res.slices[mid].x, res.slices[last].x
+                "µ_i across slices x = {:.2} mm and {:.2} mm",
+                res.slices[mid].x * 1e3,
+                res.slices[last].x * 1e3
             ),
             "y",
-            "y [m]",
+            "y [mm]",
             "µ_i, ρ_i,k",
             &[
                 ("mu_mid", "µ (centre slice)", true),
@@ -147,6 +184,7 @@ pub fn write_run<const D: usize>(rep: &RunReport<D>, dir: &Path) -> StudyResult<
                 ("rho2_mid", "ρ_i,2 centre", false),
             ],
         )
+        .x_in_mm()
         .write_all(dir, "mu", &mu)
         .map_err(io)?;
     }
@@ -171,13 +209,14 @@ pub fn write_run<const D: usize>(rep: &RunReport<D>, dir: &Path) -> StudyResult<
             "Particle flux through the outflow face against ρv u(y)/V_p",
             caption,
             "y",
-            "y [m]",
+            "y [mm]",
             "particles per second",
             &[
                 ("flux_measured", "measured", true),
                 ("flux_expected", "ρv ū/V_p", false),
             ],
         )
+        .x_in_mm()
         .write_all(dir, "flux_profile", tab)
         .map_err(io)?;
     }
@@ -187,7 +226,7 @@ pub fn write_run<const D: usize>(rep: &RunReport<D>, dir: &Path) -> StudyResult<
             "Λ(x): particles and the PDE",
             caption,
             "x",
-            "x [m]",
+            "x [mm]",
             "Λ",
             &[
                 ("lambda_particles", "particles", true),
@@ -200,14 +239,16 @@ pub fn write_run<const D: usize>(rep: &RunReport<D>, dir: &Path) -> StudyResult<
                 ("lambda_pde_eddy", "PDE, D = ν_t/Sc_t (duct scenes)", false),
             ],
         )
+        .with_errors(&[("lambda_particles", "lambda_particles_stderr")])
+        .x_in_mm()
         .write_all(dir, "lambda_compare", &p.lambda)
         .map_err(io)?;
         FigureSpec::xy(
             "profile_compare.csv",
-            &format!("ρ_i,1 across the slice x = {:.4e} m", p.profile_x),
+            &format!("ρ_i,1 across the slice x = {:.2} mm", p.profile_x * 1e3),
             caption,
             "y",
-            "y [m]",
+            "y [mm]",
             "ρ_i,1",
             &[
                 ("rho1_particles", "particles", true),
@@ -215,6 +256,7 @@ pub fn write_run<const D: usize>(rep: &RunReport<D>, dir: &Path) -> StudyResult<
                 ("rho1_pde_taylor", "PDE, D_E", false),
             ],
         )
+        .x_in_mm()
         .write_all(dir, "profile_compare", &p.profile)
         .map_err(io)?;
     }

@@ -48,6 +48,8 @@ struct PaperSet {
 /// One finished case: its axis values, summary and folder.
 struct CaseData {
     r_lambda: f64,
+    /// The case's seed (scene seed after the sweep's overrides).
+    seed: u64,
     /// Box lengths [m].
     lengths: Vec<f64>,
     volume_fraction: f64,
@@ -97,6 +99,7 @@ fn read_sweep(dir: &Path, sweep_file: &Path) -> Result<SweepData, StudyError> {
             r_lambda: axis("flow.r_lambda")
                 .or(case_scene.flow.r_lambda)
                 .unwrap_or(f64::NAN),
+            seed: case_scene.seed,
             lengths: case_scene.domain.length.clone(),
             volume_fraction: case_scene.particles.volume_fraction,
             summary,
@@ -156,6 +159,107 @@ fn fmt_g(v: f64) -> String {
     } else {
         format!("{v}")
     }
+}
+
+/// The seeds of one (Rλ, ρv): a figure draws their mean with the standard
+/// error of that mean (the scatter between seeds), or a single seed's own
+/// batch standard error.
+struct Agg<'a> {
+    r_lambda: f64,
+    volume_fraction: f64,
+    members: Vec<&'a CaseData>,
+}
+
+impl Agg<'_> {
+    /// Mean and standard error of a summary value (`stderr_key`: the case's
+    /// own standard error, used when there is one seed).
+    fn stat(&self, key: &str, stderr_key: Option<&str>) -> (f64, f64) {
+        let v: Vec<f64> = self
+            .members
+            .iter()
+            .map(|c| c.summary[key].as_f64().unwrap_or(f64::NAN))
+            .collect();
+        let (m, se) = sweep::mean_and_stderr(&v);
+        match (self.members.len(), stderr_key) {
+            (1, Some(k)) => (m, self.members[0].summary[k].as_f64().unwrap_or(f64::NAN)),
+            _ => (m, se),
+        }
+    }
+
+    /// Per-row mean and standard error of a CSV column over the seeds
+    /// (`stderr_col`: the single seed's own error column).
+    fn column(&self, csv: &str, col: &str, stderr_col: Option<&str>) -> (Vec<f64>, Vec<f64>) {
+        let cols: Vec<Vec<f64>> = self
+            .members
+            .iter()
+            .map(|c| column(&c.dir, csv, col))
+            .collect();
+        let n = cols.iter().map(|c| c.len()).min().unwrap_or(0);
+        if self.members.len() == 1 {
+            let e = stderr_col
+                .map(|k| column(&self.members[0].dir, csv, k))
+                .unwrap_or_default();
+            let e = (0..n)
+                .map(|i| e.get(i).copied().unwrap_or(f64::NAN))
+                .collect();
+            return (cols[0][..n].to_vec(), e);
+        }
+        (0..n)
+            .map(|i| sweep::mean_and_stderr(&cols.iter().map(|c| c[i]).collect::<Vec<_>>()))
+            .unzip()
+    }
+
+    fn seeds(&self) -> String {
+        match self.members.len() {
+            1 => format!("seed {}", self.members[0].seed),
+            n => format!("{n} seeds"),
+        }
+    }
+}
+
+/// The cases of a sweep at one ρv, seeds grouped, in Rλ order.
+fn at_rho(s: &SweepData, rho: f64) -> Vec<Agg<'_>> {
+    let mut out: Vec<Agg<'_>> = Vec::new();
+    for c in s
+        .cases
+        .iter()
+        .filter(|c| (c.volume_fraction - rho).abs() < 1e-12)
+    {
+        match out.iter_mut().find(|a| a.r_lambda == c.r_lambda) {
+            Some(a) => a.members.push(c),
+            None => out.push(Agg {
+                r_lambda: c.r_lambda,
+                volume_fraction: c.volume_fraction,
+                members: vec![c],
+            }),
+        }
+    }
+    out.sort_by(|a, b| a.r_lambda.total_cmp(&b.r_lambda));
+    out
+}
+
+/// What the error bars of a sweep's figures are.
+fn errors_of(s: &SweepData) -> &'static str {
+    let mut seeds: Vec<u64> = s.cases.iter().map(|c| c.seed).collect();
+    seeds.sort();
+    seeds.dedup();
+    if seeds.len() > 1 {
+        "mean over seeds ± standard error of the mean (scatter between seeds)"
+    } else {
+        "one seed ± its batch standard error"
+    }
+}
+
+/// The cases of a sweep at one Rλ, seeds grouped, in ρv order.
+fn at_rl(s: &SweepData, rl: f64) -> Vec<Agg<'_>> {
+    let mut rs: Vec<f64> = s.cases.iter().map(|c| c.volume_fraction).collect();
+    rs.sort_by(f64::total_cmp);
+    rs.dedup();
+    let mut v = Vec::new();
+    for rho in rs {
+        v.extend(at_rho(s, rho).into_iter().filter(|g| g.r_lambda == rl));
+    }
+    v
 }
 
 /// Run (unless `figures_only`), merge and draw a paper set; returns the
@@ -223,12 +327,6 @@ fn draw(
             "the 2D sweep has no finished case: nothing to draw".into(),
         ));
     };
-    fn at_rho(s: &SweepData, rho: f64) -> Vec<&CaseData> {
-        s.cases
-            .iter()
-            .filter(|c| (c.volume_fraction - rho).abs() < 1e-12)
-            .collect()
-    }
     let reference = d2
         .cases
         .iter()
@@ -240,11 +338,12 @@ fn draw(
         fmt_g(reference.volume_fraction)
     );
     let mut n = 0;
+    let mut warnings: Vec<String> = Vec::new();
 
     // Fig. 2: µ_i across two slices, ρ_i,k at the centre slice below.
     let mu = CsvTable::read(&reference.dir.join("mu.csv"))?;
     let panel = |title: &str, y_label: &str, curves: &[(&str, &str, bool)]| {
-        FigureSpec::xy("fig2_mu.csv", title, "", "y", "y [m]", y_label, curves)
+        FigureSpec::xy("fig2_mu.csv", title, "", "y", "y [mm]", y_label, curves).x_in_mm()
     };
     FigureSpec::panels(
         "fig2_mu.csv",
@@ -273,53 +372,64 @@ fn draw(
     .map_err(e)?;
     n += 1;
 
-    // Figs. 3 and 6: Λ(x) with the linear fits, over Rλ and over ρv.
+    // Figs. 3 and 6: Λ(x) with the linear fits, over Rλ and over ρv; the
+    // points are the mean over seeds ± its standard error, each fit drawn in
+    // the colour of its points.
     let lambda_fig = |stem: &str,
                       title: &str,
                       what: &str,
-                      sets: &[(&SweepData, Vec<&CaseData>)],
-                      label: &dyn Fn(&CaseData) -> String|
+                      sets: &[(&SweepData, Vec<Agg<'_>>)],
+                      label: &dyn Fn(&Agg<'_>) -> String|
      -> Result<(), StudyError> {
         let mut cols: Vec<(String, Vec<f64>)> = Vec::new();
         let mut panels = Vec::new();
-        for (k, (s, cases)) in sets.iter().enumerate() {
+        for (k, (s, aggs)) in sets.iter().enumerate() {
             let xname = format!("x_{k}");
             let mut curves: Vec<(String, String, bool)> = Vec::new();
-            if let Some(c0) = cases.first() {
-                cols.push((xname.clone(), column(&c0.dir, "lambda.csv", "x")));
+            let mut errors: Vec<(String, String)> = Vec::new();
+            let mut groups: Vec<(String, String)> = Vec::new();
+            if let Some(c0) = aggs.first() {
+                cols.push((xname.clone(), column(&c0.members[0].dir, "lambda.csv", "x")));
             }
-            for c in cases {
-                let tag = format!("{}_{}", k, label(c).replace([' ', '=', ','], ""));
-                cols.push((
+            for g in aggs {
+                let tag = format!("{}_{}", k, label(g).replace([' ', '=', ','], ""));
+                let (l, le) = g.column("lambda.csv", "lambda", Some("lambda_stderr"));
+                let (fit, _) = g.column("lambda.csv", "lambda_fit", None);
+                cols.push((format!("lambda_{tag}"), l));
+                cols.push((format!("lambda_stderr_{tag}"), le));
+                cols.push((format!("fit_{tag}"), fit));
+                let (slope, slope_se) = g.stat("mixing_slope", Some("mixing_slope_stderr"));
+                curves.push((
                     format!("lambda_{tag}"),
-                    column(&c.dir, "lambda.csv", "lambda"),
+                    format!("{} ({})", label(g), g.seeds()),
+                    true,
                 ));
-                cols.push((
-                    format!("fit_{tag}"),
-                    column(&c.dir, "lambda.csv", "lambda_fit"),
-                ));
-                let slope = c.summary["mixing_slope"].as_f64().unwrap_or(f64::NAN);
-                let r2 = c.summary["mixing_fit_r2"].as_f64().unwrap_or(f64::NAN);
-                curves.push((format!("lambda_{tag}"), label(c), true));
                 curves.push((
                     format!("fit_{tag}"),
-                    format!("fit: dΛ/dx = {slope:.0} 1/m, R² = {r2:.3}"),
+                    format!("fit: dΛ/dx = {slope:.0} ± {slope_se:.0} 1/m"),
                     false,
                 ));
+                errors.push((format!("lambda_{tag}"), format!("lambda_stderr_{tag}")));
+                groups.push((format!("lambda_{tag}"), tag.clone()));
+                groups.push((format!("fit_{tag}"), tag.clone()));
             }
             let curves_ref: Vec<(&str, &str, bool)> = curves
                 .iter()
                 .map(|(a, b, c)| (a.as_str(), b.as_str(), *c))
                 .collect();
-            panels.push(FigureSpec::xy(
+            let mut spec = FigureSpec::xy(
                 &format!("{stem}.csv"),
                 &format!("({}) {}D", (b'a' + k as u8) as char, s.dimension),
                 "",
                 &xname,
-                "x [m]",
+                "x [mm]",
                 "Λ",
                 &curves_ref,
-            ));
+            )
+            .x_in_mm();
+            spec.errors.extend(errors);
+            spec.groups.extend(groups);
+            panels.push(spec);
         }
         let table = padded(&cols);
         let cap = caption(sets[0].0, what);
@@ -337,21 +447,18 @@ fn draw(
     lambda_fig(
         "fig3_lambda_rl",
         "Fig. 3: Λ(x) for several Rλ",
-        &format!("ρv = {}", fmt_g(rho_lo)),
+        &format!("ρv = {}; {}", fmt_g(rho_lo), errors_of(d2)),
         &[(d2, at_rho(d2, rho_lo))],
         &|c| format!("Rλ = {}", fmt_g(c.r_lambda)),
     )?;
     n += 1;
     let rl_of = |s: &SweepData| s.cases.iter().map(|c| c.r_lambda).reduce(f64::max);
-    let mut sets6: Vec<(&SweepData, Vec<&CaseData>)> = vec![(
-        d2,
-        d2.cases.iter().filter(|c| c.r_lambda == rl_max).collect(),
-    )];
+    let mut sets6: Vec<(&SweepData, Vec<Agg<'_>>)> = vec![(d2, at_rl(d2, rl_max))];
     if let Some(b) = d3b {
         if let (Some(r3), Some(rb)) = (rl_of(d3), rl_of(b)) {
             let both = r3.min(rb);
-            let mut v: Vec<&CaseData> = d3.cases.iter().filter(|c| c.r_lambda == both).collect();
-            v.extend(b.cases.iter().filter(|c| c.r_lambda == both));
+            let mut v = at_rl(d3, both);
+            v.extend(at_rl(b, both));
             // Both 3D sweeps have the same box: one x grid serves.
             sets6.push((d3, v));
         }
@@ -359,7 +466,7 @@ fn draw(
     lambda_fig(
         "fig6_lambda_rho",
         "Fig. 6: Λ(x) for several ρv",
-        &format!("Rλ = {} (2D)", fmt_g(rl_max)),
+        &format!("Rλ = {} (2D); {}", fmt_g(rl_max), errors_of(d2)),
         &sets6,
         &|c| {
             format!(
@@ -372,12 +479,13 @@ fn draw(
     n += 1;
 
     // Fig. 4: dΛ/dx against Rλ, 2D and 3D, two densities each.
-    let mut groups: Vec<(String, Vec<&CaseData>)> = Vec::new();
+    let mut groups: Vec<(String, Vec<Agg<'_>>)> = Vec::new();
     for &rho in &rhos {
         groups.push((format!("2D, ρv = {}", fmt_g(rho)), at_rho(d2, rho)));
     }
     for s in std::iter::once(d3).chain(d3b) {
         let mut rs: Vec<f64> = s.cases.iter().map(|c| c.volume_fraction).collect();
+        rs.sort_by(f64::total_cmp);
         rs.dedup();
         for rho in rs {
             groups.push((format!("3D, ρv = {}", fmt_g(rho)), at_rho(s, rho)));
@@ -391,33 +499,52 @@ fn draw(
     rls.dedup();
     let mut cols = vec![("r_lambda".to_string(), rls.clone())];
     let mut curves = Vec::new();
+    let mut errors = Vec::new();
+    let mut seeds_max = 0;
     for (k, (name, cs)) in groups.iter().enumerate() {
-        let val = |key: &str| -> Vec<f64> {
+        let val = |f: &dyn Fn(&Agg<'_>) -> f64| -> Vec<f64> {
             rls.iter()
                 .map(|r| {
                     cs.iter()
                         .find(|c| c.r_lambda == *r)
-                        .and_then(|c| c.summary[key].as_f64())
+                        .map(f)
                         .unwrap_or(f64::NAN)
                 })
                 .collect()
         };
-        cols.push((format!("slope_{k}"), val("mixing_slope")));
-        cols.push((format!("stderr_{k}"), val("mixing_slope_stderr")));
-        cols.push((format!("r2_{k}"), val("mixing_fit_r2")));
+        cols.push((
+            format!("slope_{k}"),
+            val(&|g| g.stat("mixing_slope", Some("mixing_slope_stderr")).0),
+        ));
+        cols.push((
+            format!("stderr_{k}"),
+            val(&|g| g.stat("mixing_slope", Some("mixing_slope_stderr")).1),
+        ));
+        cols.push((format!("seeds_{k}"), val(&|g| g.members.len() as f64)));
+        cols.push((format!("r2_{k}"), val(&|g| g.stat("mixing_fit_r2", None).0)));
+        seeds_max = seeds_max.max(cs.iter().map(|g| g.members.len()).max().unwrap_or(0));
         curves.push((format!("slope_{k}"), name.clone(), true));
+        errors.push((format!("slope_{k}"), format!("stderr_{k}")));
     }
     let curves_ref: Vec<(&str, &str, bool)> = curves
         .iter()
         .map(|(a, b, c)| (a.as_str(), b.as_str(), *c))
         .collect();
+    let errors_ref: Vec<(&str, &str)> = errors
+        .iter()
+        .map(|(a, b)| (a.as_str(), b.as_str()))
+        .collect();
+    let how = if seeds_max > 1 {
+        "mean over seeds ± standard error of the mean (scatter between seeds)"
+    } else {
+        "one seed ± its batch standard error"
+    };
     let cap4 = format!(
-        "ductmix {version} — sweeps {}, {}{} (seed {}) — standard errors (batch means) in the CSV\nscale: {scale}",
+        "ductmix {version} — sweeps {}, {}{} — {how}\nscale: {scale}",
         d2.sweep_name,
         d3.sweep_name,
         d3b.map(|b| format!(", {}", b.sweep_name))
             .unwrap_or_default(),
-        d2.seed
     );
     FigureSpec::xy(
         "fig4_slope.csv",
@@ -428,34 +555,47 @@ fn draw(
         "dΛ/dx [1/m]",
         &curves_ref,
     )
+    .with_errors(&errors_ref)
     .write_all(out, "fig4_slope", &padded(&cols))
     .map_err(e)?;
     n += 1;
 
-    // Fig. 5a: D(x)/D(x_ref) for several Rλ (x_ref = 0.8 Lx).
+    // Fig. 5a: D(x)/D(x_ref) for several Rλ (x_ref = 0.8 Lx), the mean of
+    // the seeds' ratios ± its standard error.
     let mut cols = Vec::new();
     let mut curves = Vec::new();
     let lows = at_rho(d2, rho_lo);
-    for (k, c) in lows.iter().enumerate() {
-        let x = column(&c.dir, "lambda.csv", "x");
-        let d = column(&c.dir, "lambda.csv", "dispersion");
-        let Some(iref) = (0..x.len()).min_by(|&a, &b| {
-            (x[a] - 0.8 * d2.lx)
-                .abs()
-                .total_cmp(&(x[b] - 0.8 * d2.lx).abs())
-        }) else {
+    for (k, g) in lows.iter().enumerate() {
+        let mut ratios: Vec<Vec<f64>> = Vec::new();
+        let mut x0 = Vec::new();
+        for c in &g.members {
+            let x = column(&c.dir, "lambda.csv", "x");
+            let d = column(&c.dir, "lambda.csv", "dispersion");
+            let Some(iref) = (0..x.len()).min_by(|&a, &b| {
+                (x[a] - 0.8 * d2.lx)
+                    .abs()
+                    .total_cmp(&(x[b] - 0.8 * d2.lx).abs())
+            }) else {
+                continue;
+            };
+            let dref = d[iref];
+            ratios.push(d.iter().map(|v| v / dref).collect());
+            x0 = x;
+        }
+        let n_rows = ratios.iter().map(|r| r.len()).min().unwrap_or(0);
+        if n_rows == 0 {
             continue;
-        };
-        let dref = d[iref];
+        }
+        let (m, se): (Vec<f64>, Vec<f64>) = (0..n_rows)
+            .map(|i| sweep::mean_and_stderr(&ratios.iter().map(|r| r[i]).collect::<Vec<_>>()))
+            .unzip();
         cols.push((
             format!("x_over_lx_{k}"),
-            x.iter().map(|v| v / d2.lx).collect(),
+            x0.iter().take(n_rows).map(|v| v / d2.lx).collect(),
         ));
-        cols.push((
-            format!("ratio_{k}"),
-            d.iter().map(|v| v / dref).collect::<Vec<f64>>(),
-        ));
-        curves.push((k, format!("Rλ = {}", fmt_g(c.r_lambda))));
+        cols.push((format!("ratio_{k}"), m));
+        cols.push((format!("ratio_stderr_{k}"), se));
+        curves.push((k, format!("Rλ = {} ({})", fmt_g(g.r_lambda), g.seeds())));
     }
     if !curves.is_empty() {
         // All cases share the slices: one x column serves.
@@ -475,6 +615,10 @@ fn draw(
             .iter()
             .map(|(k, name)| (format!("ratio_{k}"), name.clone(), true))
             .collect();
+        spec.errors = curves
+            .iter()
+            .map(|(k, _)| (format!("ratio_{k}"), format!("ratio_stderr_{k}")))
+            .collect();
         spec.write_all(out, "fig5a_dispersion_profiles", &padded(&cols))
             .map_err(e)?;
         n += 1;
@@ -491,42 +635,43 @@ fn draw(
     grid.dedup();
     let mut cols = vec![("r_lambda".to_string(), grid.clone())];
     let mut curves: Vec<(String, String, bool)> = Vec::new();
+    let mut errors: Vec<(String, String)> = Vec::new();
+    let mut colour: Vec<(String, String)> = Vec::new();
     let mut fits = Vec::new();
     for (k, &rho) in rhos.iter().enumerate() {
         let cs = at_rho(d2, rho);
-        let pts: Vec<(f64, f64)> = cs
+        let pts: Vec<(f64, f64, f64)> = cs
             .iter()
-            .map(|c| {
-                (
-                    c.r_lambda,
-                    c.summary["dispersion_coefficient"]
-                        .as_f64()
-                        .unwrap_or(f64::NAN),
-                )
+            .map(|g| {
+                let (m, se) = g.stat("dispersion_coefficient", None);
+                (g.r_lambda, m, se)
             })
             .collect();
         let on_grid = |f: &dyn Fn(f64) -> f64| -> Vec<f64> { grid.iter().map(|&r| f(r)).collect() };
-        cols.push((
-            format!("d_ref_{k}"),
-            on_grid(&|r| {
-                pts.iter()
-                    .find(|p| p.0 == r)
-                    .map(|p| p.1)
-                    .unwrap_or(f64::NAN)
-            }),
-        ));
+        let at = |r: f64, j: usize| {
+            pts.iter()
+                .find(|p| p.0 == r)
+                .map(|p| if j == 1 { p.1 } else { p.2 })
+                .unwrap_or(f64::NAN)
+        };
+        cols.push((format!("d_ref_{k}"), on_grid(&|r| at(r, 1))));
+        cols.push((format!("d_ref_stderr_{k}"), on_grid(&|r| at(r, 2))));
         curves.push((
             format!("d_ref_{k}"),
             format!("D(0.8 Lx), 2D, ρv = {}", fmt_g(rho)),
             true,
         ));
-        if let Some(c2) = ductmix_analysis::quadratic_through_origin(&pts) {
+        errors.push((format!("d_ref_{k}"), format!("d_ref_stderr_{k}")));
+        colour.push((format!("d_ref_{k}"), format!("rho{k}")));
+        let xy: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
+        if let Some(c2) = ductmix_analysis::quadratic_through_origin(&xy) {
             cols.push((format!("fit_{k}"), on_grid(&|r| c2 * r * r)));
             curves.push((
                 format!("fit_{k}"),
                 format!("{c2:.3e} Rλ², ρv = {}", fmt_g(rho)),
                 false,
             ));
+            colour.push((format!("fit_{k}"), format!("rho{k}")));
             fits.push(json!({"volume_fraction": rho, "coefficient": c2}));
         }
     }
@@ -559,12 +704,14 @@ fn draw(
     let mut spec = FigureSpec::xy(
         "fig5b_dispersion_ref.csv",
         "Fig. 5b: D(x_ref) against Rλ, quadratic fit, D_E",
-        &caption(d2, "x_ref = 0.8 Lx"),
+        &caption(d2, &format!("x_ref = 0.8 Lx; {}", errors_of(d2))),
         "r_lambda",
         "Rλ",
         "D [m²/s]",
         &curves_ref,
     );
+    spec.errors = errors.into_iter().collect();
+    spec.groups = colour.into_iter().collect();
     spec.log_y = true;
     spec.write_all(out, "fig5b_dispersion_ref", &padded(&cols))
         .map_err(e)?;
@@ -615,10 +762,15 @@ fn draw(
         spec.write_all(out, "fig_msd", &table).map_err(e)?;
         n += 1;
     }
-    // Fig. 1 (a snapshot from above) is the reference case's own snapshot.
-    if let Ok(snap) = CsvTable::read(&reference.dir.join("snapshot.csv")) {
-        let (lx, ly) = (reference.lengths[0], reference.lengths[1]);
-        if ly.is_finite() {
+    // Fig. 1 (a snapshot from above) is the reference case's own snapshot;
+    // sweep cases do not commit theirs (`.gitignore`), so a redraw from a
+    // clone falls back to the figure's own CSV, and says when neither is
+    // there.
+    let own = reference.dir.join("snapshot.csv");
+    let kept = out.join("fig1_snapshot.csv");
+    let (lx, ly) = (reference.lengths[0], reference.lengths[1]);
+    match CsvTable::read(&own).or_else(|_| CsvTable::read(&kept)) {
+        Ok(snap) if ly.is_finite() => {
             FigureSpec::snapshot(
                 "fig1_snapshot.csv",
                 "Fig. 1: particles seen from above, by species",
@@ -630,8 +782,17 @@ fn draw(
             .map_err(e)?;
             n += 1;
         }
+        _ => warnings.push(format!(
+            "Fig. 1 not drawn: neither {} nor {} exists (case snapshots are not committed; rerun the reference case, {ref_what}, to draw it)",
+            own.display(),
+            kept.display()
+        )),
+    }
+    for w in &warnings {
+        log::warn!("paper: {w}");
     }
     let mut index = BTreeMap::new();
+    index.insert("warnings", json!(warnings));
     index.insert("scale", json!(scale));
     index.insert("reference_case", json!(reference.dir.display().to_string()));
     index.insert("quadratic_fits", json!(fits));

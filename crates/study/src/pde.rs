@@ -216,13 +216,15 @@ pub fn pde(a: &PdeOptions, ctl: &RunControl) -> Result<String, StudyError> {
         "Mixing zone Λ(x) of the PDE",
         &caption,
         "x",
-        "x [m]",
+        "x [mm]",
         "Λ",
         &[
             ("lambda", "Λ (PDE)", true),
             ("lambda_fit", "linear fit (Λ < 0.9 n_s)", false),
         ],
     )
+    .grouped(&[("lambda", "pde"), ("lambda_fit", "pde")])
+    .x_in_mm()
     .write_all(&out.dir, "lambda", &lam)
     .map_err(StudyError::Io)?;
     let lx = r.scene.domain.length[0];
@@ -237,6 +239,8 @@ pub fn pde(a: &PdeOptions, ctl: &RunControl) -> Result<String, StudyError> {
         "pde_mixing_fit_r2": res.mixing_fit_r2,
         "pde_mixing_length_90": res.mixing_length_90,
         "pde_dispersion_coefficient": res.dispersion_at(0.8 * lx),
+        "pde_mixing_intercept": res.mixing_intercept,
+        "pde_undefined": crate::report::undefined_reasons(&res, 0.8 * lx),
         "pde_lambda_outflow": res.slices.last().map(|s| s.lambda),
     });
     let headline = format!(

@@ -147,6 +147,8 @@ pub(crate) fn report<const D: usize>(
         "tracer_msd": msd_transit.map(|v| v.2).filter(|v| v.is_finite()),
         "analysis_samples": res.samples,
         "statistical_errors": "batch means over analysis.batches consecutive time batches",
+        "mixing_intercept": res.mixing_intercept,
+        "undefined": undefined_reasons(&res, 0.8 * lx),
     });
     let mut flux = None;
     if let Some(d) = &duct {
@@ -254,12 +256,9 @@ pub(crate) fn report<const D: usize>(
 /// paper's scenes is below 1 %, the reservoir's own fill a few per cent.
 pub const VOLUME_FRACTION_TOLERANCE: f64 = 0.1;
 
-/// Largest overlap of a contact, in radii, before a run is called doubtful
-/// [-]: the linear spring-dashpot is a model of small overlaps, and DEM
-/// practice keeps them within a few per cent of r. The paper's own spring
-/// (k = 1 N/m) passes it up to Rλ ≈ 400 (0.042 r) and not above (0.076 r at
-/// Rλ = 500, 0.25 r at 1000 in the 2D box): there the warning says so.
-pub const OVERLAP_TOLERANCE: f64 = 0.05;
+// The overlap threshold is the scene's `output.overlap_warning` (0.05 r by
+// default: DEM practice keeps overlaps within a few per cent of r; the
+// paper's own spring, k = 1 N/m, passes it up to Rλ ≈ 400 and not above).
 
 /// What makes a finished run's numbers doubtful (the summary's `warnings`,
 /// also printed): a statistic without data, ρv off its target, overlaps
@@ -286,10 +285,11 @@ fn doubts(summary: &Value, r: &Resolved) -> Vec<String> {
             100.0 * VOLUME_FRACTION_TOLERANCE
         ));
     }
-    let o = num("max_overlap_ratio");
-    if o > OVERLAP_TOLERANCE {
+    let (o, p99) = (num("max_overlap_ratio"), num("overlap_ratio_p99"));
+    let limit = r.scene.output.overlap_warning;
+    if p99 > limit || (!p99.is_finite() && o > limit) {
         w.push(format!(
-            "the largest overlap was {o:.3} r (more than {OVERLAP_TOLERANCE} r): beyond the small overlaps the linear spring-dashpot models (the paper's k = 1 N/m does this above Rλ ≈ 400); a stiffer spring (effects.collisions.stiffness, with its shorter default step) keeps them small"
+            "1 % of the contacts overlap more than {p99:.3} r and the largest overlap was {o:.3} r (output.overlap_warning = {limit} r): beyond the small overlaps the linear spring-dashpot models (the paper's k = 1 N/m does this above Rλ ≈ 400); a stiffer spring (effects.collisions.stiffness, with its shorter default step) keeps them small"
         ));
     }
     w
@@ -352,11 +352,19 @@ fn alongside_pde(
         "lambda_pde_fitted",
         "lambda_pde_taylor",
         "lambda_pde_eddy",
+        "lambda_particles_stderr",
     ]);
     for (i, s) in res.slices.iter().enumerate() {
         let f = fitted.as_ref().map(|f| f.slices[i].lambda).unwrap_or(nan);
         let e = eddy.as_ref().map(|f| f.slices[i].lambda).unwrap_or(nan);
-        lam.push(vec![s.x, s.lambda, f, taylor.slices[i].lambda, e]);
+        lam.push(vec![
+            s.x,
+            s.lambda,
+            f,
+            taylor.slices[i].lambda,
+            e,
+            s.lambda_stderr,
+        ]);
     }
     let mid = res.slices.len() / 2;
     let boxes = r.scene.analysis.boxes;
@@ -380,4 +388,20 @@ fn alongside_pde(
         profile_x: res.slices[mid].x,
         eddy: eddy.is_some(),
     })
+}
+
+/// Why each undefined headline statistic has no value (`summary.json`'s
+/// `undefined`: key → reason; empty when all are defined).
+pub fn undefined_reasons(res: &ductmix_analysis::MixingResult, x_ref: f64) -> Value {
+    let mut m = serde_json::Map::new();
+    if let Some(r) = res.slope_reason() {
+        m.insert("mixing_slope".into(), json!(r));
+    }
+    if let Some(r) = res.x90_reason() {
+        m.insert("mixing_length_90".into(), json!(r));
+    }
+    if let Some(r) = res.dispersion_reason(x_ref) {
+        m.insert("dispersion_coefficient".into(), json!(r));
+    }
+    Value::Object(m)
 }

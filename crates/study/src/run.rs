@@ -368,23 +368,42 @@ impl<const D: usize> RunReport<D> {
                 m.samples, m.mixing_fit_points
             )
         };
-        let or_none = |v: f64, unit: &str| {
-            if v.is_finite() {
-                format!("{v:.4e} {unit}")
-            } else {
-                "no data".to_string()
+        let x90 = if m.mixing_length_90.is_finite() {
+            format!("{:.4e} m", m.mixing_length_90)
+        } else {
+            match m.slices.iter().rev().find(|s| s.lambda.is_finite()) {
+                Some(last) => {
+                    let ext = m.mixing_length_90_extrapolated();
+                    format!(
+                        "beyond the box (Λ reaches {:.2} of 0.9 n_s = {}{})",
+                        last.lambda,
+                        m.lambda_limit,
+                        if ext.is_finite() {
+                            format!("; the fit reaches it at {ext:.3e} m")
+                        } else {
+                            String::new()
+                        }
+                    )
+                }
+                None => "no data".to_string(),
             }
         };
+        let x_ref = 0.8 * self.resolved.scene.domain.length[0];
+        let d = m.dispersion_at(x_ref);
+        let d = if d.is_finite() {
+            format!("{d:.4e} m²/s")
+        } else {
+            format!(
+                "none ({})",
+                m.dispersion_reason(x_ref)
+                    .unwrap_or_else(|| "no data".into())
+            )
+        };
         format!(
-            "run `{}`: {} steps, {:.0} particles, {slope}, x_90 = {}, D(0.8 Lx) = {}, {:.3e} particle-steps/s",
+            "run `{}`: {} steps, {:.0} particles, {slope}, x_90 = {x90}, D(0.8 Lx) = {d}, {:.3e} particle-steps/s",
             self.resolved.scene.name,
             self.world.step,
             self.summary["particles_mean"].as_f64().unwrap_or(0.0),
-            or_none(m.mixing_length_90, "m"),
-            or_none(
-                m.dispersion_at(0.8 * self.resolved.scene.domain.length[0]),
-                "m²/s"
-            ),
             self.number("particle_steps_per_second")
         )
     }
@@ -674,8 +693,8 @@ fn drive<const D: usize>(
                 &format!("snapshot_{:03}", snap.number),
                 &snap,
                 &caption,
-                lx,
-                ly,
+                (lx, ly),
+                &run.resolved().scene.output,
             )?;
         }
         let (step, steps) = run.progress();

@@ -301,6 +301,22 @@ pub fn run_shard(
     Ok(())
 }
 
+/// The mean of the finite values and the standard error of that mean
+/// (sample standard deviation over √n; NaN below two values).
+pub fn mean_and_stderr(v: &[f64]) -> (f64, f64) {
+    let f: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    let n = f.len() as f64;
+    if f.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let m = f.iter().sum::<f64>() / n;
+    if f.len() < 2 {
+        return (m, f64::NAN);
+    }
+    let var = f.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0);
+    (m, (var / n).sqrt())
+}
+
 /// Headline numbers of a case, in the table's column order.
 const COLUMNS: [&str; 10] = [
     "mixing_slope",
@@ -383,51 +399,72 @@ pub fn merge(dir: &Path) -> Result<String, StudyError> {
     table.write(&dir.join("sweep.csv"))?;
     let report = json!({ "cases": p.cases.len(), "merged": rows.len(), "missing": missing, "failed": failed });
     write_json_atomic(&dir.join("merge.json"), &report)?;
-    // dΛ/dx against the first numeric axis, one curve per combination of
-    // the others (a non-numeric axis, e.g. a drag-law table, groups).
-    let xi =
-        (0..p.axes.len()).find(|&i| p.cases.iter().all(|c| c.axes[i].1.parse::<f64>().is_ok()));
-    let others = |axes: &[(String, String)]| -> Vec<String> {
-        axes.iter()
+    // The figures aggregate a `seed` axis: one point per combination of the
+    // other axes, the mean over its seeds with the standard error of that
+    // mean (the scatter between seeds; a single seed keeps its own batch
+    // standard error where the case has one).
+    let seed_axis = p.axes.iter().position(|a| a == "seed");
+    // dΛ/dx against the first numeric axis (other than the seed), one curve
+    // per combination of the others (a non-numeric axis, e.g. a drag-law
+    // table, groups).
+    let xi = (0..p.axes.len()).find(|&i| {
+        Some(i) != seed_axis && p.cases.iter().all(|c| c.axes[i].1.parse::<f64>().is_ok())
+    });
+    let others = |axes: &[(String, String)]| -> String {
+        let v: Vec<String> = axes
+            .iter()
             .enumerate()
-            .filter(|(i, _)| Some(*i) != xi)
+            .filter(|(i, _)| Some(*i) != xi && Some(*i) != seed_axis)
             .map(|(_, (k, v))| format!("{k} = {v}"))
-            .collect()
+            .collect();
+        if v.is_empty() {
+            "cases".into()
+        } else {
+            v.join(", ")
+        }
     };
-    if let Some(first) = xi.map(|i| &p.axes[i]) {
-        let xi = xi.unwrap_or(0);
-        let mut groups: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+    let seeds_note = if seed_axis.is_some() {
+        "mean over seeds ± standard error of the mean (scatter between seeds)"
+    } else {
+        "± batch standard error"
+    };
+    let caption = format!(
+        "sweep {} — {} of {} cases — {seeds_note} — ductmix {}",
+        p.base.display(),
+        rows.len(),
+        p.cases.len(),
+        ductmix_core::VERSION
+    );
+    let mut agg = CsvTable::new(&[
+        "group",
+        "x",
+        "seeds",
+        "mixing_slope_mean",
+        "mixing_slope_se",
+        "dispersion_coefficient_mean",
+        "dispersion_coefficient_se",
+        "taylor_diffusivity",
+    ]);
+    if let Some(xi) = xi {
+        let first = &p.axes[xi];
+        // group → x → the cases' values.
+        let mut groups: BTreeMap<String, BTreeMap<u64, Vec<&BTreeMap<String, f64>>>> =
+            BTreeMap::new();
         for (axes, vals) in &rows {
             let x = axes[xi].1.parse::<f64>().unwrap_or(f64::NAN);
-            let key = others(axes);
             groups
-                .entry(if key.is_empty() {
-                    "cases".into()
-                } else {
-                    key.join(", ")
-                })
+                .entry(others(axes))
                 .or_default()
-                .push((x, vals["mixing_slope"]));
+                .entry(x.to_bits())
+                .or_default()
+                .push(vals);
         }
         let mut f = Figure::new(
             &format!("dΛ/dx against {first}"),
-            &format!(
-                "sweep {} — {} of {} cases — ductmix {}",
-                p.base.display(),
-                rows.len(),
-                p.cases.len(),
-                ductmix_core::VERSION
-            ),
+            &caption,
             first,
             "dΛ/dx [1/m]",
         );
-        for (name, pts) in groups {
-            f.series.push(Series::markers(&name, pts));
-        }
-        f.write(&dir.join("mixing_slope.svg"))
-            .map_err(StudyError::Io)?;
-        // D(x_ref) against the first axis with Taylor's D_E (paper Fig. 5b), log scale.
-        let caption = f.caption.clone();
         let mut fd = Figure::new(
             &format!("D(x_ref = 0.8 Lx) against {first}"),
             &caption,
@@ -435,28 +472,47 @@ pub fn merge(dir: &Path) -> Result<String, StudyError> {
             "D [m²/s]",
         );
         fd.log_y = true;
-        let mut groups: BTreeMap<String, (Vec<(f64, f64)>, Vec<(f64, f64)>)> = BTreeMap::new();
-        for (axes, vals) in &rows {
-            let x = axes[xi].1.parse::<f64>().unwrap_or(f64::NAN);
-            let key = others(axes);
-            let g = groups
-                .entry(if key.is_empty() {
-                    "cases".into()
-                } else {
-                    key.join(", ")
-                })
-                .or_default();
-            g.0.push((x, vals["dispersion_coefficient"]));
-            g.1.push((x, vals["taylor_diffusivity"]));
-        }
         let mut de = Vec::new();
-        for (name, (d, t)) in groups {
-            // Quadratic fit through the origin, D = c x² (paper Fig. 5b).
+        for (gi, (name, by_x)) in groups.iter().enumerate() {
+            let mut slope = Vec::new();
+            let mut slope_se = Vec::new();
+            let mut d = Vec::new();
+            let mut d_se = Vec::new();
+            for (xb, cases) in by_x {
+                let x = f64::from_bits(*xb);
+                let col = |k: &str| -> Vec<f64> { cases.iter().map(|v| v[k]).collect() };
+                let (sm, mut ss) = mean_and_stderr(&col("mixing_slope"));
+                if cases.len() == 1 {
+                    ss = cases[0]["mixing_slope_stderr"];
+                }
+                let (dm, ds) = mean_and_stderr(&col("dispersion_coefficient"));
+                let t = cases[0]["taylor_diffusivity"];
+                agg.push(vec![gi as f64, x, cases.len() as f64, sm, ss, dm, ds, t]);
+                slope.push((x, sm));
+                slope_se.push(ss);
+                d.push((x, dm));
+                d_se.push(ds);
+                if gi == 0 {
+                    de.push((x, t));
+                }
+            }
+            f.series.push(
+                Series::markers(name, slope)
+                    .with_errors(slope_se)
+                    .in_group(name),
+            );
+            // Quadratic fit through the origin, D = c x² (paper Fig. 5b), in
+            // the colour of its points.
             let good: Vec<(f64, f64)> = d
                 .iter()
                 .copied()
                 .filter(|p| p.0.is_finite() && p.1.is_finite() && p.1 > 0.0)
                 .collect();
+            fd.series.push(
+                Series::markers(&format!("D fitted, {name}"), d)
+                    .with_errors(d_se)
+                    .in_group(name),
+            );
             if let Some(c) = ductmix_analysis::quadratic_through_origin(&good) {
                 let (lo, hi) = good
                     .iter()
@@ -465,95 +521,124 @@ pub fn merge(dir: &Path) -> Result<String, StudyError> {
                     .map(|i| lo + (hi - lo) * i as f64 / 20.0)
                     .map(|x| (x, c * x * x))
                     .collect();
-                fd.series.push(Series::line(
-                    &format!("quadratic fit {c:.3e} x², {name}"),
-                    line,
-                ));
+                fd.series.push(
+                    Series::line(&format!("quadratic fit {c:.3e} x², {name}"), line).in_group(name),
+                );
             }
-            fd.series
-                .push(Series::markers(&format!("D fitted, {name}"), d));
-            de = t;
         }
         fd.series.push(Series::line("D_E (Taylor, eq. 33)", de));
+        f.write(&dir.join("mixing_slope.svg"))
+            .map_err(StudyError::Io)?;
         fd.write(&dir.join("dispersion.svg"))
             .map_err(StudyError::Io)?;
     }
-    // Λ(x) of every case (paper Fig. 3).
-    let mut fl = Figure::new(
-        "Λ(x) of the cases",
-        &format!(
-            "sweep {} — ductmix {}",
-            p.base.display(),
-            ductmix_core::VERSION
-        ),
-        "x [m]",
-        "Λ",
-    );
+    agg.write(&dir.join("sweep_mean.csv"))?;
+    // Λ(x) of every combination of the non-seed axes (paper Fig. 3), and
+    // D(x)/D(x_ref) (paper Fig. 5a, x_ref the slice nearest 0.8 L_x): one
+    // series per combination, averaged over its seeds.
+    let label = |c: &Case| -> String {
+        let name: Vec<String> = c
+            .axes
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| Some(*i) != seed_axis)
+            .map(|(_, (k, v))| format!("{} = {v}", k.rsplit('.').next().unwrap_or(k)))
+            .collect();
+        if name.is_empty() {
+            "cases".into()
+        } else {
+            name.join(", ")
+        }
+    };
+    let mut by_label: Vec<(String, Vec<&Case>)> = Vec::new();
     for c in &p.cases {
-        if let Ok(t) = CsvTable::read(&case_dir(dir, c).join("lambda.csv")) {
-            let (x, l) = (
-                t.column("x").unwrap_or_default(),
-                t.column("lambda").unwrap_or_default(),
-            );
-            let name: Vec<String> = c
-                .axes
-                .iter()
-                .map(|(k, v)| format!("{} = {v}", k.rsplit('.').next().unwrap_or(k)))
-                .collect();
-            fl.series.push(Series::markers(
-                &name.join(", "),
-                x.into_iter().zip(l).collect(),
-            ));
+        let l = label(c);
+        match by_label.iter_mut().find(|(k, _)| *k == l) {
+            Some((_, v)) => v.push(c),
+            None => by_label.push((l, vec![c])),
         }
     }
-    fl.write(&dir.join("lambda_cases.svg"))
-        .map_err(StudyError::Io)?;
-    // D(x)/D(x_ref) of every case, x_ref the slice nearest 0.8 L_x (paper Fig. 5a).
+    let mut fl = Figure::new("Λ(x) of the cases", &caption, "x [mm]", "Λ");
     let mut fr = Figure::new(
         "D(x)/D(x_ref), x_ref = 0.8 Lx",
-        &format!(
-            "sweep {} — ductmix {}",
-            p.base.display(),
-            ductmix_core::VERSION
-        ),
+        &caption,
         "x / Lx",
         "D(x)/D(x_ref)",
     );
     let mut dcsv = CsvTable::new(&["case", "x_over_lx", "d_over_d_ref"]);
-    for c in &p.cases {
-        if let Ok(t) = CsvTable::read(&case_dir(dir, c).join("lambda.csv")) {
-            let (x, d) = (
-                t.column("x").unwrap_or_default(),
-                t.column("dispersion").unwrap_or_default(),
-            );
-            let Some(&lx) = x.last() else { continue };
-            let lx = lx * x.len() as f64 / (x.len() as f64 - 0.5);
-            let Some(iref) = (0..x.len())
-                .min_by(|&a, &b| (x[a] - 0.8 * lx).abs().total_cmp(&(x[b] - 0.8 * lx).abs()))
-            else {
+    for (name, cases) in &by_label {
+        // Per case: x, Λ, its standard error, D(x)/D(x_ref).
+        let mut per_case: Vec<(Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>)> = Vec::new();
+        for c in cases {
+            let cd = case_dir(dir, c);
+            if run_status(&cd) != RunStatus::Finished {
+                continue;
+            }
+            let Ok(t) = CsvTable::read(&cd.join("lambda.csv")) else {
                 continue;
             };
-            let dref = d[iref];
-            if !(dref.is_finite() && dref > 0.0) {
-                continue;
+            let x = t.column("x").unwrap_or_default();
+            let l = t.column("lambda").unwrap_or_default();
+            let le = t
+                .column("lambda_stderr")
+                .unwrap_or_else(|| vec![f64::NAN; x.len()]);
+            let d = t.column("dispersion").unwrap_or_default();
+            let Some(&xl) = x.last() else { continue };
+            let lx = xl * x.len() as f64 / (x.len() as f64 - 0.5);
+            let iref = (0..x.len())
+                .min_by(|&a, &b| (x[a] - 0.8 * lx).abs().total_cmp(&(x[b] - 0.8 * lx).abs()))
+                .unwrap_or(0);
+            let dref = d.get(iref).copied().unwrap_or(f64::NAN);
+            let ratio: Vec<f64> = if dref.is_finite() && dref > 0.0 {
+                d.iter().map(|v| v / dref).collect()
+            } else {
+                vec![f64::NAN; x.len()]
+            };
+            for (a, b) in x.iter().zip(&ratio) {
+                if b.is_finite() {
+                    dcsv.push(vec![c.index as f64, a / lx, *b]);
+                }
             }
-            let pts: Vec<(f64, f64)> = x
-                .iter()
-                .zip(&d)
-                .filter(|(_, v)| v.is_finite())
-                .map(|(a, v)| (a / lx, v / dref))
-                .collect();
-            for &(a, b) in &pts {
-                dcsv.push(vec![c.index as f64, a, b]);
-            }
-            let name: Vec<String> = c
-                .axes
-                .iter()
-                .map(|(k, v)| format!("{} = {v}", k.rsplit('.').next().unwrap_or(k)))
-                .collect();
-            fr.series.push(Series::markers(&name.join(", "), pts));
+            per_case.push((x.iter().map(|v| v / lx).collect(), l, le, ratio));
         }
+        let Some(first) = per_case.first() else {
+            continue;
+        };
+        let n = first.0.len();
+        if per_case.iter().any(|c| c.0.len() != n) {
+            continue;
+        }
+        let lx_of = |c: &Case| {
+            load_scene_file(&p.base, &c.overrides)
+                .map(|s| s.domain.length[0])
+                .unwrap_or(f64::NAN)
+        };
+        let lx = lx_of(cases[0]);
+        let mut lam = Vec::new();
+        let mut lam_se = Vec::new();
+        let mut rat = Vec::new();
+        let mut rat_se = Vec::new();
+        for k in 0..n {
+            let xs = first.0[k];
+            let l: Vec<f64> = per_case.iter().map(|c| c.1[k]).collect();
+            let (lm, mut ls) = mean_and_stderr(&l);
+            if per_case.len() == 1 {
+                ls = per_case[0].2[k];
+            }
+            lam.push((xs * lx * 1e3, lm));
+            lam_se.push(ls);
+            let r: Vec<f64> = per_case.iter().map(|c| c.3[k]).collect();
+            let (rm, rs) = mean_and_stderr(&r);
+            rat.push((xs, rm));
+            rat_se.push(rs);
+        }
+        fl.series
+            .push(Series::markers(name, lam).with_errors(lam_se));
+        fr.series
+            .push(Series::markers(name, rat).with_errors(rat_se));
     }
+    fl.write(&dir.join("lambda_cases.svg"))
+        .map_err(StudyError::Io)?;
     dcsv.write(&dir.join("dispersion_profiles.csv"))?;
     fr.write(&dir.join("dispersion_profiles.svg"))
         .map_err(StudyError::Io)?;

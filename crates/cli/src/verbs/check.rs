@@ -5,6 +5,9 @@ use std::path::Path;
 
 pub fn check(path: &Path, set: &[String]) -> Result<(), CliError> {
     let r = load_resolved(path, set)?;
+    // The initial-state file is opened and checked as a run would.
+    let initial = ductmix_study::build::check_initial_data(&r)
+        .map_err(|e| CliError::Input(format!("invalid value for `particles.initial_data`: {e}")))?;
     let p = &r.params;
     say!("scene `{}` ({}): valid", r.scene.name, path.display());
     say!(
@@ -87,6 +90,9 @@ pub fn check(path: &Path, set: &[String]) -> Result<(), CliError> {
             .collect::<Vec<_>>()
             .join(", ")
     );
+    if let Some(line) = &initial {
+        say!("{line}");
+    }
     say!("effects on:");
     for e in &r.effects_on {
         say!("  - {e}");

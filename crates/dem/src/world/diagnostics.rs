@@ -157,3 +157,112 @@ impl<const D: usize> World<D> {
         }
     }
 }
+
+/// What a particle snapshot carries per box particle (ParaView, OVITO,
+/// LAMMPS data files), in particle order.
+#[derive(Debug, Clone)]
+pub struct ParticleRecord<const D: usize> {
+    pub id: u64,
+    pub species: u8,
+    /// Position [m].
+    pub x: Vect<D>,
+    /// Velocity [m/s].
+    pub v: Vect<D>,
+    /// The fluid velocity the particle sees, mean flow plus its tracer's
+    /// fluctuation [m/s] (zero without a fluid).
+    pub seen: Vect<D>,
+    /// Particles it overlaps now.
+    pub contacts: u32,
+}
+
+impl<const D: usize> World<D> {
+    /// The box particles (species 1 and 2, alive) as records. Reads the
+    /// state only: the contacts come from a cell grid of its own, so that the
+    /// neighbour list and the particle order are left as they are (a
+    /// snapshot must not change the run).
+    pub fn particle_records(&self) -> Vec<ParticleRecord<D>> {
+        let idx: Vec<usize> = (0..self.p.len())
+            .filter(|&i| self.p.alive[i] && self.p.species[i] != RESERVOIR)
+            .collect();
+        let contacts = self.contact_counts(&idx);
+        let fluid = self.fluid_at(self.time);
+        let has_fluid = self.cfg.drag.is_some() || self.pool.is_some();
+        idx.iter()
+            .zip(contacts)
+            .map(|(&i, c)| ParticleRecord {
+                id: self.p.id[i],
+                species: self.p.species[i],
+                x: self.p.x[i],
+                v: self.p.v[i],
+                seen: if has_fluid {
+                    fluid.seen_velocity(&self.p.x[i], i, self.p.tracer[i])
+                } else {
+                    Vect::zeros()
+                },
+                contacts: c,
+            })
+            .collect()
+    }
+
+    /// Overlapping neighbours of each particle of `idx` (among `idx`), from a
+    /// cell grid of cell size 2r with the periodic axes wrapped.
+    fn contact_counts(&self, idx: &[usize]) -> Vec<u32> {
+        let r = self.cfg.radius;
+        let lengths = self.cfg.lengths;
+        let periodic = self.periodic();
+        let images = Images::new(lengths, periodic);
+        // Cells of L_k/n_k ≥ 2r along each axis.
+        let n: [i64; D] = std::array::from_fn(|k| ((lengths[k] / (2.0 * r)).floor() as i64).max(1));
+        let key = |x: &Vect<D>| -> [i64; D] {
+            std::array::from_fn(|k| {
+                let c = (x[k] / lengths[k] * n[k] as f64).floor() as i64;
+                if periodic[k] {
+                    c.rem_euclid(n[k])
+                } else {
+                    c.clamp(-1, n[k])
+                }
+            })
+        };
+        let mut grid: std::collections::HashMap<[i64; D], Vec<usize>> =
+            std::collections::HashMap::new();
+        for (a, &i) in idx.iter().enumerate() {
+            grid.entry(key(&self.p.x[i])).or_default().push(a);
+        }
+        let mut out = vec![0u32; idx.len()];
+        let offsets: Vec<[i64; D]> = (0..3i64.pow(D as u32))
+            .map(|m| std::array::from_fn(|k| (m / 3i64.pow(k as u32)) % 3 - 1))
+            .collect();
+        let mut cells: Vec<[i64; D]> = Vec::with_capacity(offsets.len());
+        for (a, &i) in idx.iter().enumerate() {
+            let c = key(&self.p.x[i]);
+            cells.clear();
+            for o in &offsets {
+                let mut nb = [0i64; D];
+                for k in 0..D {
+                    nb[k] = c[k] + o[k];
+                    if periodic[k] {
+                        nb[k] = nb[k].rem_euclid(n[k]);
+                    }
+                }
+                cells.push(nb);
+            }
+            // Fewer than three cells on a periodic axis visit one cell twice.
+            cells.sort();
+            cells.dedup();
+            for nb in &cells {
+                let Some(list) = grid.get(nb) else { continue };
+                for &b in list {
+                    if b == a {
+                        continue;
+                    }
+                    let mut d = self.p.x[i] - self.p.x[idx[b]];
+                    images.apply(&mut d);
+                    if d.norm() < 2.0 * r {
+                        out[a] += 1;
+                    }
+                }
+            }
+        }
+        out
+    }
+}

@@ -50,6 +50,7 @@ mod threads;
 
 pub use config::*;
 pub use contact::ContactLaw;
+pub use diagnostics::ParticleRecord;
 use drift::*;
 use fluid::*;
 use images::*;
