@@ -31,20 +31,81 @@ pub fn install_signal_handlers() {
 }
 
 /// Progress: a bar redrawn in place when stderr is a terminal, plain log lines
-/// (at most every 5 s) otherwise (CI, job arrays, redirected output).
+/// (at most every 5 s) otherwise (CI, job arrays, redirected output); both
+/// with the rate (units of the phase per second), the elapsed time and the
+/// time left at that rate. A new phase starts its own clock.
 pub struct Progress {
-    state: Mutex<(Instant, String)>,
+    state: Mutex<ProgressState>,
     tty: bool,
+}
+
+struct ProgressState {
+    /// Last line drawn.
+    drawn: Instant,
+    phase: String,
+    /// When the phase started and how far it was then (a resumed run
+    /// starts part of the way through).
+    since: Instant,
+    done0: u64,
 }
 
 impl Progress {
     pub fn new() -> Self {
         use std::io::IsTerminal;
+        let now = Instant::now();
         Self {
-            state: Mutex::new((Instant::now(), String::new())),
+            state: Mutex::new(ProgressState {
+                drawn: now,
+                phase: String::new(),
+                since: now,
+                done0: 0,
+            }),
             tty: std::io::stderr().is_terminal(),
         }
     }
+}
+
+/// Seconds as h:mm:ss (or m:ss below an hour).
+pub fn clock(s: f64) -> String {
+    if !s.is_finite() {
+        return "--:--".into();
+    }
+    let s = s.max(0.0).round() as u64;
+    if s >= 3600 {
+        format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+    } else {
+        format!("{}:{:02}", s / 60, s % 60)
+    }
+}
+
+/// The progress line of `done` of `total` after `elapsed` seconds of a
+/// phase that started at `done0`.
+pub fn progress_line(label: &str, done: u64, total: u64, done0: u64, elapsed: f64) -> String {
+    let frac = done as f64 / total.max(1) as f64;
+    let rate = if elapsed > 0.0 {
+        done.saturating_sub(done0) as f64 / elapsed
+    } else {
+        f64::NAN
+    };
+    let left = if rate > 0.0 {
+        total.saturating_sub(done) as f64 / rate
+    } else {
+        f64::NAN
+    };
+    let n = ((frac * 30.0) as usize).min(30);
+    format!(
+        "{label} [{}{}] {:5.1} % {done}/{total}, {} /s, elapsed {}, left {}",
+        "#".repeat(n),
+        " ".repeat(30 - n),
+        100.0 * frac,
+        if rate.is_finite() {
+            format!("{rate:.3e}")
+        } else {
+            "--".into()
+        },
+        clock(elapsed),
+        clock(left)
+    )
 }
 
 impl ProgressSink for Progress {
@@ -52,28 +113,30 @@ impl ProgressSink for Progress {
         let Ok(mut st) = self.state.lock() else {
             return;
         };
-        if st.1 != label {
-            st.1 = label.to_string();
+        if st.phase != label {
+            if self.tty && !st.phase.is_empty() {
+                eprintln!();
+            }
+            st.phase = label.to_string();
+            st.since = Instant::now();
+            st.done0 = done;
         }
-        let frac = done as f64 / total.max(1) as f64;
+        let elapsed = st.since.elapsed().as_secs_f64();
         if self.tty {
-            if st.0.elapsed().as_secs_f64() > 0.2 || done == total {
-                st.0 = Instant::now();
-                let n = (frac * 40.0) as usize;
+            if st.drawn.elapsed().as_secs_f64() > 0.2 || done == total {
+                st.drawn = Instant::now();
                 eprint!(
-                    "\r{} [{}{}] {:5.1} %",
-                    label,
-                    "#".repeat(n),
-                    " ".repeat(40 - n.min(40)),
-                    100.0 * frac
+                    "\r{}\x1b[K",
+                    progress_line(label, done, total, st.done0, elapsed)
                 );
                 if done == total {
                     eprintln!();
+                    st.phase.clear();
                 }
             }
-        } else if st.0.elapsed().as_secs_f64() > 5.0 {
-            st.0 = Instant::now();
-            eprintln!("{label}: {:.1} % ({done}/{total})", 100.0 * frac);
+        } else if st.drawn.elapsed().as_secs_f64() > 5.0 {
+            st.drawn = Instant::now();
+            eprintln!("{}", progress_line(label, done, total, st.done0, elapsed));
         }
     }
 }

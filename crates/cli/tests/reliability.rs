@@ -69,6 +69,9 @@ fn compare_dirs(a: &Path, b: &Path) -> usize {
     names.sort();
     let mut compared = 0;
     for n in names {
+        if n == "rate.log" {
+            continue; // wall-clock rates differ between identical runs
+        }
         let (pa, pb) = (a.join(&n), b.join(&n));
         assert!(pb.is_file(), "{n} missing after resume");
         if n == "manifest.json" || n == "summary.json" {
@@ -124,6 +127,17 @@ fn interrupt_and_resume_is_bit_identical_at_any_thread_count() {
         let status = child.wait().unwrap();
         if status.code() == Some(130) {
             assert!(b.join("checkpoint.bin").is_file());
+            // The time series streamed so far: whole lines, a prefix of the
+            // uninterrupted run's file.
+            let part = std::fs::read_to_string(b.join("time_series.csv")).unwrap();
+            let whole = std::fs::read_to_string(a.join("time_series.csv")).unwrap();
+            assert!(
+                part.ends_with('\n') && whole.starts_with(&part) && part.lines().count() > 1,
+                "the streamed time series is not a prefix of the whole ({} of {} lines)",
+                part.lines().count(),
+                whole.lines().count()
+            );
+            assert!(b.join("rate.log").is_file());
             let m: serde_json::Value =
                 serde_json::from_str(&std::fs::read_to_string(b.join("manifest.json")).unwrap())
                     .unwrap();

@@ -84,13 +84,24 @@ impl CsvTable {
         self.rows.push(row);
     }
     pub fn to_text(&self) -> String {
+        let mut s = self.header_line();
+        for r in &self.rows {
+            s.push_str(&Self::row_line(r));
+        }
+        s
+    }
+    /// The header line (with its newline), as [`CsvTable::to_text`] writes it.
+    pub fn header_line(&self) -> String {
         let mut s = self.header.join(",");
         s.push('\n');
-        for r in &self.rows {
-            let cells: Vec<String> = r.iter().map(|v| format!("{v:e}")).collect();
-            s.push_str(&cells.join(","));
-            s.push('\n');
-        }
+        s
+    }
+    /// One row as a line (with its newline), as [`CsvTable::to_text`]
+    /// writes it (shortest round-trip `{:e}` of every cell).
+    pub fn row_line(r: &[f64]) -> String {
+        let cells: Vec<String> = r.iter().map(|v| format!("{v:e}")).collect();
+        let mut s = cells.join(",");
+        s.push('\n');
         s
     }
     pub fn write(&self, path: &Path) -> io::Result<()> {

@@ -57,6 +57,124 @@ pub fn write_snapshot(
     Ok(())
 }
 
+/// The target particle count ρv V_box/V_p of a scene [-].
+fn target_count(r: &ductmix_scene::Resolved) -> f64 {
+    r.scene.particles.volume_fraction * r.box_volume / r.particle_volume
+}
+
+/// The run's time series as `time_series.csv` holds it: the observers'
+/// columns with `particles_target` (ρv V_box/V_p) after `particles`.
+pub fn time_series_table(series: &CsvTable, r: &ductmix_scene::Resolved) -> CsvTable {
+    let mut header: Vec<&str> = series.header.iter().map(|h| h.as_str()).collect();
+    header.insert(2, "particles_target");
+    let mut ts = CsvTable::new(&header);
+    for row in &series.rows {
+        ts.push(time_series_row(row, r));
+    }
+    ts
+}
+
+/// One observers' row as `time_series.csv` holds it.
+pub fn time_series_row(row: &[f64], r: &ductmix_scene::Resolved) -> Vec<f64> {
+    let mut row = row.to_vec();
+    row.insert(2.min(row.len()), target_count(r));
+    row
+}
+
+/// `time_series.csv` written as the run goes, as LAMMPS writes its thermo
+/// output: whole lines appended and flushed, the file cut back to the
+/// checkpoint's rows when a run resumes, so that it stays byte-identical to
+/// an uninterrupted run's (the final write rewrites the same bytes); and the
+/// wall-clock rate, which differs between identical runs, in `rate.log`.
+pub struct TimeSeriesStream {
+    file: std::fs::File,
+    rate: std::fs::File,
+    written: usize,
+    started: std::time::Instant,
+    last: (std::time::Instant, u64),
+}
+
+impl TimeSeriesStream {
+    /// Start (or, for a resumed run, restart) the stream in `dir` with the
+    /// rows `series` already holds.
+    pub fn open(
+        dir: &Path,
+        series: &CsvTable,
+        r: &ductmix_scene::Resolved,
+        step: u64,
+    ) -> StudyResult<Self> {
+        use std::io::Write;
+        let path = dir.join("time_series.csv");
+        // The header and the rows so far, whole: a resumed run drops the
+        // lines written after its checkpoint.
+        time_series_table(series, r).write(&path)?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .map_err(|e| ductmix_core::output::named(&path, e))?;
+        let rp = dir.join("rate.log");
+        let fresh = !rp.exists() || step == 0;
+        let mut rate = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .truncate(false)
+            .open(&rp)
+            .map_err(|e| ductmix_core::output::named(&rp, e))?;
+        if fresh {
+            rate.set_len(0)
+                .map_err(|e| ductmix_core::output::named(&rp, e))?;
+            writeln!(rate, "# step, wall time since (re)start [s], particle-steps per second since the last line")
+                .map_err(|e| ductmix_core::output::named(&rp, e))?;
+        } else {
+            writeln!(rate, "# resumed at step {step}")
+                .map_err(|e| ductmix_core::output::named(&rp, e))?;
+        }
+        let now = std::time::Instant::now();
+        Ok(Self {
+            file,
+            rate,
+            written: series.rows.len(),
+            started: now,
+            last: (now, step),
+        })
+    }
+
+    /// Append the rows added since the last call, flushed, and a rate line.
+    pub fn update(
+        &mut self,
+        series: &CsvTable,
+        r: &ductmix_scene::Resolved,
+        step: u64,
+        particles: f64,
+    ) -> StudyResult<()> {
+        use std::io::Write;
+        if series.rows.len() <= self.written {
+            return Ok(());
+        }
+        let mut text = String::new();
+        for row in &series.rows[self.written..] {
+            text.push_str(&CsvTable::row_line(&time_series_row(row, r)));
+        }
+        self.file.write_all(text.as_bytes())?;
+        self.file.flush()?;
+        self.written = series.rows.len();
+        let now = std::time::Instant::now();
+        let dt = now.duration_since(self.last.0).as_secs_f64();
+        // A line a second at most (the rate of a few steps is noise).
+        if dt >= 1.0 {
+            writeln!(
+                self.rate,
+                "{step}, {:.3}, {:.4e}",
+                now.duration_since(self.started).as_secs_f64(),
+                (step - self.last.1) as f64 * particles / dt
+            )?;
+            self.rate.flush()?;
+            self.last = (now, step);
+        }
+        Ok(())
+    }
+}
+
 /// Every output of a finished (or failed) run except the manifest and
 /// `summary.json`: the final snapshot (and VTK), the time series, Λ(x),
 /// µ_i and ρ_i,k, the MSD, the outflow flux and the PDE comparison.
@@ -79,17 +197,10 @@ pub fn write_run<const D: usize>(rep: &RunReport<D>, dir: &Path) -> StudyResult<
             FigureSpec::xy(csv, title, caption, x, xl, yl, curves)
         };
     let io = StudyError::Io;
-    // The time series with the target count (ρv V_box/V_p) beside the
-    // particle count, drawn as four panels of what the CSV holds.
-    let target = s.particles.volume_fraction * r.box_volume / r.particle_volume;
-    let mut header: Vec<&str> = rep.series.header.iter().map(|h| h.as_str()).collect();
-    header.insert(2, "particles_target");
-    let mut ts = CsvTable::new(&header);
-    for row in &rep.series.rows {
-        let mut row = row.clone();
-        row.insert(2, target);
-        ts.push(row);
-    }
+    // The time series with the target count beside the particle count
+    // (the file streamed during the run, written whole), drawn as four
+    // panels of what the CSV holds.
+    let ts = time_series_table(&rep.series, r);
     let panel = |title: &str, yl: &str, curves: &[(&str, &str, bool)]| {
         FigureSpec::xy("time_series.csv", title, "", "t", "t [s]", yl, curves)
     };

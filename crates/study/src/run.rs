@@ -71,8 +71,32 @@ impl<const D: usize> ParticleRun<D> {
     pub fn new(r: &Resolved, base_dir: Option<PathBuf>, ctl: &RunControl) -> StudyResult<Self> {
         Self::check_dimension(r)?;
         let duct = Self::duct_of(r, ctl)?;
+        log::info!(
+            "phase: the initial state ({}: about {:.0} particles in the box{})",
+            match r.scene.particles.initial {
+                ductmix_scene::InitialState::Empty => "empty, filled by the inflow",
+                ductmix_scene::InitialState::Random => "a random packing",
+                ductmix_scene::InitialState::LammpsData => "a LAMMPS data file",
+            },
+            r.mean_particles,
+            if r.pool_size > 0 {
+                format!(", {} tracers", r.pool_size)
+            } else {
+                String::new()
+            }
+        );
         let world =
             world_with_duct(r, duct.as_ref().map(|d| &d.input)).map_err(StudyError::Input)?;
+        log::info!(
+            "phase: the run ({} steps of {:.3e} s, {} stepping)",
+            r.steps,
+            r.dt,
+            if r.stepping.scheme == ductmix_scene::SteppingScheme::MultiRate {
+                "multi-rate"
+            } else {
+                "fixed"
+            }
+        );
         let scene = serde_json::to_string(&r.scene).map_err(|e| StudyError::Io(e.to_string()))?;
         let state = RunState {
             scene,
@@ -119,7 +143,10 @@ impl<const D: usize> ParticleRun<D> {
     /// solves the same field again).
     fn duct_of(r: &Resolved, ctl: &RunControl) -> StudyResult<Option<DuctProblem>> {
         Ok(match r.duct_flow {
-            Some(_) => Some(duct_problem::<D>(r, ctl)?),
+            Some(_) => {
+                log::info!("phase: the duct's mean flow (solved before the particles start)");
+                Some(duct_problem::<D>(r, ctl)?)
+            }
             None => None,
         })
     }
@@ -156,6 +183,11 @@ impl<const D: usize> ParticleRun<D> {
     /// The resolved scene.
     pub fn resolved(&self) -> &Resolved {
         &self.resolved
+    }
+    /// The time series so far (t, particles, ρv, kinetic energy, contacts
+    /// per particle, largest overlap).
+    pub fn series(&self) -> &CsvTable {
+        &self.observers.series
     }
     /// The world as it stands.
     pub fn world(&self) -> &World<D> {
@@ -644,6 +676,8 @@ fn drive<const D: usize>(
         .unwrap_or(run.resolved().scene.output.checkpoint_interval);
     let mut last_ckpt = Instant::now();
     let mut ckpt_failures = 0u64;
+    let mut stream =
+        outputs::TimeSeriesStream::open(&out.dir, run.series(), run.resolved(), run.progress().0)?;
     while !run.is_done() {
         let interrupted = ctl.stop_requested();
         if interrupted || last_ckpt.elapsed().as_secs_f64() >= interval {
@@ -698,6 +732,8 @@ fn drive<const D: usize>(
             )?;
         }
         let (step, steps) = run.progress();
+        let particles = run.series().rows.last().map_or(0.0, |r| r[1]);
+        stream.update(run.series(), run.resolved(), step, particles)?;
         ctl.progress.tick("run", step, steps);
     }
     // The finished particle run, kept in memory through the analysis: a

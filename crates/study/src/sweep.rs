@@ -257,9 +257,22 @@ pub fn run_shard(
     std::fs::create_dir_all(&cases).map_err(|e| ductmix_core::output::named(&cases, e))?;
     write_json_atomic(&out.join("sweep.json"), &p)?;
     let mut failed = 0;
+    let total = p.cases.len();
     for c in p.cases.iter().filter(|c| c.index % n == i) {
         let dir = case_dir(out, c);
         let status = run_status(&dir);
+        let axes: Vec<String> = c.axes.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+        let label = format!(
+            "case {} of {total} ({}: {})",
+            c.index,
+            c.id,
+            axes.join(", ")
+        );
+        match status {
+            RunStatus::Finished | RunStatus::Failed => {}
+            RunStatus::Interrupted => log::info!("{label}: resuming from its checkpoint"),
+            _ => log::info!("{label}: starting"),
+        }
         let opts = |resume: bool| RunOptions {
             scene: Some(p.base.clone()),
             out: (!resume).then(|| dir.clone()),
