@@ -886,7 +886,7 @@ fn bench_memory(smoke: bool) -> Result<(), CliError> {
 /// Cost per particle-step of the paper's 2D scene at Rλ = 1000 with every
 /// effect on, against the same scene with collisions only.
 fn bench_effects(smoke: bool, rep: usize, profile: bool) -> Result<(), CliError> {
-    let path = std::path::Path::new("configs/paper-2d.toml");
+    let path = &ductmix_core::config_file("configs/paper-2d.toml");
     let mut overrides = vec!["flow.r_lambda=1000".to_string()];
     if smoke {
         overrides.push("domain.length=[0.004, 0.001]".into());

@@ -123,7 +123,7 @@ fn time_case<const D: usize>(c: &Case, smoke: bool, rep: usize) -> Result<Row, C
     } else {
         "configs/paper-3d.toml"
     };
-    let path = std::path::Path::new(path);
+    let path = &ductmix_core::config_file(path);
     let mut overrides = vec![format!("flow.r_lambda={}", c.rl)];
     overrides.extend(c.overrides.iter().map(|o| o.to_string()));
     if smoke {

@@ -37,6 +37,8 @@ pub fn install_signal_handlers() {
 pub struct Progress {
     state: Mutex<ProgressState>,
     tty: bool,
+    /// Draw anything at all (`-q` turns progress off).
+    on: bool,
 }
 
 struct ProgressState {
@@ -50,7 +52,7 @@ struct ProgressState {
 }
 
 impl Progress {
-    pub fn new() -> Self {
+    pub fn new(on: bool) -> Self {
         use std::io::IsTerminal;
         let now = Instant::now();
         Self {
@@ -61,6 +63,7 @@ impl Progress {
                 done0: 0,
             }),
             tty: std::io::stderr().is_terminal(),
+            on,
         }
     }
 }
@@ -110,6 +113,9 @@ pub fn progress_line(label: &str, done: u64, total: u64, done0: u64, elapsed: f6
 
 impl ProgressSink for Progress {
     fn tick(&self, label: &str, done: u64, total: u64) {
+        if !self.on {
+            return;
+        }
         let Ok(mut st) = self.state.lock() else {
             return;
         };
@@ -146,7 +152,7 @@ struct StderrLog;
 
 impl log::Log for StderrLog {
     fn enabled(&self, m: &log::Metadata) -> bool {
-        m.level() <= log::Level::Info
+        m.level() <= log::max_level()
     }
     fn log(&self, r: &log::Record) {
         if self.enabled(r.metadata()) {
@@ -158,9 +164,9 @@ impl log::Log for StderrLog {
 
 static LOGGER: StderrLog = StderrLog;
 
-/// Send the library's log records to stderr.
-pub fn install_logger() {
+/// Send the library's log records up to `level` to stderr.
+pub fn install_logger(level: log::LevelFilter) {
     if log::set_logger(&LOGGER).is_ok() {
-        log::set_max_level(log::LevelFilter::Info);
+        log::set_max_level(level);
     }
 }

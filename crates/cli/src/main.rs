@@ -34,6 +34,12 @@ struct Cli {
     /// allocates (exit 2), naming the keys that size it.
     #[arg(long, global = true, value_name = "SIZE")]
     max_memory: Option<String>,
+    /// Quiet: warnings and errors only, no progress.
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    quiet: bool,
+    /// Verbose: also the library's debug lines.
+    #[arg(short, long, global = true)]
+    verbose: bool,
     #[command(subcommand)]
     verb: Verb,
 }
@@ -78,8 +84,19 @@ enum Verb {
     },
     /// Work-precision studies: error of headline numbers against wall time.
     Accuracy(studies::AccuracyArgs),
-    /// Benchmarks (tracers, dem, effects, pde, flow, multirate, memory, or all).
+    /// Benchmarks (tracers, dem, effects, pde, flow, multirate, memory, busy, or all).
     Bench(studies::BenchArgs),
+    /// List every scene key with its type, default, allowed values and what it is (units in brackets).
+    Keys {
+        /// Only the keys under this prefix (e.g. `effects.collisions`).
+        prefix: Option<String>,
+    },
+    /// Print the JSON Schema of the scene format (editors complete and check scenes with it).
+    Schema,
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
+    Completions { shell: clap_complete::Shell },
+    /// Print the man page (roff) of ductmix.
+    Man,
 }
 
 fn main() -> ExitCode {
@@ -102,7 +119,13 @@ fn main() -> ExitCode {
             .num_threads(n)
             .build_global();
     }
-    common::install_logger();
+    common::install_logger(if cli.quiet {
+        log::LevelFilter::Warn
+    } else if cli.verbose {
+        log::LevelFilter::Debug
+    } else {
+        log::LevelFilter::Info
+    });
     let polls = matches!(
         cli.verb,
         Verb::Tracers(_)
@@ -116,7 +139,7 @@ fn main() -> ExitCode {
     if polls {
         common::install_signal_handlers();
     }
-    let progress = common::Progress::new();
+    let progress = common::Progress::new(!cli.quiet);
     let ctl = RunControl {
         stop: common::stop_flag(),
         checkpoint_every: None,
@@ -134,6 +157,26 @@ fn main() -> ExitCode {
         Verb::Figures { dir } => verbs::figures::figures(&dir),
         Verb::Bench(a) => studies::bench(a),
         Verb::Accuracy(a) => studies::accuracy(a, &ctl),
+        Verb::Keys { prefix } => verbs::keys::keys(prefix.as_deref()),
+        Verb::Schema => verbs::keys::schema(),
+        Verb::Completions { shell } => {
+            let mut cmd = <Cli as clap::CommandFactory>::command();
+            let mut buf = Vec::new();
+            clap_complete::generate(shell, &mut cmd, "ductmix", &mut buf);
+            say!("{}", String::from_utf8_lossy(&buf).trim_end());
+            Ok(())
+        }
+        Verb::Man => {
+            let cmd = <Cli as clap::CommandFactory>::command();
+            let mut buf = Vec::new();
+            match clap_mangen::Man::new(cmd).render(&mut buf) {
+                Ok(()) => {
+                    say!("{}", String::from_utf8_lossy(&buf).trim_end());
+                    Ok(())
+                }
+                Err(e) => Err(common::CliError::Io(e.to_string())),
+            }
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -20,6 +20,33 @@ pub use error::{InputError, NumericalFailure};
 pub use params::{DuctGeometry, FlowParameters, ModelConstants};
 pub use rng::CounterRng;
 
+/// Find one of ductmix's own configuration files (`configs/...`, the
+/// defaults of `paper`, `accuracy` and `bench`) from any working directory:
+/// the path as given when it exists (a user's own copy), else in the
+/// ductmix source tree the binary was built from, else in
+/// `<binary>/../share/ductmix/` (an installed copy). Returns the path as
+/// given when none exists, so that the error names it.
+pub fn config_file(rel: impl AsRef<std::path::Path>) -> std::path::PathBuf {
+    let rel = rel.as_ref();
+    if rel.exists() || rel.is_absolute() {
+        return rel.to_path_buf();
+    }
+    let source = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(rel);
+    if source.exists() {
+        return source;
+    }
+    if let Some(share) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(|d| d.join("../share/ductmix").join(rel)))
+        .filter(|p| p.exists())
+    {
+        return share;
+    }
+    rel.to_path_buf()
+}
+
 /// The program version, written into every manifest and figure caption.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
 

@@ -12,7 +12,7 @@ fn default_name() -> String {
 }
 
 /// One simulation.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Scene {
     /// Format version; must be 1. Lets the format evolve without guessing.
@@ -48,7 +48,7 @@ pub struct Scene {
 /// analysis slices and boxes. In `ductmix run` it runs twice, with the D
 /// fitted from the particles and with Taylor's D_E; `ductmix pde` runs it
 /// with `diffusivity` (default D_E).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Pde {
     /// 1: in y only (eq. 29); 2: the y–z cross-section (3D scenes).
@@ -84,7 +84,9 @@ pub struct Pde {
 }
 
 /// The cross-section solver of the PDE.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum PdeSolver {
     #[default]
@@ -129,7 +131,7 @@ impl Default for Pde {
 }
 
 /// The simulation box [m] and what each face is.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Domain {
     /// Box lengths [m]: [Lx, Ly] in 2D, [Lx, Ly, Lz] in 3D. x is the flow direction.
@@ -139,7 +141,7 @@ pub struct Domain {
 }
 
 /// What a face of the box does.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum Face {
     /// New particles enter here (x_min only), species 1 in the lower half of
@@ -171,7 +173,7 @@ impl Face {
 
 /// The faces of the box. Defaults are the paper's channel: inflow at x = 0,
 /// outflow at x = Lx, reflecting transverse faces in y, periodic in z.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Faces {
     #[serde(default = "Faces::d_inflow")]
@@ -227,7 +229,9 @@ impl Default for Faces {
 }
 
 /// How the mass of a 2D disk is computed (docs/MODEL.md §3.4).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Mass2d {
     /// m = 4/3 π r³ ρ: a monolayer of spheres. Default, because it keeps the
@@ -240,7 +244,9 @@ pub enum Mass2d {
 }
 
 /// The initial state of the box.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum InitialState {
     /// No particles; the inflow fills the box.
@@ -255,7 +261,7 @@ pub enum InitialState {
 }
 
 /// The particles (both species are identical but for their colour).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Particles {
     /// Radius r [m]; the paper uses 1e-5 m.
@@ -279,7 +285,7 @@ pub struct Particles {
 }
 
 /// The carrier fluid.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Fluid {
     /// Kinematic viscosity ν [m²/s]; default 1.64e-5 (the paper's air).
@@ -311,7 +317,7 @@ impl Default for Fluid {
 
 /// The turbulence level: Rλ, from which every parameter follows (docs/MODEL.md §2),
 /// or explicit σ_u and ⟨ε⟩.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Flow {
     /// Taylor-scale Reynolds number Rλ [-]. Default 1000 (the paper's upper end).
@@ -367,7 +373,7 @@ impl Default for Flow {
 }
 
 /// Time stepping and duration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Time {
     /// DEM step [s]. Default t_c/20 with collisions on (4e-7 s for the paper's
@@ -397,7 +403,9 @@ pub struct Time {
 }
 
 /// The stepping scheme of the particles.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum SteppingScheme {
     /// Multi-rate where the scene's estimated macro step pays, else fixed
@@ -425,7 +433,7 @@ fn is_default<T: Default + PartialEq>(v: &T) -> bool {
 }
 
 /// The physical effects. A missing table is an effect that is off.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Effects {
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -441,7 +449,9 @@ pub struct Effects {
 }
 
 /// The contact law.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum ContactLawKind {
     /// F = (k δ + γ0 v_n) n (eq. 4), net force not clipped.
@@ -450,7 +460,7 @@ pub enum ContactLawKind {
 }
 
 /// Particle-particle (and particle-wall) contacts.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Collisions {
     #[serde(default)]
@@ -499,7 +509,7 @@ impl Default for Collisions {
 
 /// The drag law (docs/MODEL.md §3.3). All are integrated with an update that is
 /// exact for a constant fluid velocity, so τ ≪ dt is stable.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "law", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Drag {
     /// The paper's law: 1/τ = (3/8) ρ_f C_D |u_s − v| / (ρ_i r_i).
@@ -529,7 +539,9 @@ impl Drag {
 }
 
 /// The integrator of the stochastic model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum Integrator {
     /// Exact update with frozen coefficients; unconditionally stable.
@@ -552,7 +564,9 @@ impl Integrator {
 }
 
 /// The turbulence model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum TurbulenceModel {
     /// Eq. 12: Sawford's second-order model with log-normal ε.
@@ -561,7 +575,7 @@ pub enum TurbulenceModel {
 }
 
 /// Fluid velocity fluctuations seen by the particles, from a tracer pool.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Turbulence {
     #[serde(default)]
@@ -597,7 +611,7 @@ impl Default for Turbulence {
 }
 
 /// The mean fluid velocity ⟨u_s⟩ along x.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "model", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum MeanFlow {
     /// Uniform ⟨u_s⟩ as in the paper.
@@ -643,7 +657,7 @@ impl MeanFlow {
 }
 
 /// The model of a solved duct mean flow, typed from the scene to the solver.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "kebab-case")]
 pub enum DuctModel {
     /// Fully developed laminar flow.
@@ -673,7 +687,7 @@ impl std::fmt::Display for DuctModel {
 
 /// A mean flow solved on the duct cross-section (`flow.duct_width` ×
 /// `flow.duct_height`), with the particle box placed inside it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct DuctFlow {
     /// Bulk velocity U_b [m/s]; default ⟨u_s⟩ from Rλ (eq. 13), so that a
@@ -738,7 +752,7 @@ impl Default for DuctFlow {
 }
 
 /// Constant body acceleration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Gravity {
     /// Acceleration vector [m/s²], one component per dimension.
@@ -746,7 +760,7 @@ pub struct Gravity {
 }
 
 /// Slices and boxes of the mixing analysis (paper sec. IV).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Analysis {
     /// Number of equally spaced slices across the box; default 20.
@@ -813,7 +827,7 @@ impl Default for Analysis {
 }
 
 /// What a run writes besides the manifest and summary.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Output {
     /// Snapshots (SVG) written over the run; default 1 (at the end).

@@ -327,7 +327,7 @@ fn pool_sizes(
     dir: &std::path::Path,
     ctl: &RunControl,
 ) -> Result<Vec<Point>, StudyError> {
-    let scene = std::path::PathBuf::from("configs/quickstart.toml");
+    let scene = ductmix_core::config_file("configs/quickstart.toml");
     let base = ductmix_scene::load_scene_file(&scene, &[]).map_err(StudyError::from)?;
     let r = ductmix_scene::resolve(&base, scene.parent()).map_err(StudyError::from)?;
     let n = r.mean_particles;

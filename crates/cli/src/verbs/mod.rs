@@ -2,5 +2,6 @@
 
 pub mod check;
 pub mod figures;
+pub mod keys;
 pub mod params;
 pub mod studies;

@@ -281,7 +281,7 @@ pub struct PaperArgs {
 
 pub fn paper(a: PaperArgs, ctl: &RunControl) -> Result<(), CliError> {
     let o = ductmix_study::paper::PaperOptions {
-        set: a.set,
+        set: ductmix_core::config_file(&a.set),
         out: a.out,
         figures_only: a.figures_only,
     };
@@ -339,7 +339,7 @@ pub fn accuracy(a: AccuracyArgs, ctl: &RunControl) -> Result<(), CliError> {
             ComponentArg::All => Component::All,
         },
         smoke: a.smoke,
-        scene: a.scene,
+        scene: ductmix_core::config_file(&a.scene),
         r_lambda: a.r_lambda,
         force: a.force,
         reevaluate: a.reevaluate,
