@@ -221,3 +221,58 @@ fn check_opens_the_data_file_and_refuses_another_atom_style_by_name() {
         "{err}"
     );
 }
+
+#[test]
+fn force_removes_the_previous_runs_files_and_an_output_change_needs_none() {
+    let dir = tmp("force");
+    let out = dir.join("run");
+    let run = |sets: &[&str], force: bool| {
+        let mut c = ductmix();
+        c.args(["run"])
+            .arg(root().join("configs/quickstart.toml"))
+            .arg("--out")
+            .arg(&out)
+            .args([
+                "--set",
+                "time.transits=0.2",
+                "--set",
+                "analysis.warmup_transits=0.1",
+            ]);
+        for s in sets {
+            c.args(["--set", s]);
+        }
+        if force {
+            c.arg("--force");
+        }
+        c.output().unwrap()
+    };
+    let a = run(&["output.snapshots=3", "output.vtk=true"], false);
+    assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    assert!(out.join("snapshot_002.csv").is_file() && out.join("particles_002.vtp").is_file());
+    // Only [output] changed: the same configuration, no --force needed, and
+    // the first run's extra snapshots are gone.
+    let b = run(&["output.snapshots=1"], false);
+    assert!(b.status.success(), "{}", String::from_utf8_lossy(&b.stderr));
+    assert!(!out.join("snapshot_002.csv").exists() && !out.join("particles.pvd").exists());
+    // Another configuration: refused without --force, cleared with it.
+    let c = run(&["output.snapshots=2", "flow.r_lambda=900"], false);
+    assert_eq!(c.status.code(), Some(2));
+    let d = run(&["output.snapshots=2", "flow.r_lambda=900"], true);
+    assert!(d.status.success(), "{}", String::from_utf8_lossy(&d.stderr));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    let files: Vec<&str> = m["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert!(files.contains(&"snapshot_001.csv") && files.contains(&"summary.json"));
+    for f in std::fs::read_dir(&out).unwrap() {
+        let n = f.unwrap().file_name().to_string_lossy().into_owned();
+        assert!(
+            n == "manifest.json" || n.starts_with('.') || files.contains(&n.as_str()),
+            "{n} is not this run's"
+        );
+    }
+}

@@ -831,7 +831,7 @@ pub fn accuracy(a: &AccuracyOptions, ctl: &RunControl) -> Result<String, StudyEr
     // own accuracy-<component>.csv and figure, and the summary keeps the
     // components of earlier passes.
     let config = json!({ "smoke": a.smoke, "scene": a.scene, "r_lambda": a.r_lambda });
-    let out = OutDir::prepare(&a.out, "accuracy", "accuracy", &config, &[], a.force)?;
+    let out = OutDir::prepare(&a.out, "accuracy", "accuracy", &config, &[], a.force, false)?;
     let mut points = Vec::new();
     for c in &comps {
         if a.reevaluate {

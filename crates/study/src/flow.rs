@@ -278,6 +278,7 @@ pub fn flow(a: &FlowOptions, ctl: &RunControl) -> Result<String, StudyError> {
             df.model, df.cells_y, df.cells_z
         )],
         a.force,
+        true,
     )?;
     let caption = format!(
         "{} — {} duct flow, U_b = {:.4} m/s — ductmix {}",

@@ -24,6 +24,94 @@ pub fn git_revision() -> Option<String> {
     option_env!("DUCTMIX_GIT_REVISION").map(str::to_string)
 }
 
+/// A configuration without its `[output]` table (which does not change the
+/// results).
+fn without_output(c: &Value) -> Value {
+    let mut c = c.clone();
+    if let Some(m) = c.as_object_mut() {
+        m.remove("output");
+    }
+    c
+}
+
+/// The files of a run directory, relative names, one level of folders
+/// (`flow/…`) included; the lock and temporary files excluded.
+fn run_files(dir: &Path) -> Vec<String> {
+    let mut out = Vec::new();
+    let walk = |d: &Path, prefix: &str, out: &mut Vec<String>| -> Vec<PathBuf> {
+        let mut sub = Vec::new();
+        if let Ok(rd) = std::fs::read_dir(d) {
+            for e in rd.filter_map(|e| e.ok()) {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if name == LOCK_FILE || name.starts_with('.') || name == "manifest.json" {
+                    continue;
+                }
+                let p = e.path();
+                if p.is_dir() {
+                    sub.push(p);
+                } else {
+                    out.push(format!("{prefix}{name}"));
+                }
+            }
+        }
+        sub
+    };
+    for s in walk(dir, "", &mut out) {
+        let name = s
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        walk(&s, &format!("{name}/"), &mut out);
+    }
+    out.sort();
+    out
+}
+
+/// Remove the files the previous run in `dir` listed in its manifest (older
+/// manifests without a list: the files ductmix writes, by their kinds).
+fn clear_previous(dir: &Path) -> Result<(), StudyError> {
+    let old: Value = std::fs::read_to_string(dir.join("manifest.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(Value::Null);
+    let listed: Vec<String> = match old.get("files").and_then(Value::as_array) {
+        Some(a) => a
+            .iter()
+            .filter_map(|v| v.as_str().map(String::from))
+            .collect(),
+        None => run_files(dir)
+            .into_iter()
+            .filter(|n| {
+                [
+                    ".csv",
+                    ".svg",
+                    ".json",
+                    ".vtk",
+                    ".vtp",
+                    ".pvd",
+                    ".lammpstrj",
+                    ".data",
+                    ".log",
+                    ".bin",
+                ]
+                .iter()
+                .any(|x| n.ends_with(x))
+            })
+            .collect(),
+    };
+    for n in listed {
+        // Only plain names inside the directory.
+        if n.split('/').any(|c| c == ".." || c.is_empty()) {
+            continue;
+        }
+        let p = dir.join(&n);
+        if p.is_file() {
+            std::fs::remove_file(&p).map_err(|e| ductmix_core::output::named(&p, e))?;
+        }
+    }
+    Ok(())
+}
+
 fn unix_now() -> f64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -137,6 +225,12 @@ impl OutDir {
     /// Prepare `dir` for a run of `verb` whose canonical configuration is
     /// `config`. An existing directory with a manifest of a different
     /// configuration is refused unless `force` is set.
+    ///
+    /// With `clear` (a fresh run, not a resume) the files the previous run
+    /// in `dir` wrote (its manifest's `files`) are removed first, so that a
+    /// directory never mixes two runs' files (stale snapshots of a run with
+    /// more of them, figures of another configuration). A change in
+    /// `[output]` only is the same configuration: no `--force` is needed.
     pub fn prepare(
         dir: &Path,
         verb: &str,
@@ -144,6 +238,7 @@ impl OutDir {
         config: &Value,
         effects: &[String],
         force: bool,
+        clear: bool,
     ) -> Result<Self, StudyError> {
         if dir.symlink_metadata().is_ok() && !dir.exists() {
             let to = std::fs::read_link(dir).unwrap_or_default();
@@ -189,7 +284,7 @@ impl OutDir {
                 .ok()
                 .and_then(|t| serde_json::from_str(&t).ok())
                 .unwrap_or(Value::Null);
-            if old.get("config") != Some(config)
+            if old.get("config").map(without_output) != Some(without_output(config))
                 || old.get("verb").and_then(|v| v.as_str()) != Some(verb)
             {
                 return Err(StudyError::Input(format!(
@@ -203,6 +298,9 @@ impl OutDir {
         }
         std::fs::create_dir_all(dir).map_err(|e| ductmix_core::output::named(dir, e))?;
         let lock = DirLock::take(dir)?;
+        if clear && mpath.exists() {
+            clear_previous(dir)?;
+        }
         let manifest = json!({
             "program": "ductmix",
             "version": ductmix_core::VERSION,
@@ -246,9 +344,11 @@ impl OutDir {
         self.write_manifest()
     }
 
-    /// Write `summary.json` and close the manifest with the given status.
+    /// Write `summary.json` and close the manifest with the given status
+    /// and the list of the files in the directory (what `--force` removes).
     pub fn finish(mut self, summary: &Value, status: &str) -> Result<(), StudyError> {
         write_json_atomic(&self.dir.join("summary.json"), summary)?;
+        self.manifest["files"] = json!(run_files(&self.dir));
         self.manifest["status"] = json!(status);
         self.manifest["start_time_unix"] = json!(self.start_unix);
         self.manifest["end_time_unix"] = json!(unix_now());

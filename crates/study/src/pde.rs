@@ -178,6 +178,7 @@ pub fn pde(a: &PdeOptions, ctl: &RunControl) -> Result<String, StudyError> {
             ),
         }],
         a.force,
+        true,
     )?;
     let res = match solve(&r, &pde, diffusivity, field.as_ref(), ctl) {
         Ok(res) => res,

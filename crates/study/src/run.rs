@@ -512,7 +512,7 @@ pub fn run_scene(o: &RunOptions, ctl: &RunControl) -> StudyResult<RunOutcome> {
         .clone()
         .ok_or_else(|| StudyError::Input("`ductmix run` needs --out DIR".into()))?;
     let r = load_resolved(&scene_path, &o.set)?;
-    let out = prepare_out(&r, &out_dir, o.force)?;
+    let out = prepare_out(&r, &out_dir, o.force, true)?;
     let base = scene_path.parent().map(|p| p.to_path_buf());
     match r.scene.dimension {
         2 => drive(ParticleRun::<2>::new(&r, base, ctl), out, ctl),
@@ -611,13 +611,21 @@ fn resume_d<const D: usize>(
     let r = ductmix_scene::resolve(&scene, st.base_dir.as_deref())?;
     // The manifest's configuration follows the [output] change: this is the
     // same run, so its directory is not "another configuration's".
-    let out = prepare_out(&r, dir, true)?;
+    let out = prepare_out(&r, dir, true, false)?;
     drive(ParticleRun::<D>::from_state(st, &r, ctl), out, ctl)
 }
 
-fn prepare_out(r: &Resolved, dir: &Path, force: bool) -> StudyResult<OutDir> {
+fn prepare_out(r: &Resolved, dir: &Path, force: bool, clear: bool) -> StudyResult<OutDir> {
     let config = serde_json::to_value(&r.scene).map_err(|e| StudyError::Io(e.to_string()))?;
-    let mut out = OutDir::prepare(dir, "run", &r.scene.name, &config, &r.effects_on, force)?;
+    let mut out = OutDir::prepare(
+        dir,
+        "run",
+        &r.scene.name,
+        &config,
+        &r.effects_on,
+        force,
+        clear,
+    )?;
     // What `check` would have said about the scene's numbers, said again.
     for w in &r.warnings {
         log::warn!("{w}");

@@ -192,6 +192,7 @@ pub fn tracers(a: &TracerOptions, ctl: &RunControl) -> Result<String, StudyError
             integrator.name()
         )],
         a.force || a.resume,
+        !a.resume,
     )?;
     out.annotate(
         "flow_parameters",
