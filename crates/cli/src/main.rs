@@ -61,6 +61,7 @@ enum Verb {
         /// Take the fluid, particle and duct data from a scene (default: the paper's).
         #[arg(long)]
         scene: Option<PathBuf>,
+        /// Override a value of that scene: --set key.path=value (repeatable).
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<String>,
     },

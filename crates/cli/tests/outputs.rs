@@ -276,3 +276,52 @@ fn force_removes_the_previous_runs_files_and_an_output_change_needs_none() {
         );
     }
 }
+
+#[test]
+fn every_option_of_every_verb_has_help_text() {
+    let verbs: &[&[&str]] = &[
+        &["check"],
+        &["params"],
+        &["tracers"],
+        &["run"],
+        &["pde"],
+        &["flow"],
+        &["sweep", "plan"],
+        &["sweep", "run"],
+        &["sweep", "merge"],
+        &["sweep", "compare"],
+        &["paper"],
+        &["figures"],
+        &["accuracy"],
+        &["bench"],
+        &["keys"],
+        &["schema"],
+        &["completions"],
+        &["man"],
+    ];
+    for v in verbs {
+        let o = ductmix().args(*v).arg("--help").output().unwrap();
+        assert!(o.status.success(), "{v:?}");
+        let text = String::from_utf8_lossy(&o.stdout).into_owned();
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, l) in lines.iter().enumerate() {
+            let t = l.trim_start();
+            if !t.starts_with("--") && !(t.starts_with('-') && t.chars().nth(2) == Some(',')) {
+                continue;
+            }
+            // The help is on the line itself (after two spaces) or the next.
+            let own = t
+                .split_once("  ")
+                .map(|(_, h)| !h.trim().is_empty())
+                .unwrap_or(false);
+            let next = lines
+                .get(i + 1)
+                .map(|n| {
+                    let n = n.trim_start();
+                    !n.is_empty() && !n.starts_with('-')
+                })
+                .unwrap_or(false);
+            assert!(own || next, "{v:?}: option without help: {l}");
+        }
+    }
+}
