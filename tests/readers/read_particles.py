@@ -5,6 +5,7 @@ what they hold: VTK's own XML PolyData reader for every `.vtp` of a
 parser of LAMMPS `dump custom` text (what OVITO reads).
 
     python3 tests/readers/read_particles.py RUN_DIR
+    python3 tests/readers/read_particles.py --fields fields.vtk   (the duct flow)
 
 Prints one JSON object; exits 1 when a file cannot be read or is
 inconsistent (cells != points, arrays of the wrong length)."""
@@ -57,6 +58,25 @@ def read_dump(path):
     return {"atoms": n, "columns": cols, "timestep": int(lines[lines.index("ITEM: TIMESTEP") + 1])}
 
 
+def read_fields(path):
+    r = vtk.vtkRectilinearGridReader()
+    r.SetFileName(str(path))
+    r.ReadAllScalarsOn()
+    r.ReadAllVectorsOn()
+    r.Update()
+    g = r.GetOutput()
+    cd = g.GetCellData()
+    arrays = {cd.GetArray(i).GetName(): cd.GetArray(i).GetNumberOfComponents()
+              for i in range(cd.GetNumberOfArrays())}
+    for i in range(cd.GetNumberOfArrays()):
+        a = cd.GetArray(i)
+        if a.GetNumberOfTuples() != g.GetNumberOfCells():
+            raise SystemExit(f"{path}: {a.GetName()} has {a.GetNumberOfTuples()} tuples, {g.GetNumberOfCells()} cells")
+    u = vtk_to_numpy(cd.GetArray("velocity"))
+    return {"cells": g.GetNumberOfCells(), "dimensions": list(g.GetDimensions()),
+            "arrays": arrays, "u_max": float(u[:, 0].max()), "v_max": float(abs(u[:, 1:]).max())}
+
+
 def main(run):
     run = Path(run)
     pvd = ET.parse(run / "particles.pvd").getroot()
@@ -75,4 +95,7 @@ def main(run):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    if sys.argv[1] == "--fields":
+        print(json.dumps(read_fields(sys.argv[2]), indent=1, sort_keys=True))
+    else:
+        main(sys.argv[1])

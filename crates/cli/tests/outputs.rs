@@ -325,3 +325,56 @@ fn every_option_of_every_verb_has_help_text() {
         }
     }
 }
+
+#[test]
+fn the_duct_flows_fields_read_back_with_vtks_reader() {
+    let dir = tmp("fields");
+    let out = dir.join("flow");
+    let o = ductmix()
+        .args(["flow"])
+        .arg(root().join("configs/duct-wall-2d.toml"))
+        .arg("--out")
+        .arg(&out)
+        .arg("--vtk")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let have_vtk = Command::new("python3")
+        .args(["-c", "import vtk"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !have_vtk {
+        assert!(
+            std::env::var_os("DUCTMIX_REQUIRE_READERS").is_none(),
+            "Python's vtk is required here: python3 -m pip install vtk"
+        );
+        eprintln!("Python's vtk is not installed: the VTK reader check is skipped");
+        return;
+    }
+    let r = Command::new("python3")
+        .arg(root().join("tests/readers/read_particles.py"))
+        .arg("--fields")
+        .arg(out.join("fields.vtk"))
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    // The whole duct's cells (the CSV has one row per cell), u as a vector
+    // along x.
+    let rows = csv_rows(&out.join("fields.csv"));
+    assert_eq!(v["cells"].as_u64().unwrap() as usize, rows);
+    assert_eq!(v["arrays"]["velocity"], 3);
+    for a in ["u", "k", "epsilon", "nu_t", "sigma_u"] {
+        assert_eq!(v["arrays"][a], 1, "{a}");
+    }
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let ub = s["bulk_velocity"].as_f64().unwrap();
+    let umax = v["u_max"].as_f64().unwrap();
+    assert!(
+        umax > ub && umax < 1.5 * ub,
+        "u_max {umax} against u_b {ub}"
+    );
+    assert_eq!(v["v_max"].as_f64().unwrap(), 0.0);
+}

@@ -1071,7 +1071,14 @@ impl FigureSpec {
     }
 
     pub fn figure(&self, csv: &CsvTable) -> Result<Figure, String> {
-        let mut f = Figure::new(&self.title, &self.caption, &self.x_label, &self.y_label);
+        // Sidecars written before lengths were drawn in mm: a position axis
+        // in metres is drawn in mm too, so that one figure family keeps one
+        // unit.
+        let (x_label, x_scale) = match self.x_label.strip_suffix(" [m]") {
+            Some(a) if self.x_scale == 1.0 && (a == "x" || a == "y") => (format!("{a} [mm]"), 1e3),
+            _ => (self.x_label.clone(), self.x_scale),
+        };
+        let mut f = Figure::new(&self.title, &self.caption, &x_label, &self.y_label);
         f.log_x = self.log_x;
         f.log_y = self.log_y;
         f.vlines = self.vlines.clone();
@@ -1085,7 +1092,7 @@ impl FigureSpec {
             let y = csv
                 .column(col)
                 .ok_or_else(|| format!("{}: no column {col}", self.csv))?;
-            let pts = x.iter().map(|v| v * self.x_scale).zip(y).collect();
+            let pts = x.iter().map(|v| v * x_scale).zip(y).collect();
             let mut series = Series::line(name, pts);
             series.markers = *markers;
             if let Some(ec) = self.errors.get(col) {

@@ -249,6 +249,12 @@ fn vtk_text(s: &FlowSolution, cells: &[(f64, f64, f64, f64, usize)]) -> String {
         t.push_str(&join(&cells.iter().map(|c| f[c.4]).collect::<Vec<_>>()));
         t.push('\n');
     }
+    // The mean velocity as a vector (along x, the flow direction), so that
+    // ParaView's glyphs and stream tracers take it as it is.
+    t.push_str("VECTORS velocity double\n");
+    for c in cells {
+        t.push_str(&format!("{:e} 0 0\n", s.u[c.4]));
+    }
     t
 }
 

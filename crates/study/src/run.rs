@@ -663,7 +663,8 @@ fn drive<const D: usize>(
         let fdir = out.dir.join("flow");
         std::fs::create_dir_all(&fdir).map_err(|e| ductmix_core::output::named(&fdir, e))?;
         let cap = format!("{} — mean flow — ductmix {}", s.name, ductmix_core::VERSION);
-        crate::flow::write_flow_outputs(&fdir, &d.solution, &cap, false)?;
+        // `output.vtk` also asks for the flow's fields as VTK (fields.vtk).
+        crate::flow::write_flow_outputs(&fdir, &d.solution, &cap, s.output.vtk)?;
         out.annotate("mean_flow", crate::flow::flow_summary(&d.solution));
         out.annotate(
             "duct_coupling",
