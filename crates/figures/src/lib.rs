@@ -1099,8 +1099,25 @@ impl FigureSpec {
                 series.y_err = csv
                     .column(ec)
                     .ok_or_else(|| format!("{}: no column {ec}", self.csv))?;
+            } else if let Some(e) = csv.column(&format!("{col}_stderr")) {
+                // A column's standard error beside it (sidecars older than
+                // the `errors` map).
+                series.y_err = e;
             }
-            series.group = self.groups.get(col).cloned();
+            // A fit `C_fit` shares the colour of its points `C`.
+            series.group = self.groups.get(col).cloned().or_else(|| {
+                let base = col.strip_suffix("_fit").unwrap_or(col);
+                self.curves
+                    .iter()
+                    .any(|(c, _, _)| c == base && c != col)
+                    .then(|| base.to_string())
+                    .or_else(|| {
+                        self.curves
+                            .iter()
+                            .any(|(c, _, _)| c == &format!("{col}_fit"))
+                            .then(|| col.clone())
+                    })
+            });
             f.series.push(series);
         }
         Ok(f)
@@ -1308,6 +1325,25 @@ mod tests {
         let mut g = Figure::new("t", "c", "x", "y");
         g.series.push(Series::line("none", vec![(0.0, f64::NAN)]));
         assert!(g.layout(800, 530).note.unwrap().contains("no data"));
+    }
+
+    #[test]
+    fn an_old_sidecar_gets_its_error_bars_fit_colour_and_mm() {
+        // A `.fig.json` written before the errors and groups maps existed.
+        let spec: FigureSpec = serde_json::from_str(
+            r#"{"kind":"xy","csv":"lambda.csv","title":"t","caption":"c","x":"x","x_label":"x [m]","y_label":"Λ",
+                "curves":[["lambda","Λ",true],["lambda_fit","fit",false]]}"#,
+        )
+        .unwrap();
+        let mut csv = CsvTable::new(&["x", "lambda", "lambda_stderr", "lambda_fit"]);
+        csv.push(vec![0.001, 0.5, 0.05, 0.45]);
+        csv.push(vec![0.002, 1.0, 0.07, 1.05]);
+        let f = spec.figure(&csv).unwrap();
+        assert_eq!(f.x_label, "x [mm]");
+        assert_eq!(f.series[0].points[1].0, 2.0);
+        assert_eq!(f.series[0].y_err, [0.05, 0.07]);
+        let d = f.drawn();
+        assert_eq!(d[0].colour, d[1].colour);
     }
 
     #[test]
