@@ -265,10 +265,15 @@ pub enum InitialState {
 #[serde(deny_unknown_fields)]
 pub struct Particles {
     /// Radius r [m]; the paper uses 1e-5 m.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub radius: f64,
     /// Material density ρ_i [kg/m³]; the paper uses 3000.
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub density: f64,
-    /// Volume fraction ρv [-] (eq. 20), kept constant by the inflow.
+    /// Volume fraction ρv [-] (eq. 20), kept constant by the inflow; below
+    /// random close packing (0.84 for disks, 0.64 for spheres: the schema
+    /// states the 2D bound).
+    #[schemars(range(min = 0.0), extend("exclusiveMaximum" = 0.84))]
     pub volume_fraction: f64,
     /// 2D mass convention.
     #[serde(default)]
@@ -294,6 +299,7 @@ pub struct Fluid {
     /// Density ρ_f [kg/m³]; default 1.14, the value the paper's Stokes numbers
     /// imply (air near 35 °C, docs/MODEL.md §2).
     #[serde(default = "Fluid::d_rho")]
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub density: f64,
 }
 
@@ -322,6 +328,7 @@ impl Default for Fluid {
 pub struct Flow {
     /// Taylor-scale Reynolds number Rλ [-]. Default 1000 (the paper's upper end).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub r_lambda: Option<f64>,
     /// Explicit rms velocity σ_u [m/s] (with `mean_dissipation`; replaces Rλ).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -380,13 +387,16 @@ pub struct Time {
     /// particles), else the larger of that and 0.05 of the drag relaxation
     /// time. Refused above t_c/5.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub step: Option<f64>,
     /// Simulated duration [s]. Give either this or `transits`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub duration: Option<f64>,
     /// Duration in box transits Lx/⟨u_s⟩. Default 2 (one to fill and settle,
     /// one to measure).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub transits: Option<f64>,
     /// How the particles are stepped: "fixed" (every particle at `step`),
     /// "multi-rate" (contacts at `step`, free flight in macro steps of up to
@@ -399,6 +409,7 @@ pub struct Time {
     /// Largest macro step of the multi-rate scheme in steps [-]. Default
     /// 1000 (the list skin and the tracer step bound it first at low Rλ).
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 1))]
     pub max_step_ratio: Option<u64>,
 }
 
@@ -467,9 +478,11 @@ pub struct Collisions {
     pub law: ContactLawKind,
     /// Spring stiffness k [N/m]; the paper's 1.0.
     #[serde(default = "Collisions::d_k")]
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub stiffness: f64,
     /// Dashpot coefficient γ0 [kg/s]; the paper's 1e-6 (restitution 0.53).
     #[serde(default = "Collisions::d_g")]
+    #[schemars(range(min = 0.0))]
     pub damping: f64,
     /// Neighbour-list skin [m]. Default 0.25 r without turbulence (uniform
     /// streaming never triggers a rebuild, so only the slow relative motion
@@ -765,6 +778,7 @@ pub struct Gravity {
 pub struct Analysis {
     /// Number of equally spaced slices across the box; default 20.
     #[serde(default = "Analysis::d_slices")]
+    #[schemars(range(min = 1, max = 10000))]
     pub slices: usize,
     /// Explicit slice centres x_s [m] (replaces `slices`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -774,9 +788,11 @@ pub struct Analysis {
     pub slice_width: Option<f64>,
     /// Boxes n_s across y per slice; default 20.
     #[serde(default = "Analysis::d_boxes")]
+    #[schemars(range(min = 1, max = 10000))]
     pub boxes: usize,
     /// Boxes n_s,z across z (3D; eqs. 35-36); default 1.
     #[serde(default = "Analysis::d_boxes_z")]
+    #[schemars(range(min = 1))]
     pub boxes_z: usize,
     /// Sampling interval [DEM steps]; default the larger of 50 and 1/2000
     /// of a transit (50 above Rλ ≈ 300 in the paper's boxes; at low Rλ a
@@ -787,9 +803,11 @@ pub struct Analysis {
     /// Warm-up before counting, in transits; default 1 (the box is refilled
     /// by the inflow once).
     #[serde(default = "Analysis::d_warm")]
+    #[schemars(range(min = 0.0))]
     pub warmup_transits: f64,
     /// Batches for the statistical errors (batch means); default 8.
     #[serde(default = "Analysis::d_batches")]
+    #[schemars(range(min = 2, max = 1000))]
     pub batches: usize,
 }
 
@@ -855,12 +873,14 @@ pub struct Output {
     /// Wall-clock seconds between checkpoints; default 300. A checkpoint is
     /// also written on SIGINT or SIGTERM.
     #[serde(default = "Output::d_ckpt")]
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub checkpoint_interval: f64,
     /// The 99th percentile of the overlap δ/r above which a run warns that
     /// its contacts leave the small-overlap regime the linear spring-dashpot
     /// models [-]; default 0.05 (5 % of the radius, where the contact force
     /// of real grains is already far from linear).
     #[serde(default = "Output::d_overlap")]
+    #[schemars(extend("exclusiveMinimum" = 0))]
     pub overlap_warning: f64,
 }
 

@@ -142,11 +142,18 @@ fn walk(
             values.push(c.to_string());
         }
     }
-    let range = match (s1.get("minimum"), s1.get("maximum")) {
-        (Some(a), Some(b)) => Some(format!("{a} … {b}")),
-        (Some(a), None) => Some(format!(">= {a}")),
-        (None, Some(b)) => Some(format!("<= {b}")),
-        _ => None,
+    // The range the schema states (inclusive or exclusive bounds).
+    let lower = s1
+        .get("exclusiveMinimum")
+        .map(|a| format!("> {a}"))
+        .or_else(|| s1.get("minimum").map(|a| format!(">= {a}")));
+    let upper = s1
+        .get("exclusiveMaximum")
+        .map(|b| format!("< {b}"))
+        .or_else(|| s1.get("maximum").map(|b| format!("<= {b}")));
+    let range = match (lower, upper) {
+        (Some(a), Some(b)) => Some(format!("{a}, {b}")),
+        (a, b) => a.or(b),
     };
     // The key's own doc, else its type's (not a variant's).
     let doc = if doc.is_empty() {
@@ -241,6 +248,13 @@ mod tests {
             .unwrap();
         assert_eq!(ow.default, Some(serde_json::json!(0.05)));
         assert!(ow.doc.contains("overlap"), "{}", ow.doc);
+        let r = keys.iter().find(|k| k.path == "particles.radius").unwrap();
+        assert_eq!(r.allowed.as_deref(), Some("> 0"), "{r:?}");
+        let v = keys
+            .iter()
+            .find(|k| k.path == "particles.volume_fraction")
+            .unwrap();
+        assert_eq!(v.allowed.as_deref(), Some(">= 0.0, < 0.84"), "{v:?}");
         let scheme = keys.iter().find(|k| k.path == "time.scheme").unwrap();
         assert!(
             scheme
