@@ -23,6 +23,27 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
+/// Whether Python's `vtk` can read the files back. CI installs it
+/// (`.ci/run`) and sets DUCTMIX_REQUIRE_READERS, where its absence fails
+/// the test; elsewhere the reader check is skipped with a note.
+fn vtk_reader_available() -> bool {
+    let have = Command::new("python3")
+        .args(["-c", "import vtk"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !have {
+        assert!(
+            std::env::var_os("DUCTMIX_REQUIRE_READERS").is_none(),
+            "Python's vtk is required here: python3 -m pip install vtk"
+        );
+        eprintln!(
+            "Python's vtk is not installed: the VTK reader check is skipped (python3 -m pip install vtk)"
+        );
+    }
+    have
+}
+
 /// Rows of a CSV (header excluded).
 fn csv_rows(p: &Path) -> usize {
     std::fs::read_to_string(p).unwrap().lines().count() - 1
@@ -58,20 +79,7 @@ fn paraview_and_ovito_files_read_back_with_independent_readers() {
         );
         assert!(out.join(format!("particles_{stem}.lammpstrj")).is_file());
     }
-    let have_vtk = Command::new("python3")
-        .args(["-c", "import vtk"])
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    if !have_vtk {
-        // CI installs it (.ci/run) and sets DUCTMIX_REQUIRE_READERS.
-        assert!(
-            std::env::var_os("DUCTMIX_REQUIRE_READERS").is_none(),
-            "Python's vtk is required here: python3 -m pip install vtk"
-        );
-        eprintln!(
-            "Python's vtk is not installed: the VTK reader check is skipped (python3 -m pip install vtk)"
-        );
+    if !vtk_reader_available() {
         return;
     }
     let r = Command::new("python3")
@@ -339,17 +347,7 @@ fn the_duct_flows_fields_read_back_with_vtks_reader() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let have_vtk = Command::new("python3")
-        .args(["-c", "import vtk"])
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    if !have_vtk {
-        assert!(
-            std::env::var_os("DUCTMIX_REQUIRE_READERS").is_none(),
-            "Python's vtk is required here: python3 -m pip install vtk"
-        );
-        eprintln!("Python's vtk is not installed: the VTK reader check is skipped");
+    if !vtk_reader_available() {
         return;
     }
     let r = Command::new("python3")
