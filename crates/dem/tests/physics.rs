@@ -616,3 +616,81 @@ fn interpenetration_stops_the_fused_sweep_with_the_pair() {
     run::<2>();
     run::<3>();
 }
+
+/// The collision rate of an elastic gas of soft disks and spheres against
+/// Enskog's hard-particle value ω = 2 n σ χ √(π T/m) (2D) and
+/// 4 n σ² χ √(π T/m) (3D), σ = 2r, T/m the velocity variance per component,
+/// χ the contact value of the pair correlation (Henderson's
+/// (1 − 7φ/16)/(1 − φ)² for disks, Carnahan–Starling's (1 − φ/2)/(1 − φ)³
+/// for spheres). The onsets are counted where the force pass finds a pair
+/// in contact that was apart one step before. At φ = 0.1 Enskog's rate is
+/// within a few per cent of hard-particle molecular dynamics; about 10⁴
+/// collisions make a statistical error near 1 %; the largest overlap stays
+/// below 0.1 r, so the disks are nearly hard. Second, every linear spring-dashpot
+/// collision without damping lasts half a period of the normal spring, t_c
+/// for a head-on one, so the mean number of contacts per particle is the
+/// rate times about t_c.
+#[test]
+fn collision_rate_of_an_elastic_gas_matches_enskog() {
+    fn run<const D: usize>(l: f64, warm: usize, measured: usize) -> (f64, f64, f64, f64) {
+        let dt = contact_time() / 20.0;
+        let mut w = random_gas::<D>(0.1, l, dt, 0.0, 11);
+        for _ in 0..warm {
+            w.step_once().unwrap();
+        }
+        let n = w.p.len() as f64;
+        let t_over_m = |w: &World<D>| 2.0 * w.kinetic_energy() / (n * D as f64 * mass());
+        let (o0, t0, c0, p0) = (
+            w.contacts.onsets,
+            w.time,
+            w.contacts.contact_sum,
+            w.contacts.particle_sum,
+        );
+        let tm0 = t_over_m(&w);
+        for _ in 0..measured {
+            w.step_once().unwrap();
+        }
+        let tm = 0.5 * (tm0 + t_over_m(&w));
+        let count = w.contacts.onsets.count - o0.count;
+        let rate = 2.0 * count / (n * (w.time - t0));
+        let phi = 0.1;
+        let volume = if D == 2 {
+            std::f64::consts::PI * R * R
+        } else {
+            4.0 / 3.0 * std::f64::consts::PI * R * R * R
+        };
+        let nd = phi / volume;
+        let sigma = 2.0 * R;
+        let enskog = if D == 2 {
+            let chi = (1.0 - 7.0 * phi / 16.0) / (1.0 - phi).powi(2);
+            2.0 * nd * sigma * chi * (std::f64::consts::PI * tm).sqrt()
+        } else {
+            let chi = (1.0 - phi / 2.0) / (1.0 - phi).powi(3);
+            4.0 * nd * sigma * sigma * chi * (std::f64::consts::PI * tm).sqrt()
+        };
+        let contacts = 2.0 * (w.contacts.contact_sum - c0) / (w.contacts.particle_sum - p0);
+        assert!(
+            w.contacts.max_overlap_ratio < 0.1,
+            "{}",
+            w.contacts.max_overlap_ratio
+        );
+        (count, rate, enskog, contacts / (rate * contact_time()))
+    }
+    for (d, (count, rate, enskog, duration)) in [
+        (2, run::<2>(300.0 * R, 3000, 15000)),
+        (3, run::<3>(60.0 * R, 1000, 4000)),
+    ] {
+        eprintln!(
+            "{d}D: {count} collisions, rate {rate:.1} 1/s, Enskog {enskog:.1}, duration/t_c {duration:.4}"
+        );
+        assert!(count > 8000.0, "{d}D: {count} collisions");
+        assert!(
+            (rate / enskog - 1.0).abs() < 0.05,
+            "{d}D: rate {rate} against Enskog's {enskog}"
+        );
+        assert!(
+            (duration - 1.0).abs() < 0.05,
+            "{d}D: mean contact duration {duration} t_c"
+        );
+    }
+}

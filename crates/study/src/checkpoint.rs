@@ -30,7 +30,7 @@ const MAGIC: &[u8; 8] = b"DUCTMIXK";
 /// neighbour list's displacement bound counts a reflection per mirrored
 /// axis (a version 5 bound would rebuild, and so reorder storage, at other
 /// steps than a fresh run of this version).
-pub const FORMAT_VERSION: u32 = 6;
+pub const FORMAT_VERSION: u32 = 7;
 
 const HEADER: usize = 8 + 4 + 1 + 1 + 2 + 8 + 8;
 

@@ -407,6 +407,7 @@ mod tests {
                         ("seed".into(), seed.to_string()),
                     ],
                     overrides: vec![],
+                    config: Value::Null,
                 };
                 let cd = case_dir(&dir, &c);
                 std::fs::create_dir_all(&cd).unwrap();

@@ -133,6 +133,10 @@ pub struct Observers {
     pub snap_no: usize,
     /// The outflow flux profile (duct scenes with an outflow face).
     pub flux: Option<OutflowFlux>,
+    /// The world's contact onsets and its time at the first analysis
+    /// sample: the collision rate is measured from there (after the
+    /// warm-up).
+    pub collisions_since: Option<(ductmix_dem::world::Onsets, f64)>,
 }
 
 impl Observers {
@@ -153,6 +157,7 @@ impl Observers {
             count_n: 0.0,
             snap_no: 0,
             flux: None,
+            collisions_since: None,
         }
     }
 
@@ -188,6 +193,9 @@ impl Observers {
                 }
             }
             w.sample_overlaps();
+            if self.collisions_since.is_none() {
+                self.collisions_since = Some((w.contacts.onsets, w.time));
+            }
             self.count_sum += w.box_count() as f64;
             self.count_n += 1.0;
         }

@@ -26,7 +26,7 @@ pub fn git_revision() -> Option<String> {
 
 /// A configuration without its `[output]` table (which does not change the
 /// results).
-fn without_output(c: &Value) -> Value {
+pub(crate) fn without_output(c: &Value) -> Value {
     let mut c = c.clone();
     if let Some(m) = c.as_object_mut() {
         m.remove("output");

@@ -150,6 +150,15 @@ pub(crate) fn report<const D: usize>(
         "mixing_intercept": res.mixing_intercept,
         "undefined": undefined_reasons(&res, 0.8 * lx),
     });
+    if let Some(m) = summary.as_object_mut() {
+        m.extend(collision_summary(
+            obs.collisions_since,
+            &w,
+            &r,
+            count_sum,
+            count_n,
+        ));
+    }
     let mut flux = None;
     if let Some(d) = &duct {
         // Particle flux through the outflow face per y-bin against ρv ū/V_p
@@ -404,4 +413,92 @@ pub fn undefined_reasons(res: &ductmix_analysis::MixingResult, x_ref: f64) -> Va
         m.insert("dispersion_coefficient".into(), json!(r));
     }
     Value::Object(m)
+}
+
+/// The collision statistics after the warm-up (`Onsets`), against the
+/// granular-gas mean free time of the paper's eq. 34 and the Kolmogorov time:
+/// `collision_rate` (collisions per box particle and second: two particles
+/// per onset, over the mean box count times the measured time),
+/// `collision_mean_free_time` (its inverse), the mean normal approach and
+/// relative speeds at the onset, `granular_free_time_eq34` (eq. 34,
+/// τ_g = π r/(2√2 ρv ⟨u_s⟩), the disks' form; for spheres the same kinetic
+/// theory gives r/(3√2 ρv ⟨u_s⟩), used in 3D), the same with the measured
+/// relative speed in place of ⟨u_s⟩ (`granular_free_time_measured_speed`;
+/// particles enter with the mean flow's velocity, so ⟨u_s⟩ is not their
+/// relative speed), and `kolmogorov_time` τ_η. Without collisions, or
+/// before the first analysis sample, the fields are null.
+fn collision_summary<const D: usize>(
+    since: Option<(ductmix_dem::world::Onsets, f64)>,
+    w: &ductmix_dem::World<D>,
+    r: &Resolved,
+    count_sum: f64,
+    count_n: f64,
+) -> serde_json::Map<String, Value> {
+    let mut m = serde_json::Map::new();
+    let rv = r.scene.particles.volume_fraction;
+    let radius = r.scene.particles.radius;
+    let free_time = |u: f64| {
+        if D == 2 {
+            std::f64::consts::PI * radius / (2.0 * 2f64.sqrt() * rv * u)
+        } else {
+            radius / (3.0 * 2f64.sqrt() * rv * u)
+        }
+    };
+    m.insert("kolmogorov_time".into(), json!(r.params.kolmogorov_time));
+    m.insert(
+        "granular_free_time_eq34".into(),
+        json!(free_time(r.params.mean_velocity)),
+    );
+    let measured = (|| {
+        let (since, t0) = since?;
+        w.cfg.contact?;
+        let o = w.contacts.onsets;
+        let (count, span, n_mean) = (o.count - since.count, w.time - t0, count_sum / count_n);
+        (span > 0.0 && n_mean > 0.0).then_some(())?;
+        let rate = 2.0 * count / (n_mean * span);
+        let mean = |a: f64, b: f64| {
+            if count > 0.0 {
+                (a - b) / count
+            } else {
+                f64::NAN
+            }
+        };
+        let vn = mean(o.normal_speed_sum, since.normal_speed_sum);
+        let vr = mean(o.speed_sum, since.speed_sum);
+        Some((count, rate, vn, vr))
+    })();
+    let num = |x: f64| if x.is_finite() { json!(x) } else { Value::Null };
+    match measured {
+        Some((count, rate, vn, vr)) => {
+            m.insert("collisions".into(), json!(count));
+            m.insert("collision_rate".into(), json!(rate));
+            m.insert(
+                "collision_mean_free_time".into(),
+                num(if rate > 0.0 {
+                    1.0 / rate
+                } else {
+                    f64::INFINITY
+                }),
+            );
+            m.insert("collision_normal_speed".into(), num(vn));
+            m.insert("collision_relative_speed".into(), num(vr));
+            m.insert(
+                "granular_free_time_measured_speed".into(),
+                num(free_time(vr)),
+            );
+        }
+        None => {
+            for k in [
+                "collisions",
+                "collision_rate",
+                "collision_mean_free_time",
+                "collision_normal_speed",
+                "collision_relative_speed",
+                "granular_free_time_measured_speed",
+            ] {
+                m.insert(k.into(), Value::Null);
+            }
+        }
+    }
+    m
 }

@@ -43,6 +43,11 @@ pub struct Case {
     /// (path, value as written with --set).
     pub axes: Vec<(String, String)>,
     pub overrides: Vec<String>,
+    /// The case's scene as its manifest records it (`config`), kept to
+    /// recognise a case directory written under another id; not in
+    /// `sweep.json`.
+    #[serde(skip)]
+    pub config: Value,
 }
 
 /// The plan, written to DIR/sweep.json by every shard (identically).
@@ -124,7 +129,11 @@ pub fn plan(sweep: &Path) -> Result<Plan, StudyError> {
         ductmix_scene::resolve(&scene, base.parent()).map_err(|e| {
             StudyError::Input(format!("case {index} ({}): {e}", picks_text(&picks)))
         })?;
-        let canonical = serde_json::to_string(&scene).map_err(|e| StudyError::Io(e.to_string()))?;
+        let config = serde_json::to_value(&scene).map_err(|e| StudyError::Io(e.to_string()))?;
+        // The [output] table does not enter the results (a run resumes
+        // across a change of it), so it does not enter the id either: new
+        // output options, or other output settings, keep the finished cases.
+        let canonical = crate::outdir::without_output(&config).to_string();
         let id = format!(
             "{:016x}",
             fnv1a(format!("{canonical}\n{}", ductmix_core::VERSION).as_bytes())
@@ -134,6 +143,7 @@ pub fn plan(sweep: &Path) -> Result<Plan, StudyError> {
             id,
             axes: picks,
             overrides,
+            config,
         });
     }
     Ok(Plan {
@@ -197,6 +207,60 @@ pub(crate) fn case_dir(out: &Path, c: &Case) -> PathBuf {
     out.join("cases").join(format!("case-{}", c.id))
 }
 
+/// Give the planned cases their directories back where an earlier version
+/// of ductmix named them by another id: a case directory whose manifest
+/// records the same program version and the same scene apart from
+/// `[output]` (the case's physics) is renamed to the planned name. Ids
+/// once hashed the `[output]` table, so a new output option renamed every
+/// case and a sweep would have run its finished cases again. Returns the
+/// number of directories renamed.
+fn adopt_renamed_cases(out: &Path, p: &Plan) -> Result<usize, StudyError> {
+    let cases = out.join("cases");
+    let Ok(entries) = std::fs::read_dir(&cases) else {
+        return Ok(0);
+    };
+    let planned: std::collections::BTreeSet<PathBuf> =
+        p.cases.iter().map(|c| case_dir(out, c)).collect();
+    // Directories not named by the plan, with their physics.
+    let mut strays: Vec<(PathBuf, Value)> = Vec::new();
+    let mut names: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|d| d.is_dir() && !planned.contains(d))
+        .collect();
+    names.sort();
+    for d in names {
+        let Some(m) = crate::outdir::read_manifest(&d) else {
+            continue;
+        };
+        if m["version"].as_str() != Some(ductmix_core::VERSION) {
+            continue;
+        }
+        if let Some(c) = m.get("config") {
+            strays.push((d, crate::outdir::without_output(c)));
+        }
+    }
+    let mut renamed = 0;
+    for c in &p.cases {
+        let to = case_dir(out, c);
+        if to.exists() || strays.is_empty() {
+            continue;
+        }
+        let physics = crate::outdir::without_output(&c.config);
+        if let Some(k) = strays.iter().position(|(_, v)| *v == physics) {
+            let (from, _) = strays.swap_remove(k);
+            std::fs::rename(&from, &to).map_err(|e| ductmix_core::output::named(&from, e))?;
+            log::info!(
+                "case {} ({}): kept the results of {} (the same scene apart from [output])",
+                c.index,
+                c.id,
+                from.display()
+            );
+            renamed += 1;
+        }
+    }
+    Ok(renamed)
+}
+
 /// A sweep folder holds one sweep: a folder with another sweep's
 /// `sweep.json` (another base scene or other axes; more values on the same
 /// axes extend a sweep and are welcome), a single run's directory, or a
@@ -255,6 +319,7 @@ pub fn run_shard(
     refuse_foreign_folder(out, &p)?;
     let cases = out.join("cases");
     std::fs::create_dir_all(&cases).map_err(|e| ductmix_core::output::named(&cases, e))?;
+    adopt_renamed_cases(out, &p)?;
     write_json_atomic(&out.join("sweep.json"), &p)?;
     let mut failed = 0;
     let total = p.cases.len();

@@ -49,6 +49,36 @@ fn merge_is_shard_count_independent() {
     let before = std::fs::read(case.join("manifest.json")).unwrap();
     run_shard(&sweep, &b, (0, 2), &ctl()).unwrap();
     assert_eq!(std::fs::read(case.join("manifest.json")).unwrap(), before);
+    // A finished case under another name (an id of an earlier version, which
+    // hashed the [output] table too) is kept, not run again; a directory
+    // with other physics is not taken for it.
+    let cases = b.join("cases");
+    let old_name = cases.join("case-00000000000000aa");
+    std::fs::rename(&case, &old_name).unwrap();
+    let other = cases.join("case-00000000000000bb");
+    let other_case = cases.join(format!("case-{}", p.cases[1].id));
+    std::fs::rename(&other_case, &other).unwrap();
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(other.join("manifest.json")).unwrap())
+            .unwrap();
+    m["config"]["seed"] = serde_json::json!(77);
+    std::fs::write(other.join("manifest.json"), m.to_string()).unwrap();
+    let other_manifest = std::fs::read(other.join("manifest.json")).unwrap();
+    // Only shard 1/2 here (case 1 is in it): case 0 is renamed back by
+    // every shard, before any case runs.
+    run_shard(&sweep, &b, (1, 2), &ctl()).unwrap();
+    assert!(!old_name.exists(), "the old directory is renamed");
+    assert_eq!(std::fs::read(case.join("manifest.json")).unwrap(), before);
+    assert_eq!(
+        std::fs::read(other.join("manifest.json")).unwrap(),
+        other_manifest,
+        "a case with another seed is left alone"
+    );
+    assert!(
+        other_case.join("summary.json").is_file(),
+        "case 1 ran afresh"
+    );
+    std::fs::remove_dir_all(&other).unwrap();
     merge(&a).unwrap();
     merge(&b).unwrap();
     for f in ["sweep.csv", "merge.json", "mixing_slope.svg"] {

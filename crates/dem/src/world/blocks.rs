@@ -57,6 +57,8 @@ struct ShareRows<'s, const D: usize> {
 /// Per block: contact statistics and, in a fused pass, the drift results.
 struct BlockResult<const D: usize> {
     contacts: f64,
+    /// Contact onsets and their speeds (`Onsets`).
+    onsets: Onsets,
     max_overlap: f64,
     /// First pair closer than one radius: (i, j, δ/r).
     bad: Option<(usize, usize, f64)>,
@@ -84,6 +86,9 @@ struct BlockKernel<'a, const D: usize> {
     r: f64,
     /// Contact distance squared (2r)² [m²].
     d2: f64,
+    /// The step [s]: a pair in contact whose centres were 2r or more apart
+    /// one step before (x − dt v) has just begun its contact.
+    dt: f64,
     /// The contact law (eq. 4).
     law: ContactLaw,
     images: Images<D>,
@@ -122,6 +127,7 @@ impl<const D: usize> BlockKernel<'_, D> {
         let len = x.len();
         let (r, d2, law) = (self.r, self.d2, self.law);
         let mut contacts = 0.0;
+        let mut onsets = Onsets::default();
         let mut maxo: f64 = 0.0;
         let mut bad = None;
         // Gravity first (the order of every sum is fixed: gravity, the
@@ -155,7 +161,9 @@ impl<const D: usize> BlockKernel<'_, D> {
                     bad = Some((i, j, delta / r));
                 }
                 let n = d / dist.max(1e-300);
-                let fij = law.pair_force(delta, n, v[li] - vj);
+                let v_rel = v[li] - vj;
+                onsets.observe(d, v_rel, n, self.dt, d2);
+                let fij = law.pair_force(delta, n, v_rel);
                 fb[i - plo] += fij;
                 if j < phi {
                     fb[j - plo] -= fij;
@@ -170,6 +178,7 @@ impl<const D: usize> BlockKernel<'_, D> {
         }
         BlockResult {
             contacts,
+            onsets,
             max_overlap: maxo,
             bad,
             drift: None,
@@ -368,6 +377,7 @@ impl<const D: usize> World<D> {
                 mg,
                 r,
                 d2: 4.0 * r * r,
+                dt: self.cfg.dt,
                 law: c,
                 images: Images::new(self.cfg.lengths, self.periodic()),
                 wall_lo,
@@ -438,6 +448,7 @@ impl<const D: usize> World<D> {
         let mut first_bad = None;
         for res in results {
             contacts += res.contacts;
+            self.contacts.add_onsets(&res.onsets);
             self.contacts.max_overlap_ratio = self.contacts.max_overlap_ratio.max(res.max_overlap);
             if first_bad.is_none() {
                 first_bad = res.bad;

@@ -80,6 +80,55 @@ pub struct ContactStats {
     pub max_overlap_ratio: f64,
     /// Histogram of δ/r in 1000 bins over [0, 1].
     pub overlap_hist: Vec<u64>,
+    /// Pair contacts begun (collisions), with their speeds.
+    pub onsets: Onsets,
+}
+
+/// Contact onsets: a pair found in contact at a force evaluation whose
+/// centres were 2r or more apart one step before. With velocity Verlet the
+/// positions of the previous step are exactly x − dt v with the half-step
+/// velocities the force pass reads, so the test needs no stored pair state
+/// (a face crossing in that step is not undone: a reflected or wrapped
+/// particle's onset may be missed, rarely). Sums are per block in a fixed
+/// order, hence thread-independent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Onsets {
+    /// Collisions (pairs) [-].
+    pub count: f64,
+    /// Σ over collisions of the normal approach speed −(v_i − v_j)·n [m/s].
+    pub normal_speed_sum: f64,
+    /// Σ over collisions of the relative speed |v_i − v_j| [m/s].
+    pub speed_sum: f64,
+}
+
+impl Onsets {
+    /// Count the pair at separation `d` (from j to i, images applied,
+    /// |d| < 2r), relative velocity `v_rel` = v_i − v_j and unit normal `n`
+    /// if it was not in contact one step `dt` before; `d2` = (2r)².
+    #[inline(always)]
+    pub fn observe<const D: usize>(
+        &mut self,
+        d: Vect<D>,
+        v_rel: Vect<D>,
+        n: Vect<D>,
+        dt: f64,
+        d2: f64,
+    ) {
+        if (d - dt * v_rel).norm_squared() >= d2 {
+            self.count += 1.0;
+            self.normal_speed_sum += -v_rel.dot(&n);
+            self.speed_sum += v_rel.norm();
+        }
+    }
+}
+
+impl ContactStats {
+    /// Add one block's or group's onsets (in the fixed block order).
+    pub(crate) fn add_onsets(&mut self, o: &Onsets) {
+        self.onsets.count += o.count;
+        self.onsets.normal_speed_sum += o.normal_speed_sum;
+        self.onsets.speed_sum += o.speed_sum;
+    }
 }
 
 /// Wall time spent in the phases of [`World::advance`] (profiling).

@@ -147,6 +147,7 @@ struct GroupResult<const D: usize> {
     events: Vec<(u64, u32, u8, u8, f64)>,
     entered: u64,
     contacts: f64,
+    onsets: Onsets,
     max_overlap: f64,
     bad: Option<(usize, usize, f64, u64)>,
     /// Largest Σ |v − v̄| dt of a member [m].
@@ -1048,6 +1049,7 @@ impl<const D: usize> World<D> {
                 self.p.entry_y[i] = res.entry_y[li];
             }
             contacts += res.contacts;
+            self.contacts.add_onsets(&res.onsets);
             max_overlap = max_overlap.max(res.max_overlap);
             if bad.is_none() {
                 bad = res.bad;
@@ -1171,6 +1173,7 @@ impl<const D: usize> World<D> {
         let mut disp = vec![0.0f64; idx.len()];
         let mut events = Vec::new();
         let (mut entered, mut contacts, mut maxo) = (0u64, 0.0, 0.0f64);
+        let mut onsets = Onsets::default();
         let mut bad = None;
         let mut nonfinite = None;
         let mut velocity_sum = Vect::<D>::zeros();
@@ -1278,7 +1281,9 @@ impl<const D: usize> World<D> {
                         bad = Some((idx[a], idx[b], delta / r, s));
                     }
                     let n = d / dist.max(1e-300);
-                    let fab = law.pair_force(delta, n, v[a] - v[b]);
+                    let v_rel = v[a] - v[b];
+                    onsets.observe(d, v_rel, n, dt, 4.0 * r * r);
+                    let fab = law.pair_force(delta, n, v_rel);
                     f[a] += fab;
                     f[b] -= fab;
                     contacts += 1.0;
@@ -1336,6 +1341,7 @@ impl<const D: usize> World<D> {
             events,
             entered,
             contacts,
+            onsets,
             max_overlap: maxo,
             bad,
             displacement: disp.iter().copied().fold(0.0, f64::max),
