@@ -183,7 +183,10 @@ impl MixingAccumulator {
             .map(|s| (s.x, s.lambda))
             .collect();
         let fit = linear_fit(&pts);
+        let power = power_law_fit(&pts);
         MixingResult {
+            mixing_exponent: power.slope,
+            mixing_exponent_stderr: power.slope_stderr,
             slices,
             mixing_slope: fit.slope,
             mixing_slope_stderr: fit.slope_stderr,
@@ -350,6 +353,17 @@ pub struct LinearFit {
     pub r2: f64,
 }
 
+/// The power law y ∝ x^p through the points with x, y > 0: the
+/// least-squares line of ln y against ln x (its slope is p).
+pub fn power_law_fit(p: &[(f64, f64)]) -> LinearFit {
+    let logs: Vec<(f64, f64)> = p
+        .iter()
+        .filter(|&&(x, y)| x > 0.0 && y > 0.0)
+        .map(|&(x, y)| (x.ln(), y.ln()))
+        .collect();
+    linear_fit(&logs)
+}
+
 pub fn linear_fit(p: &[(f64, f64)]) -> LinearFit {
     let n = p.len() as f64;
     if p.len() < 2 {
@@ -406,6 +420,11 @@ pub struct MixingResult {
     pub mixing_intercept: f64,
     pub mixing_fit_r2: f64,
     pub mixing_fit_points: usize,
+    /// The exponent p of a power law Λ ∝ x^p fitted (least squares in
+    /// ln Λ, ln x) to the slices of the linear fit with Λ > 0 [-]; 1 for a
+    /// mixing zone that grows linearly from zero, 2 for y ∝ x² spreading.
+    pub mixing_exponent: f64,
+    pub mixing_exponent_stderr: f64,
     pub mixing_length_90: f64,
     /// The level 0.9 n_s that defines x_90 [-].
     pub lambda_limit: f64,
@@ -667,6 +686,49 @@ mod tests {
         let _ = lx;
         let got = r.slices[0].dispersion.coefficient;
         assert!((got / d - 1.0).abs() < 0.02, "{got} vs {d}");
+    }
+
+    /// Fronts of width w ∝ x^q (q = 1/2: diffusion with a constant D; q = 2:
+    /// the ballistic y ∝ x² of a weakly coupled particle) give Λ ∝ x^q: the
+    /// power-law fit returns q while the front spans many boxes and stays
+    /// far from the walls.
+    #[test]
+    fn mixing_exponent_of_power_law_fronts() {
+        for q in [0.5, 2.0] {
+            let n_slices = 10;
+            let boxes = 400;
+            let geo = SliceGeometry {
+                positions: (0..n_slices)
+                    .map(|i| 1.0 + 2.0 * i as f64 / (n_slices - 1) as f64)
+                    .collect(),
+                width: 1e-3,
+                ly: 1.0,
+                boxes,
+                lz: 1.0,
+                boxes_z: 1,
+            };
+            let mut acc = MixingAccumulator::new(geo.clone(), 1);
+            let mut pts = Vec::new();
+            for &x in &geo.positions {
+                // At least 4 boxes wide (Δy = 1/400), at most 36.
+                let w = 0.01 * f64::powf(x, q);
+                for k in 0..boxes {
+                    let y = (k as f64 + 0.5) / boxes as f64;
+                    let rho1 = 0.5 * (1.0 - erf((y - 0.5) / w));
+                    let n1 = (1e3 * rho1).round() as usize;
+                    pts.extend((0..n1).map(|_| ([x, y, 0.0], 1u8)));
+                    pts.extend((n1..1000).map(|_| ([x, y, 0.0], 2u8)));
+                }
+            }
+            acc.sample(0, pts.into_iter());
+            let r = acc.evaluate(1.0);
+            assert_eq!(r.mixing_fit_points, n_slices);
+            assert!(
+                (r.mixing_exponent / q - 1.0).abs() < 0.02,
+                "q = {q}: p = {}",
+                r.mixing_exponent
+            );
+        }
     }
 
     #[test]

@@ -137,6 +137,8 @@ pub(crate) fn report<const D: usize>(
         "mixing_slope_stderr": res.mixing_slope_stderr,
         "mixing_fit_r2": res.mixing_fit_r2,
         "mixing_fit_points": res.mixing_fit_points,
+        "mixing_exponent": res.mixing_exponent,
+        "mixing_exponent_stderr": res.mixing_exponent_stderr,
         "mixing_length_90": res.mixing_length_90,
         "mixing_length_90_extrapolated": res.mixing_length_90_extrapolated(),
         "dispersion_coefficient": res.dispersion_at(0.8 * lx),

@@ -43,9 +43,8 @@ pub struct Case {
     /// (path, value as written with --set).
     pub axes: Vec<(String, String)>,
     pub overrides: Vec<String>,
-    /// The case's scene as its manifest records it (`config`), kept to
-    /// recognise a case directory written under another id; not in
-    /// `sweep.json`.
+    /// The case's physics (`physics_of` its scene), kept to recognise a
+    /// case directory written under another id; not in `sweep.json`.
     #[serde(skip)]
     pub config: Value,
 }
@@ -126,7 +125,7 @@ pub fn plan(sweep: &Path) -> Result<Plan, StudyError> {
             .map_err(|e| StudyError::Input(format!("case {index}: {e}")))?;
         // The physics too: a value the scene refuses is found here, not
         // when its case runs.
-        ductmix_scene::resolve(&scene, base.parent()).map_err(|e| {
+        let resolved = ductmix_scene::resolve(&scene, base.parent()).map_err(|e| {
             StudyError::Input(format!("case {index} ({}): {e}", picks_text(&picks)))
         })?;
         let config = serde_json::to_value(&scene).map_err(|e| StudyError::Io(e.to_string()))?;
@@ -143,7 +142,7 @@ pub fn plan(sweep: &Path) -> Result<Plan, StudyError> {
             id,
             axes: picks,
             overrides,
-            config,
+            config: physics_of(&config, resolved.sample_every),
         });
     }
     Ok(Plan {
@@ -207,6 +206,21 @@ pub(crate) fn case_dir(out: &Path, c: &Case) -> PathBuf {
     out.join("cases").join(format!("case-{}", c.id))
 }
 
+/// A scene as a manifest records it (`config`), reduced to what decides a
+/// case's results: without `[output]`, and with `analysis.sample_every`
+/// written out (builds before the multi-rate scheme always wrote their
+/// default of 50; now a scene leaves it to the default max(50,
+/// transit/2000 steps), which `resolved_sample_every` is; a value given
+/// stays as given).
+pub(crate) fn physics_of(config: &Value, resolved_sample_every: u64) -> Value {
+    let mut c = crate::outdir::without_output(config);
+    if let Some(a) = c.get_mut("analysis").and_then(|a| a.as_object_mut()) {
+        a.entry("sample_every")
+            .or_insert_with(|| json!(resolved_sample_every));
+    }
+    c
+}
+
 /// Give the planned cases their directories back where an earlier version
 /// of ductmix named them by another id: a case directory whose manifest
 /// records the same program version and the same scene apart from
@@ -236,7 +250,7 @@ fn adopt_renamed_cases(out: &Path, p: &Plan) -> Result<usize, StudyError> {
             continue;
         }
         if let Some(c) = m.get("config") {
-            strays.push((d, crate::outdir::without_output(c)));
+            strays.push((d, c.clone()));
         }
     }
     let mut renamed = 0;
@@ -245,8 +259,13 @@ fn adopt_renamed_cases(out: &Path, p: &Plan) -> Result<usize, StudyError> {
         if to.exists() || strays.is_empty() {
             continue;
         }
-        let physics = crate::outdir::without_output(&c.config);
-        if let Some(k) = strays.iter().position(|(_, v)| *v == physics) {
+        // A stray that left sample_every to its default had the planned
+        // case's default if its physics is the planned case's.
+        let every = c.config["analysis"]["sample_every"].as_u64().unwrap_or(0);
+        if let Some(k) = strays
+            .iter()
+            .position(|(_, v)| physics_of(v, every) == c.config)
+        {
             let (from, _) = strays.swap_remove(k);
             std::fs::rename(&from, &to).map_err(|e| ductmix_core::output::named(&from, e))?;
             log::info!(
@@ -396,10 +415,11 @@ pub fn mean_and_stderr(v: &[f64]) -> (f64, f64) {
 }
 
 /// Headline numbers of a case, in the table's column order.
-const COLUMNS: [&str; 10] = [
+const COLUMNS: [&str; 13] = [
     "mixing_slope",
     "mixing_slope_stderr",
     "mixing_fit_r2",
+    "mixing_exponent",
     "mixing_length_90",
     "dispersion_coefficient",
     "taylor_diffusivity",
@@ -407,7 +427,39 @@ const COLUMNS: [&str; 10] = [
     "volume_fraction_measured",
     "max_overlap_ratio",
     "particles_mean",
+    "collision_rate",
+    "collision_relative_speed",
 ];
+
+/// The exponent p of Λ ∝ x^p from a finished case's `lambda.csv`, over the
+/// slices of the linear fit (those before Λ first reaches 0.9 n_s, n_s from
+/// its manifest's `analysis.boxes`), as `MixingAccumulator::evaluate` fits
+/// it; NaN if the table cannot be read.
+fn exponent_from_lambda_table(case: &Path) -> f64 {
+    let boxes = crate::outdir::read_manifest(case)
+        .and_then(|m| m["config"]["analysis"]["boxes"].as_f64())
+        .unwrap_or(20.0);
+    let Ok(text) = std::fs::read_to_string(case.join("lambda.csv")) else {
+        return f64::NAN;
+    };
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let (Some(ix), Some(il)) = (
+        header.iter().position(|h| *h == "x"),
+        header.iter().position(|h| *h == "lambda"),
+    ) else {
+        return f64::NAN;
+    };
+    let pts: Vec<(f64, f64)> = lines
+        .filter_map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            Some((c.get(ix)?.parse().ok()?, c.get(il)?.parse().ok()?))
+        })
+        .take_while(|&(_, l): &(f64, f64)| l < 0.9 * boxes)
+        .filter(|(_, l)| l.is_finite())
+        .collect();
+    ductmix_analysis::power_law_fit(&pts).slope
+}
 
 /// Collect the cases of a sweep folder in plan order: `sweep.csv`,
 /// `merge.json`, the sweep's figures. Returns the one-line report.
@@ -467,7 +519,13 @@ pub fn merge(dir: &Path) -> Result<String, StudyError> {
         }
         let mut vals = BTreeMap::new();
         for k in COLUMNS {
-            let x = s[k].as_f64().unwrap_or(f64::NAN);
+            let x = match (k, s[k].as_f64()) {
+                (_, Some(x)) => x,
+                // Cases run before ductmix reported it: the same fit from
+                // the case's own Λ(x) table.
+                ("mixing_exponent", None) => exponent_from_lambda_table(&cd),
+                _ => f64::NAN,
+            };
             row.push(x);
             vals.insert(k.to_string(), x);
         }
