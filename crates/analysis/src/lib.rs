@@ -13,8 +13,10 @@
 //!   erf⁻¹ amplifies counting noise without bound) or with fewer than 20
 //!   particles are excluded, and a slice needs three boxes.
 
+pub mod structure;
 use serde::{Deserialize, Serialize};
 use statrs::function::erf::erf_inv;
+pub use structure::{StructureAccumulator, StructureBin};
 
 /// Slices and boxes.
 #[derive(Debug, Clone, Serialize, Deserialize)]

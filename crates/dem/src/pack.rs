@@ -1,9 +1,16 @@
 //! Non-overlapping packings of equal particles: random sequential addition
-//! (RSA) below its jamming limit, a jittered simple lattice above it.
+//! (RSA) below its jamming limit, a jittered simple lattice above it, and a
+//! close-packed lattice (triangular in 2D, face-centred cubic in 3D) where
+//! the simple one cannot hold the particles.
 //!
 //! RSA jams at ρv ≈ 0.547 (disks) and 0.384 (spheres) (docs/MODEL.md §2); the
 //! paper's ρv up to 0.6 (2D) and 0.5 (3D) therefore use a lattice whose sites
-//! are jittered by as much as the spacing allows without contact.
+//! are jittered by as much as the spacing allows without contact. The
+//! simple lattice holds at most π/4 ≈ 0.785 (square) and π/6 ≈ 0.524
+//! (cubic); the close-packed one π/(2√3) ≈ 0.907 and π/(3√2) ≈ 0.740, above
+//! random close packing (0.84, 0.64), the largest ρv a scene accepts.
+//! Existing packings are unchanged: the close-packed lattice is used only
+//! where the simple one fails.
 
 use ductmix_core::rng::CounterRng;
 use ductmix_core::space::{Vect, rsa_jamming};
@@ -37,7 +44,127 @@ pub fn pack<const D: usize>(
             return Ok(p);
         }
     }
-    lattice(region, r, n, rng)
+    lattice(region, r, n, rng).or_else(|simple| {
+        close_packed(region, r, n, rng).map_err(|close| format!("{simple}; {close}"))
+    })
+}
+
+/// The close-packed lattice: the sites of a grid with spacings c_k whose
+/// indices sum to an even number (a checkerboard). With c_y = √3 c_x in 2D
+/// it is the triangular lattice (nearest distance 2 c_x), with equal c_k in
+/// 3D the face-centred cubic one (nearest distance √2 c). A periodic axis
+/// takes an even number of sites so that the parity holds across the wrap.
+/// `n` of the sites are chosen at random and jittered within the gap.
+fn close_packed<const D: usize>(
+    region: &Region<D>,
+    r: f64,
+    n: usize,
+    rng: &mut CounterRng,
+) -> Result<Vec<Vect<D>>, String> {
+    // Nominal spacing ratios and the smallest scale s without contact.
+    let ratio: [f64; D] = std::array::from_fn(|k| if D == 2 && k == 1 { 3f64.sqrt() } else { 1.0 });
+    let s_min = if D == 2 { r } else { 2f64.sqrt() * r };
+    let sites_of = |s: f64| -> ([usize; D], [f64; D]) {
+        let mut m = [0usize; D];
+        let mut c = [0.0; D];
+        for k in 0..D {
+            let (_, wk) = span(region, r, k);
+            let ck = s * ratio[k];
+            if region.periodic[k] {
+                // An even number of sites, spacing ≥ c_k.
+                let mk = (((wk / ck) * (1.0 + 1e-9)).floor() as usize / 2 * 2).max(2);
+                m[k] = mk;
+                c[k] = wk / mk as f64;
+            } else {
+                let mk = ((wk / ck) * (1.0 + 1e-9)).floor() as usize + 1;
+                m[k] = mk;
+                c[k] = if mk > 1 {
+                    wk / (mk - 1) as f64
+                } else {
+                    f64::INFINITY
+                };
+            }
+        }
+        (m, c)
+    };
+    let count = |m: &[usize; D]| -> usize {
+        let total: usize = m.iter().product();
+        (0..total).filter(|&q| parity(q, m) == 0).count()
+    };
+    let mut s = {
+        let vol: f64 = (0..D).map(|k| span(region, r, k).1.max(2.0 * r)).product();
+        let cell: f64 = ratio.iter().product();
+        (2.0 * vol / (n as f64 * cell)).powf(1.0 / D as f64)
+    };
+    let (m, c) = loop {
+        let (m, c) = sites_of(s);
+        if count(&m) >= n {
+            break (m, c);
+        }
+        if s == s_min {
+            return Err(format!(
+                "nor in a close-packed lattice: {n} particles of radius {r:e} m need more room than this region's {} sites",
+                count(&m)
+            ));
+        }
+        s = (s * 0.995).max(s_min);
+    };
+    // The nearest distance: 2 c_k along an axis, √(c_a² + c_b²) across two.
+    let mut dmin = f64::INFINITY;
+    for a in 0..D {
+        dmin = dmin.min(2.0 * c[a]);
+        for b in a + 1..D {
+            dmin = dmin.min((c[a] * c[a] + c[b] * c[b]).sqrt());
+        }
+    }
+    if dmin < 2.0 * r * (1.0 - 1e-12) {
+        return Err(format!(
+            "cannot place {n} particles without overlap: close-packed spacing {dmin:e} m < 2r"
+        ));
+    }
+    let sites: Vec<usize> = (0..m.iter().product())
+        .filter(|&q| parity(q, &m) == 0)
+        .collect();
+    let total = sites.len();
+    let mut pick: Vec<usize> = (0..total).collect();
+    for i in 0..n {
+        let j = i + rng.below((total - i) as u64) as usize;
+        pick.swap(i, j);
+    }
+    let mut chosen: Vec<usize> = pick[..n].iter().map(|&i| sites[i]).collect();
+    chosen.sort_unstable();
+    let jit = 0.5 * (dmin - 2.0 * r) / (D as f64).sqrt() * 0.999;
+    let mut pts = Vec::with_capacity(n);
+    for q in chosen {
+        let mut rem = q;
+        let mut x = Vect::<D>::zeros();
+        for k in 0..D {
+            let i = rem % m[k];
+            rem /= m[k];
+            let (a0, wk) = span(region, r, k);
+            let centre = if m[k] == 1 && !region.periodic[k] {
+                a0 + 0.5 * wk
+            } else {
+                a0 + c[k] * i as f64
+            };
+            x[k] = centre + jit * (2.0 * rng.uniform() - 1.0);
+            if !region.periodic[k] {
+                x[k] = x[k].clamp(a0, a0 + wk);
+            }
+        }
+        pts.push(x);
+    }
+    Ok(pts)
+}
+
+/// The parity of the index sum of grid site `q` (axis 0 fastest).
+fn parity<const D: usize>(mut q: usize, m: &[usize; D]) -> usize {
+    let mut sum = 0;
+    for &mk in m {
+        sum += q % mk;
+        q /= mk;
+    }
+    sum % 2
 }
 
 fn span<const D: usize>(region: &Region<D>, r: f64, k: usize) -> (f64, f64) {
@@ -292,6 +419,49 @@ mod tests {
         let n = (0.5 * 4e-4 * 1e-3 * 3e-4 / (4.0 / 3.0 * std::f64::consts::PI * r * r * r)).round()
             as usize;
         let p = pack(&slab, r, n, 0.5, &mut rng).unwrap();
+        assert_eq!(p.len(), n);
+        assert!(min_gap(&p, &slab) >= 2.0 * r * (1.0 - 1e-9));
+    }
+
+    /// Above the simple lattice's limits (π/4 for disks, π/6 for spheres)
+    /// the close-packed lattice holds the particles up to random close
+    /// packing, without overlap, inside the walls; beyond its own limit
+    /// (0.907, 0.740) the error names both lattices.
+    #[test]
+    fn close_packed_lattice_reaches_random_close_packing() {
+        let r = 1e-5;
+        // The paper's 2D reservoir slab: 40 r along the periodic x, 2 mm
+        // between walls in y.
+        let region = Region::<2> {
+            lo: [0.0, 0.0],
+            hi: [4e-4, 2e-3],
+            periodic: [true, false],
+        };
+        let area = 4e-4 * 2e-3;
+        for phi in [0.78, 0.80, 0.84] {
+            let n = (phi * area / (std::f64::consts::PI * r * r)).round() as usize;
+            let mut rng = CounterRng::new(5, StreamKind::Test, 0);
+            let p = pack(&region, r, n, phi, &mut rng).unwrap();
+            assert_eq!(p.len(), n, "φ = {phi}");
+            assert!(min_gap(&p, &region) >= 2.0 * r * (1.0 - 1e-9), "φ = {phi}");
+            assert!(
+                p.iter()
+                    .all(|x| x[1] >= r * 0.999999 && x[1] <= 2e-3 - r * 0.999999)
+            );
+        }
+        let n = (0.92 * area / (std::f64::consts::PI * r * r)).round() as usize;
+        let mut rng = CounterRng::new(5, StreamKind::Test, 0);
+        let e = pack(&region, r, n, 0.92, &mut rng).unwrap_err();
+        assert!(e.contains("close-packed"), "{e}");
+        let slab = Region::<3> {
+            lo: [0.0; 3],
+            hi: [4e-4, 1e-3, 3e-4],
+            periodic: [true, false, true],
+        };
+        let n = (0.6 * 4e-4 * 1e-3 * 3e-4 / (4.0 / 3.0 * std::f64::consts::PI * r * r * r)).round()
+            as usize;
+        let mut rng = CounterRng::new(6, StreamKind::Test, 0);
+        let p = pack(&slab, r, n, 0.6, &mut rng).unwrap();
         assert_eq!(p.len(), n);
         assert!(min_gap(&p, &slab) >= 2.0 * r * (1.0 - 1e-9));
     }

@@ -137,11 +137,20 @@ pub struct Observers {
     /// sample: the collision rate is measured from there (after the
     /// warm-up).
     pub collisions_since: Option<(ductmix_dem::world::Onsets, f64)>,
+    /// g(σ) and ψ6 along x, every `STRUCTURE_EVERY`-th analysis sample.
+    pub structure: ductmix_analysis::StructureAccumulator,
 }
+
+/// Every how many analysis samples the structure (g(σ), ψ6) is sampled: a
+/// pass over the neighbours of every particle, so about a hundred times per
+/// measured transit rather than two thousand (its statistics come from many
+/// particles per sample).
+pub const STRUCTURE_EVERY: u64 = 20;
 
 impl Observers {
     /// Fresh observers for a scene measured on `geometry`.
     pub fn new(r: &Resolved, geometry: SliceGeometry) -> Self {
+        let slices = geometry.positions.len();
         Observers {
             mixing: MixingAccumulator::new(geometry, r.scene.analysis.batches),
             msd: MsdAccumulator::new(r.transit_time.min(r.duration), 40),
@@ -158,6 +167,23 @@ impl Observers {
             snap_no: 0,
             flux: None,
             collisions_since: None,
+            structure: {
+                let s = &r.scene;
+                let l = &s.domain.length;
+                let faces = s.domain.faces.per_axis(s.dimension);
+                let periodic = |k: usize| {
+                    faces
+                        .get(k)
+                        .is_some_and(|f| f[0] == ductmix_scene::Face::Periodic)
+                };
+                ductmix_analysis::StructureAccumulator::new(
+                    s.dimension,
+                    s.particles.radius,
+                    [l[0], l[1], if s.dimension == 3 { l[2] } else { 1.0 }],
+                    [periodic(0), periodic(1), s.dimension == 3 && periodic(2)],
+                    slices,
+                )
+            },
         }
     }
 
@@ -195,6 +221,16 @@ impl Observers {
             w.sample_overlaps();
             if self.collisions_since.is_none() {
                 self.collisions_since = Some((w.contacts.onsets, w.time));
+            }
+            if self.mixing.samples % STRUCTURE_EVERY == 1 {
+                let pts: Vec<[f64; 3]> = (0..w.p.len())
+                    .filter(|&i| w.p.alive[i] && w.p.species[i] != 0)
+                    .map(|i| {
+                        let x = w.p.x[i];
+                        [x[0], x[1], if D == 3 { x[2] } else { 0.0 }]
+                    })
+                    .collect();
+                self.structure.sample(&pts);
             }
             self.count_sum += w.box_count() as f64;
             self.count_n += 1.0;

@@ -314,6 +314,23 @@ pub fn write_run<const D: usize>(rep: &RunReport<D>, dir: &Path) -> StudyResult<
     f.log_x = true;
     f.log_y = true;
     f.write_all(dir, "msd", &rep.msd).map_err(io)?;
+    let mut cols = vec![("g_contact", "g(σ): pair correlation at contact", true)];
+    if D == 2 {
+        cols.push(("psi6_local", "mean |ψ6| (local hexatic order)", true));
+        cols.push(("psi6_global", "|⟨ψ6⟩| (global hexatic order)", true));
+    }
+    FigureSpec::xy(
+        "structure.csv",
+        "Structure along the channel: g(σ) against a uniform arrangement (1), hexatic order ψ6",
+        caption,
+        "x",
+        "x [mm]",
+        "g(σ), ψ6 [-]",
+        &cols,
+    )
+    .x_in_mm()
+    .write_all(dir, "structure", &rep.structure)
+    .map_err(io)?;
     if let Some(tab) = &rep.flux {
         FigureSpec::xy(
             "flux_profile.csv",

@@ -161,6 +161,35 @@ pub(crate) fn report<const D: usize>(
             count_n,
         ));
     }
+    // The structure along x: the first and the last bin with particles
+    // (entry and end of the channel) into the summary.
+    let bins = obs.structure.evaluate();
+    let mut structure =
+        CsvTable::new(&["x", "particles", "g_contact", "psi6_local", "psi6_global"]);
+    for b in &bins {
+        structure.push(vec![
+            b.x,
+            b.particles,
+            b.g_contact,
+            b.psi6_local,
+            b.psi6_global,
+        ]);
+    }
+    {
+        let filled: Vec<_> = bins.iter().filter(|b| b.g_contact.is_finite()).collect();
+        let num = |x: Option<f64>| match x {
+            Some(v) if v.is_finite() => json!(v),
+            _ => Value::Null,
+        };
+        let (first, last) = (filled.first(), filled.last());
+        summary["structure_samples"] = json!(obs.structure.samples);
+        summary["g_contact_entry"] = num(first.map(|b| b.g_contact));
+        summary["g_contact_exit"] = num(last.map(|b| b.g_contact));
+        summary["psi6_local_entry"] = num(first.map(|b| b.psi6_local));
+        summary["psi6_local_exit"] = num(last.map(|b| b.psi6_local));
+        summary["psi6_global_entry"] = num(first.map(|b| b.psi6_global));
+        summary["psi6_global_exit"] = num(last.map(|b| b.psi6_global));
+    }
     let mut flux = None;
     if let Some(d) = &duct {
         // Particle flux through the outflow face per y-bin against ρv ū/V_p
@@ -252,6 +281,7 @@ pub(crate) fn report<const D: usize>(
         mixing: res,
         series,
         msd: m,
+        structure,
         flux,
         pde,
         world: w,

@@ -360,6 +360,9 @@ pub struct RunReport<const D: usize> {
     pub series: CsvTable,
     /// t, particles' MSD, σ_u² t², free tracers' MSD.
     pub msd: CsvTable,
+    /// Per bin along x: particles, g(σ), ψ6 local and global
+    /// (`ductmix_analysis::structure`).
+    pub structure: CsvTable,
     /// The outflow flux per y-bin (duct scenes with an outflow face).
     pub flux: Option<CsvTable>,
     /// Λ(x) and ρ_i,1 of the particles beside the PDE (with `[pde]`).
