@@ -36,13 +36,71 @@ pub struct PaperOptions {
 struct PaperSet {
     /// One line stating the scale, drawn on every figure.
     scale: String,
-    /// 2D sweep over `flow.r_lambda` × `particles.volume_fraction`.
-    two_d: String,
-    /// 3D sweep over `flow.r_lambda`.
-    three_d: String,
-    /// 3D sweep over `flow.r_lambda` at a second density.
+    /// 2D sweep(s) over `flow.r_lambda` × `particles.volume_fraction`.
+    two_d: SweepRefs,
+    /// 3D sweep(s) over `flow.r_lambda`.
+    three_d: SweepRefs,
+    /// 3D sweep(s) over `flow.r_lambda` at a second density.
     #[serde(default)]
-    three_d_dense: Option<String>,
+    three_d_dense: Option<SweepRefs>,
+}
+
+/// The sweeps of one role: a sweep file (run into DIR/<role>), or a list of
+/// `{ sweep = FILE, dir = NAME }` run into DIR/NAME each, whose cases are
+/// drawn together (a case that two sweeps share, the same Rλ, ρv, seed and
+/// box, counts once).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+enum SweepRefs {
+    One(String),
+    Many(Vec<SweepRef>),
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SweepRef {
+    sweep: String,
+    dir: String,
+}
+
+impl SweepRefs {
+    /// (folder name under DIR, sweep file relative to the set).
+    fn entries(&self, role: &str) -> Vec<(String, String)> {
+        match self {
+            SweepRefs::One(f) => vec![(role.to_string(), f.clone())],
+            SweepRefs::Many(v) => v.iter().map(|r| (r.dir.clone(), r.sweep.clone())).collect(),
+        }
+    }
+}
+
+/// The cases of several sweeps as one: duplicates (the same Rλ, ρv, seed
+/// and box) kept once, the first sweep's.
+fn join_sweeps(mut parts: Vec<SweepData>) -> Option<SweepData> {
+    let mut first = if parts.is_empty() {
+        return None;
+    } else {
+        parts.remove(0)
+    };
+    for p in parts {
+        for c in p.cases {
+            let dup = first.cases.iter().any(|d| {
+                d.r_lambda == c.r_lambda
+                    && d.volume_fraction == c.volume_fraction
+                    && d.seed == c.seed
+                    && d.lengths == c.lengths
+            });
+            if !dup {
+                first.cases.push(c);
+            }
+        }
+        first.sweep_name = format!("{} + {}", first.sweep_name, p.sweep_name);
+    }
+    first.cases.sort_by(|a, b| {
+        (a.volume_fraction, a.r_lambda)
+            .partial_cmp(&(b.volume_fraction, b.r_lambda))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    Some(first)
 }
 
 /// One finished case: its axis values, summary and folder.
@@ -271,29 +329,31 @@ pub fn paper(a: &PaperOptions, ctl: &RunControl) -> Result<String, StudyError> {
     let set: PaperSet = toml::from_str(&text)
         .map_err(|e| StudyError::Input(format!("{}: {e}", a.set.display())))?;
     let here = a.set.parent().unwrap_or(Path::new("."));
-    let mut roles: Vec<(&str, PathBuf)> = vec![
-        ("2d", here.join(&set.two_d)),
-        ("3d", here.join(&set.three_d)),
-    ];
+    let mut roles: Vec<(&str, &SweepRefs)> = vec![("2d", &set.two_d), ("3d", &set.three_d)];
     if let Some(d) = &set.three_d_dense {
-        roles.push(("3d-dense", here.join(d)));
+        roles.push(("3d-dense", d));
     }
     std::fs::create_dir_all(&a.out).map_err(|e| ductmix_core::output::named(&a.out, e))?;
-    for (role, file) in &roles {
-        let dir = a.out.join(role);
-        if !a.figures_only {
-            log::info!("paper: sweep {} into {}", file.display(), dir.display());
-            sweep::run_shard(file, &dir, (0, 1), ctl)?;
+    let mut data: Vec<Option<SweepData>> = Vec::new();
+    for (role, refs) in &roles {
+        let mut parts = Vec::new();
+        for (name, file) in refs.entries(role) {
+            let (dir, file) = (a.out.join(&name), here.join(&file));
+            if !a.figures_only {
+                log::info!("paper: sweep {} into {}", file.display(), dir.display());
+                sweep::run_shard(&file, &dir, (0, 1), ctl)?;
+            }
+            let merged = sweep::merge(&dir)?;
+            log::info!("{merged}");
+            parts.push(read_sweep(&dir, &file)?);
         }
-        let merged = sweep::merge(&dir)?;
-        log::info!("{merged}");
+        data.push(join_sweeps(parts));
     }
-    let d2 = read_sweep(&a.out.join("2d"), &roles[0].1)?;
-    let d3 = read_sweep(&a.out.join("3d"), &roles[1].1)?;
-    let d3b = match roles.get(2) {
-        Some((r, f)) => Some(read_sweep(&a.out.join(r), f)?),
-        None => None,
-    };
+    let mut data = data.into_iter();
+    let missing = |r: &str| StudyError::Input(format!("the paper set names no {r} sweep"));
+    let d2 = data.next().flatten().ok_or_else(|| missing("2D"))?;
+    let d3 = data.next().flatten().ok_or_else(|| missing("3D"))?;
+    let d3b = data.next().flatten();
     let n = draw(&a.out, &set.scale, &d2, &d3, d3b.as_ref())?;
     Ok(format!("paper: {n} figures in {}", a.out.display()))
 }
@@ -319,10 +379,28 @@ fn draw(
         v.dedup();
         v
     };
-    let (Some(&rho_lo), Some(rl_max)) = (
-        rhos.first(),
-        d2.cases.iter().map(|c| c.r_lambda).reduce(f64::max),
-    ) else {
+    // The density with the most Rλ (the lowest of equals) draws the Rλ
+    // figures, the Rλ with the most densities (the highest of equals) the ρv
+    // ones: in a grid sweep the lowest ρv and the highest Rλ, in the full
+    // set the paper's ρv = 0.2 and the density sweep's Rλ = 800.
+    let rho_main = rhos.iter().copied().max_by(|a, b| {
+        at_rho(d2, *a)
+            .len()
+            .cmp(&at_rho(d2, *b).len())
+            .then(b.total_cmp(a))
+    });
+    let rl_main = {
+        let mut rls: Vec<f64> = d2.cases.iter().map(|c| c.r_lambda).collect();
+        rls.sort_by(f64::total_cmp);
+        rls.dedup();
+        rls.into_iter().max_by(|a, b| {
+            at_rl(d2, *a)
+                .len()
+                .cmp(&at_rl(d2, *b).len())
+                .then(a.total_cmp(b))
+        })
+    };
+    let (Some(rho_lo), Some(rl_max)) = (rho_main, rl_main) else {
         return Err(StudyError::Input(
             "the 2D sweep has no finished case: nothing to draw".into(),
         ));
@@ -331,7 +409,7 @@ fn draw(
         .cases
         .iter()
         .find(|c| c.r_lambda == rl_max && (c.volume_fraction - rho_lo).abs() < 1e-12)
-        .ok_or_else(|| StudyError::Input("no 2D case at the largest Rλ and lowest ρv".into()))?;
+        .ok_or_else(|| StudyError::Input("no 2D case at the main Rλ and ρv".into()))?;
     let ref_what = format!(
         "Rλ = {}, ρv = {}",
         fmt_g(reference.r_lambda),
@@ -480,8 +558,12 @@ fn draw(
 
     // Fig. 4: dΛ/dx against Rλ, 2D and 3D, two densities each.
     let mut groups: Vec<(String, Vec<Agg<'_>>)> = Vec::new();
+    // A density with a single Rλ (the density sweep's) is no curve in Rλ.
     for &rho in &rhos {
-        groups.push((format!("2D, ρv = {}", fmt_g(rho)), at_rho(d2, rho)));
+        let g = at_rho(d2, rho);
+        if g.len() >= 2 || rho == rho_lo {
+            groups.push((format!("2D, ρv = {}", fmt_g(rho)), g));
+        }
     }
     for s in std::iter::once(d3).chain(d3b) {
         let mut rs: Vec<f64> = s.cases.iter().map(|c| c.volume_fraction).collect();
@@ -640,6 +722,9 @@ fn draw(
     let mut fits = Vec::new();
     for (k, &rho) in rhos.iter().enumerate() {
         let cs = at_rho(d2, rho);
+        if cs.len() < 2 && rho != rho_lo {
+            continue;
+        }
         let pts: Vec<(f64, f64, f64)> = cs
             .iter()
             .map(|g| {
