@@ -61,6 +61,50 @@ fn close_packed<const D: usize>(
     n: usize,
     rng: &mut CounterRng,
 ) -> Result<Vec<Vect<D>>, String> {
+    let (m, c, _, dmin) = close_sites(region, r, n)?;
+    let sites: Vec<usize> = (0..m.iter().product())
+        .filter(|&q| parity(q, &m) == 0)
+        .collect();
+    let total = sites.len();
+    let mut pick: Vec<usize> = (0..total).collect();
+    for i in 0..n {
+        let j = i + rng.below((total - i) as u64) as usize;
+        pick.swap(i, j);
+    }
+    let mut chosen: Vec<usize> = pick[..n].iter().map(|&i| sites[i]).collect();
+    chosen.sort_unstable();
+    let jit = 0.5 * (dmin - 2.0 * r) / (D as f64).sqrt() * 0.999;
+    let mut pts = Vec::with_capacity(n);
+    for q in chosen {
+        let mut rem = q;
+        let mut x = Vect::<D>::zeros();
+        for k in 0..D {
+            let i = rem % m[k];
+            rem /= m[k];
+            let (a0, wk) = span(region, r, k);
+            let centre = if m[k] == 1 && !region.periodic[k] {
+                a0 + 0.5 * wk
+            } else {
+                a0 + c[k] * i as f64
+            };
+            x[k] = centre + jit * (2.0 * rng.uniform() - 1.0);
+            if !region.periodic[k] {
+                x[k] = x[k].clamp(a0, a0 + wk);
+            }
+        }
+        pts.push(x);
+    }
+    Ok(pts)
+}
+
+/// The close-packed lattice's sites per axis, spacings, number of sites and
+/// nearest distance for `n` particles.
+#[allow(clippy::type_complexity)]
+fn close_sites<const D: usize>(
+    region: &Region<D>,
+    r: f64,
+    n: usize,
+) -> Result<([usize; D], [f64; D], usize, f64), String> {
     // Nominal spacing ratios and the smallest scale s without contact.
     let ratio: [f64; D] = std::array::from_fn(|k| if D == 2 && k == 1 { 3f64.sqrt() } else { 1.0 });
     let s_min = if D == 2 { r } else { 2f64.sqrt() * r };
@@ -122,39 +166,8 @@ fn close_packed<const D: usize>(
             "cannot place {n} particles without overlap: close-packed spacing {dmin:e} m < 2r"
         ));
     }
-    let sites: Vec<usize> = (0..m.iter().product())
-        .filter(|&q| parity(q, &m) == 0)
-        .collect();
-    let total = sites.len();
-    let mut pick: Vec<usize> = (0..total).collect();
-    for i in 0..n {
-        let j = i + rng.below((total - i) as u64) as usize;
-        pick.swap(i, j);
-    }
-    let mut chosen: Vec<usize> = pick[..n].iter().map(|&i| sites[i]).collect();
-    chosen.sort_unstable();
-    let jit = 0.5 * (dmin - 2.0 * r) / (D as f64).sqrt() * 0.999;
-    let mut pts = Vec::with_capacity(n);
-    for q in chosen {
-        let mut rem = q;
-        let mut x = Vect::<D>::zeros();
-        for k in 0..D {
-            let i = rem % m[k];
-            rem /= m[k];
-            let (a0, wk) = span(region, r, k);
-            let centre = if m[k] == 1 && !region.periodic[k] {
-                a0 + 0.5 * wk
-            } else {
-                a0 + c[k] * i as f64
-            };
-            x[k] = centre + jit * (2.0 * rng.uniform() - 1.0);
-            if !region.periodic[k] {
-                x[k] = x[k].clamp(a0, a0 + wk);
-            }
-        }
-        pts.push(x);
-    }
-    Ok(pts)
+    let total = count(&m);
+    Ok((m, c, total, dmin))
 }
 
 /// The parity of the index sum of grid site `q` (axis 0 fastest).
@@ -277,12 +290,74 @@ fn rsa<const D: usize>(
     Some(pts)
 }
 
-fn lattice<const D: usize>(
+/// How `pack` fills a region with `n` particles, in words: the method, and
+/// for a lattice the share of its sites taken and the largest jitter of a
+/// centre about its site (a lattice with little room is a crystal).
+pub fn describe_packing<const D: usize>(
     region: &Region<D>,
     r: f64,
     n: usize,
-    rng: &mut CounterRng,
-) -> Result<Vec<Vect<D>>, String> {
+    volume_fraction: f64,
+) -> String {
+    if n == 0 {
+        return "empty".into();
+    }
+    if volume_fraction < RSA_FRACTION * rsa_jamming(D) {
+        return "random sequential addition".into();
+    }
+    // The largest jitter per axis: the simple lattice's from each axis's
+    // spacing (as `lattice` draws it), the close-packed one's from the
+    // nearest distance (as `close_packed` draws it).
+    let (name, sites, jitter): (&str, usize, Vec<f64>) = match simple_sites(region, r, n) {
+        Ok((m, spacing)) => (
+            if D == 2 {
+                "a square lattice"
+            } else {
+                "a simple cubic lattice"
+            },
+            m.iter().product::<usize>(),
+            spacing
+                .iter()
+                .map(|a| (0.5 * (a - 2.0 * r) / (D as f64).sqrt() * 0.999 / r).max(0.0))
+                .collect(),
+        ),
+        Err(_) => match close_sites(region, r, n) {
+            Ok((_, _, count, dmin)) => (
+                if D == 2 {
+                    "a triangular lattice"
+                } else {
+                    "a face-centred cubic lattice"
+                },
+                count,
+                vec![(0.5 * (dmin - 2.0 * r) / (D as f64).sqrt() * 0.999 / r).max(0.0); D],
+            ),
+            Err(e) => return format!("none: {e}"),
+        },
+    };
+    let axes = ["x", "y", "z"];
+    let per_axis: Vec<String> = jitter
+        .iter()
+        .enumerate()
+        .map(|(k, j)| format!("±{j:.3} r in {}", axes[k]))
+        .collect();
+    format!(
+        "{name} ({:.0} % of its {sites} sites taken, each centre within {} of its site{})",
+        100.0 * n as f64 / sites as f64,
+        per_axis.join(", "),
+        if jitter.iter().all(|j| *j < 0.1) {
+            ": a crystal"
+        } else {
+            ""
+        }
+    )
+}
+
+/// The simple lattice's sites per axis and spacings for `n` particles.
+fn simple_sites<const D: usize>(
+    region: &Region<D>,
+    r: f64,
+    n: usize,
+) -> Result<([usize; D], [f64; D]), String> {
     // Simple lattice with spacing a ≥ 2r: sites per axis m_k, Π m_k ≥ n.
     let mut w = [0.0; D];
     for k in 0..D {
@@ -319,6 +394,16 @@ fn lattice<const D: usize>(
             ));
         }
     }
+    Ok((m, spacing))
+}
+
+fn lattice<const D: usize>(
+    region: &Region<D>,
+    r: f64,
+    n: usize,
+    rng: &mut CounterRng,
+) -> Result<Vec<Vect<D>>, String> {
+    let (m, spacing) = simple_sites(region, r, n)?;
     let total: usize = m.iter().product();
     // Choose n of the sites by a partial Fisher-Yates shuffle, in site order.
     let mut sites: Vec<usize> = (0..total).collect();
@@ -464,5 +549,40 @@ mod tests {
         let p = pack(&slab, r, n, 0.6, &mut rng).unwrap();
         assert_eq!(p.len(), n);
         assert!(min_gap(&p, &slab) >= 2.0 * r * (1.0 - 1e-9));
+    }
+
+    /// The description names the method `pack` uses, and how much room a
+    /// lattice leaves: the paper's 3D ρv = 0.5 inflow is a simple cubic
+    /// crystal (the 0.3 mm axis holds 15 sites 2r apart: no jitter).
+    #[test]
+    fn the_packing_is_described_as_it_is_drawn() {
+        let r = 1e-5;
+        let region = Region::<2> {
+            lo: [0.0, 0.0],
+            hi: [4e-4, 2e-3],
+            periodic: [true, false],
+        };
+        let n = |phi: f64| (phi * 8e-7 / (std::f64::consts::PI * r * r)).round() as usize;
+        assert_eq!(
+            describe_packing(&region, r, n(0.2), 0.2),
+            "random sequential addition"
+        );
+        assert!(describe_packing(&region, r, n(0.6), 0.6).starts_with("a square lattice"));
+        let d = describe_packing(&region, r, n(0.8), 0.8);
+        assert!(
+            d.starts_with("a triangular lattice") && d.ends_with("a crystal)"),
+            "{d}"
+        );
+        let slab = Region::<3> {
+            lo: [0.0; 3],
+            hi: [4e-4, 1e-3, 3e-4],
+            periodic: [true, false, true],
+        };
+        let n3 = (0.5 * 1.2e-10 / (4.0 / 3.0 * std::f64::consts::PI * r * r * r)).round() as usize;
+        let d = describe_packing(&slab, r, n3, 0.5);
+        assert!(
+            d.starts_with("a simple cubic lattice") && d.contains("±0.000 r in z"),
+            "{d}"
+        );
     }
 }

@@ -47,6 +47,23 @@ pub fn check(path: &Path, set: &[String]) -> Result<(), CliError> {
     } else {
         say!("step {:.4e} s", r.dt);
     }
+    // How the initial fill (a random start) and the inflow's reservoir are
+    // packed: at high ρv a lattice, with how little room its sites leave.
+    let packings = if r.scene.dimension == 2 {
+        ductmix_dem::World::<2>::describe_packings(&ductmix_study::build::config_from_scene::<2>(
+            &r,
+        ))
+    } else {
+        ductmix_dem::World::<3>::describe_packings(&ductmix_study::build::config_from_scene::<3>(
+            &r,
+        ))
+    };
+    let random = r.scene.particles.initial == ductmix_scene::InitialState::Random;
+    for (what, how) in packings {
+        if random || what != "initial fill" {
+            say!("{what}: {how}");
+        }
+    }
     match r.stepping.scheme {
         ductmix_scene::SteppingScheme::MultiRate => say!(
             "stepping: multi-rate (contacts at the step, free flight in macro steps of up to {} steps; {})",

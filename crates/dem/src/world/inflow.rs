@@ -4,20 +4,70 @@
 use super::*;
 
 impl<const D: usize> World<D> {
-    pub(crate) fn setup_reservoir(&mut self) -> Result<(), String> {
-        let r = self.cfg.radius;
-        let lx = self.cfg.lengths[0];
-        let length = (40.0 * r).max(4.0 * self.cutoff()).min(lx.max(4.0 * r));
+    /// The reservoir's slab (periodic along x, of `length` [m]) and the
+    /// particles it holds at the scene's ρv.
+    fn reservoir_region(cfg: &WorldConfig<D>) -> (Region<D>, usize, f64) {
+        let r = cfg.radius;
+        let lx = cfg.lengths[0];
+        let cutoff = 2.0 * r + cfg.contact.map(|c| c.skin).unwrap_or(0.0);
+        let length = (40.0 * r).max(4.0 * cutoff).min(lx.max(4.0 * r));
         let mut lo = [0.0; D];
-        let mut hi = self.cfg.lengths;
+        let mut hi = cfg.lengths;
         hi[0] = length;
         lo[0] = 0.0;
-        let mut periodic = self.periodic();
+        let mut periodic: [bool; D] =
+            std::array::from_fn(|k| cfg.faces[k][0] == FaceKind::Periodic);
         periodic[0] = true;
         let region = Region { lo, hi, periodic };
         let vol: f64 = (0..D).map(|k| hi[k] - lo[k]).product();
         let pv = ductmix_core::space::ball_volume(D, r);
-        let n = (self.cfg.volume_fraction * vol / pv).round() as usize;
+        let n = (cfg.volume_fraction * vol / pv).round() as usize;
+        (region, n, length)
+    }
+
+    /// The initial fill's region and particle count.
+    fn fill_region(cfg: &WorldConfig<D>) -> (Region<D>, usize) {
+        let r = cfg.radius;
+        let mut lo = [0.0; D];
+        let hi = cfg.lengths;
+        let mut periodic: [bool; D] =
+            std::array::from_fn(|k| cfg.faces[k][0] == FaceKind::Periodic);
+        if cfg.faces[0][0] == FaceKind::Inflow {
+            periodic[0] = false;
+            // The reservoir's centres reach up to x = 0: keep the fill's
+            // centres at x ≥ 2r so the two packings do not overlap.
+            lo[0] = cfg.radius;
+        }
+        let region = Region { lo, hi, periodic };
+        let vol: f64 = cfg.lengths.iter().product();
+        let n =
+            (cfg.volume_fraction * vol / ductmix_core::space::ball_volume(D, r)).round() as usize;
+        (region, n)
+    }
+
+    /// How the initial fill and (with an inflow face) the reservoir are
+    /// packed, in words (`ductmix check`): random sequential addition or a
+    /// jittered lattice, and how much room its sites leave.
+    pub fn describe_packings(cfg: &WorldConfig<D>) -> Vec<(&'static str, String)> {
+        let r = cfg.radius;
+        let (fill, n_fill) = Self::fill_region(cfg);
+        let mut v = vec![(
+            "initial fill",
+            describe_packing(&fill, r, n_fill, cfg.volume_fraction),
+        )];
+        if cfg.faces[0][0] == FaceKind::Inflow && cfg.duct.is_none() {
+            let (res, n_res, _) = Self::reservoir_region(cfg);
+            v.push((
+                "inflow",
+                describe_packing(&res, r, n_res, cfg.volume_fraction),
+            ));
+        }
+        v
+    }
+
+    pub(crate) fn setup_reservoir(&mut self) -> Result<(), String> {
+        let r = self.cfg.radius;
+        let (region, n, length) = Self::reservoir_region(&self.cfg);
         let mut rng = CounterRng::new(self.cfg.seed, StreamKind::Insertion, 0);
         let mut pattern = pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?;
         // Enter in order of decreasing x within a copy.
@@ -56,19 +106,7 @@ impl<const D: usize> World<D> {
     /// velocity `inflow_velocity` along x, species by the half of y.
     pub fn fill_random(&mut self) -> Result<(), String> {
         let r = self.cfg.radius;
-        let mut lo = [0.0; D];
-        let hi = self.cfg.lengths;
-        let mut periodic = self.periodic();
-        if self.cfg.faces[0][0] == FaceKind::Inflow {
-            periodic[0] = false;
-            // The reservoir's centres reach up to x = 0: keep the fill's
-            // centres at x ≥ 2r so the two packings do not overlap.
-            lo[0] = self.cfg.radius;
-        }
-        let region = Region { lo, hi, periodic };
-        let vol: f64 = self.cfg.lengths.iter().product();
-        let n = (self.cfg.volume_fraction * vol / ductmix_core::space::ball_volume(D, r)).round()
-            as usize;
+        let (region, n) = Self::fill_region(&self.cfg);
         let mut rng = CounterRng::new(self.cfg.seed, StreamKind::InitialFill, 0);
         let pts = pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?;
         for x in pts {

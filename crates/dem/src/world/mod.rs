@@ -24,7 +24,7 @@
 //! by a margin, so an x-slab with ghost layers maps onto it without a rewrite.
 
 use crate::drag::DragLaw;
-use crate::pack::{Region, pack};
+use crate::pack::{Region, describe_packing, pack};
 use ductmix_core::NumericalFailure;
 use ductmix_core::rng::{CounterRng, StreamKind};
 use ductmix_core::space::Vect;
