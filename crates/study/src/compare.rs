@@ -121,23 +121,9 @@ fn x90(dir: &Path, summary: &Value, boxes: f64) -> f64 {
     if let Some(x) = summary["mixing_length_90_extrapolated"].as_f64() {
         return x;
     }
-    let Ok(text) = std::fs::read_to_string(dir.join("lambda.csv")) else {
+    let Some(pts) = crate::sweep::lambda_table_columns(dir, "lambda_fit") else {
         return f64::NAN;
     };
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let (Some(ix), Some(ifit)) = (
-        header.iter().position(|h| *h == "x"),
-        header.iter().position(|h| *h == "lambda_fit"),
-    ) else {
-        return f64::NAN;
-    };
-    let pts: Vec<(f64, f64)> = lines
-        .filter_map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            Some((f.get(ix)?.parse().ok()?, f.get(ifit)?.parse().ok()?))
-        })
-        .collect();
     if pts.len() < 2 {
         return f64::NAN;
     }

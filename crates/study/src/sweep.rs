@@ -439,26 +439,23 @@ fn exponent_from_lambda_table(case: &Path) -> f64 {
     let boxes = crate::outdir::read_manifest(case)
         .and_then(|m| m["config"]["analysis"]["boxes"].as_f64())
         .unwrap_or(20.0);
-    let Ok(text) = std::fs::read_to_string(case.join("lambda.csv")) else {
+    let Some(pts) = lambda_table_columns(case, "lambda") else {
         return f64::NAN;
     };
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let (Some(ix), Some(il)) = (
-        header.iter().position(|h| *h == "x"),
-        header.iter().position(|h| *h == "lambda"),
-    ) else {
-        return f64::NAN;
-    };
-    let pts: Vec<(f64, f64)> = lines
-        .filter_map(|l| {
-            let c: Vec<&str> = l.split(',').collect();
-            Some((c.get(ix)?.parse().ok()?, c.get(il)?.parse().ok()?))
-        })
+    let pts: Vec<(f64, f64)> = pts
+        .into_iter()
         .take_while(|&(_, l): &(f64, f64)| l < 0.9 * boxes)
         .filter(|(_, l)| l.is_finite())
         .collect();
     ductmix_analysis::power_law_fit(&pts).slope
+}
+
+/// The pairs (x, `col`) of a case's `lambda.csv`; None if it cannot be read
+/// or lacks either column.
+pub(crate) fn lambda_table_columns(case: &Path, col: &str) -> Option<Vec<(f64, f64)>> {
+    let t = CsvTable::read(&case.join("lambda.csv")).ok()?;
+    let (x, y) = (t.column("x")?, t.column(col)?);
+    Some(x.into_iter().zip(y).collect())
 }
 
 /// Collect the cases of a sweep folder in plan order: `sweep.csv`,
