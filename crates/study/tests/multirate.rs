@@ -75,6 +75,13 @@ fn a_dense_packing_stays_correct() {
         (cb / ca - 1.0).abs() < 0.05,
         "contacts per particle {ca} against {cb}"
     );
+    // Collisions begun, counted in the fixed pass and in the groups' fine
+    // steps alike (measured: 3599 and 3584 per particle and second).
+    let (ra, rb) = (f(&a, "collision_rate"), f(&b, "collision_rate"));
+    assert!(
+        (rb / ra - 1.0).abs() < 0.05,
+        "collision rate {ra} against {rb}"
+    );
     let (oa, ob) = (f(&a, "overlap_ratio_mean"), f(&b, "overlap_ratio_mean"));
     assert!(
         (ob / oa - 1.0).abs() < 0.05,
