@@ -3,37 +3,9 @@
 //! scheme must fall back to the fixed step) and a duct scene with a contact
 //! wall, the duct inflow and the solved mean flow.
 
-use ductmix_study::{RunControl, RunOptions, run_scene};
-use serde_json::Value;
-use std::path::PathBuf;
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ductmix-study-mr-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn run(scene: PathBuf, out: PathBuf, set: &[&str]) -> Value {
-    let o = RunOptions {
-        scene: Some(scene),
-        out: Some(out),
-        set: set.iter().map(|s| s.to_string()).collect(),
-        ..Default::default()
-    };
-    run_scene(&o, &RunControl::unattended())
-        .unwrap_or_else(|e| panic!("{e}"))
-        .summary
-}
-
-fn f(s: &Value, k: &str) -> f64 {
-    s[k].as_f64()
-        .unwrap_or_else(|| panic!("{k} missing: {}", s[k]))
-}
+#[path = "common/library_run.rs"]
+mod library_run;
+use library_run::{f, root, run, tmp};
 
 /// ρv = 0.6 in 2D (reservoir-fed inflow): the multi-rate run holds the
 /// volume fraction and the contact statistics of the fixed step, and takes
@@ -42,7 +14,7 @@ fn f(s: &Value, k: &str) -> f64 {
 /// the touching share is at least 2/6 of the pairs per particle).
 #[test]
 fn a_dense_packing_stays_correct() {
-    let dir = tmp("dense");
+    let dir = tmp("mr-dense");
     let set = |scheme: &'static str| {
         vec![
             "domain.length=[0.003, 0.001]",
@@ -101,7 +73,7 @@ fn a_dense_packing_stays_correct() {
 /// particle-steps are macro steps, and the box holds the target count.
 #[test]
 fn a_duct_scene_with_walls_runs_in_macro_steps() {
-    let dir = tmp("duct");
+    let dir = tmp("mr-duct");
     let text = "version = 1\nname = \"duct-mr\"\ndimension = 2\nseed = 1\n\
 [domain]\nlength = [0.004, 0.002]\n\
 [domain.faces]\nx_min = \"inflow\"\nx_max = \"outflow\"\ny_min = \"wall\"\ny_max = \"reflecting\"\n\

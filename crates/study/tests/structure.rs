@@ -4,46 +4,18 @@
 //! elastic and inelastic contacts in a periodic box without mean flow give
 //! the equilibrium contact value and clustering.
 
-use ductmix_study::{RunControl, RunOptions, run_scene};
-use serde_json::Value;
-use std::path::PathBuf;
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ductmix-study-st-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn run(scene: &str, out: PathBuf, set: &[&str]) -> Value {
-    let o = RunOptions {
-        scene: Some(root().join(scene)),
-        out: Some(out),
-        set: set.iter().map(|s| s.to_string()).collect(),
-        ..Default::default()
-    };
-    run_scene(&o, &RunControl::unattended())
-        .unwrap_or_else(|e| panic!("{e}"))
-        .summary
-}
-
-fn f(s: &Value, k: &str) -> f64 {
-    s[k].as_f64()
-        .unwrap_or_else(|| panic!("{k} missing: {}", s[k]))
-}
+#[path = "common/library_run.rs"]
+mod library_run;
+use library_run::{f, root, run, tmp};
 
 /// ρv = 0.8 runs (the simple lattice stops at 0.785): the inflow and the
 /// initial fill are a triangular crystal, whose hexatic order is 1 up to the
 /// jitter of ±0.04 r, and ρv is held.
 #[test]
 fn a_close_packed_inflow_enters_as_a_crystal() {
-    let dir = tmp("dense");
+    let dir = tmp("st-dense");
     let s = run(
-        "configs/paper-2d.toml",
+        root().join("configs/paper-2d.toml"),
         dir.clone(),
         &[
             "domain.length=[0.002, 0.001]",
@@ -73,7 +45,7 @@ fn a_close_packed_inflow_enters_as_a_crystal() {
 /// Rλ = 1000 is a few drag relaxation times 1/(K σ_u) ≈ 0.04 s.
 #[test]
 fn inelastic_contacts_cluster_and_elastic_ones_do_not() {
-    let dir = tmp("cluster");
+    let dir = tmp("st-cluster");
     let set = |damping: &'static str| {
         vec![
             "domain.length=[0.001, 0.001]",
@@ -83,12 +55,12 @@ fn inelastic_contacts_cluster_and_elastic_ones_do_not() {
         ]
     };
     let elastic = run(
-        "configs/clustering-periodic-2d.toml",
+        root().join("configs/clustering-periodic-2d.toml"),
         dir.join("elastic"),
         &set("effects.collisions.damping=0.0"),
     );
     let inelastic = run(
-        "configs/clustering-periodic-2d.toml",
+        root().join("configs/clustering-periodic-2d.toml"),
         dir.join("inelastic"),
         &set("effects.collisions.damping=1e-6"),
     );
