@@ -65,14 +65,11 @@ fn close_packed<const D: usize>(
     let sites: Vec<usize> = (0..m.iter().product())
         .filter(|&q| parity(q, &m) == 0)
         .collect();
-    let total = sites.len();
-    let mut pick: Vec<usize> = (0..total).collect();
-    for i in 0..n {
-        let j = i + rng.below((total - i) as u64) as usize;
-        pick.swap(i, j);
-    }
-    let mut chosen: Vec<usize> = pick[..n].iter().map(|&i| sites[i]).collect();
-    chosen.sort_unstable();
+    // `sites` is increasing, so the chosen indices map to sites in order.
+    let chosen: Vec<usize> = choose(sites.len(), n, rng)
+        .into_iter()
+        .map(|i| sites[i])
+        .collect();
     let jit = 0.5 * (dmin - 2.0 * r) / (D as f64).sqrt() * 0.999;
     let mut pts = Vec::with_capacity(n);
     for q in chosen {
@@ -168,6 +165,19 @@ fn close_sites<const D: usize>(
     }
     let total = count(&m);
     Ok((m, c, total, dmin))
+}
+
+/// `n` of the indices 0..total drawn without replacement (a partial
+/// Fisher-Yates shuffle), in increasing order.
+fn choose(total: usize, n: usize, rng: &mut CounterRng) -> Vec<usize> {
+    let mut idx: Vec<usize> = (0..total).collect();
+    for i in 0..n {
+        let j = i + rng.below((total - i) as u64) as usize;
+        idx.swap(i, j);
+    }
+    let mut chosen = idx[..n].to_vec();
+    chosen.sort_unstable();
+    chosen
 }
 
 /// The parity of the index sum of grid site `q` (axis 0 fastest).
@@ -406,13 +416,7 @@ fn lattice<const D: usize>(
     let (m, spacing) = simple_sites(region, r, n)?;
     let total: usize = m.iter().product();
     // Choose n of the sites by a partial Fisher-Yates shuffle, in site order.
-    let mut sites: Vec<usize> = (0..total).collect();
-    for i in 0..n {
-        let j = i + rng.below((total - i) as u64) as usize;
-        sites.swap(i, j);
-    }
-    let mut chosen = sites[..n].to_vec();
-    chosen.sort_unstable();
+    let chosen = choose(total, n, rng);
     let mut pts = Vec::with_capacity(n);
     for s in chosen {
         let mut rem = s;
