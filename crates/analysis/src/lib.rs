@@ -14,9 +14,10 @@
 //!   particles are excluded, and a slice needs three boxes.
 
 pub mod structure;
+use ductmix_core::exact::ExactSum;
 use serde::{Deserialize, Serialize};
 use statrs::function::erf::erf_inv;
-pub use structure::{StructureAccumulator, StructureBin};
+pub use structure::{StructureAccumulator, StructureBin, StructureSums};
 
 /// Slices and boxes.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -64,8 +65,26 @@ impl MixingAccumulator {
     }
 
     /// Add one sample of particles (x, y, z, species 1 or 2) to batch `batch`.
-    pub fn sample<'a>(&mut self, batch: usize, particles: impl Iterator<Item = ([f64; 3], u8)>) {
-        let g = self.geometry.clone();
+    pub fn sample(&mut self, batch: usize, particles: impl Iterator<Item = ([f64; 3], u8)>) {
+        let c = self.sample_counts(particles);
+        self.add_sample(batch, &c);
+    }
+
+    /// Length of one sample's counts ([`Self::sample_counts`]): slices ×
+    /// boxes (y, z) × 2 species.
+    pub fn sample_len(&self) -> usize {
+        let g = &self.geometry;
+        g.positions.len() * g.boxes * g.boxes_z * 2
+    }
+
+    /// One sample's counts per slice, box and species, indexed
+    /// `(slice · boxes + box) · 2 + species`. They are integers, so the
+    /// counts of disjoint sets of particles (the shares of MPI ranks) add up
+    /// exactly, in any order, to the counts of the whole set.
+    pub fn sample_counts(&self, particles: impl Iterator<Item = ([f64; 3], u8)>) -> Vec<f64> {
+        let g = &self.geometry;
+        let mut counts = vec![0.0; self.sample_len()];
+        let at = |s: usize, k: usize, sp: u8| (s * g.boxes * g.boxes_z + k) * 2 + sp as usize - 1;
         let half = 0.5 * g.width;
         let dx = if g.positions.len() > 1 {
             g.positions[1] - g.positions[0]
@@ -95,19 +114,31 @@ impl MixingAccumulator {
                 let mut s = s0;
                 while s < g.positions.len() && g.positions[s] - half <= x[0] {
                     if x[0] >= g.positions[s] - half && x[0] < g.positions[s] + half {
-                        let i = self.idx(batch, s, k, sp as usize - 1);
-                        self.counts[i] += 1.0;
+                        counts[at(s, k, sp)] += 1.0;
                     }
                     s += 1;
                 }
             } else {
                 for (s, &xs) in g.positions.iter().enumerate() {
                     if x[0] >= xs - half && x[0] < xs + half {
-                        let i = self.idx(batch, s, k, sp as usize - 1);
-                        self.counts[i] += 1.0;
+                        counts[at(s, k, sp)] += 1.0;
                     }
                 }
             }
+        }
+        counts
+    }
+
+    /// Add one sample's counts ([`Self::sample_counts`], or the sum of
+    /// those of the ranks' shares) to batch `batch`.
+    pub fn add_sample(&mut self, batch: usize, counts: &[f64]) {
+        let n = self.sample_len();
+        assert_eq!(counts.len(), n, "a sample of this geometry has {n} counts");
+        for (a, c) in self.counts[batch * n..(batch + 1) * n]
+            .iter_mut()
+            .zip(counts)
+        {
+            *a += c;
         }
         self.samples += 1;
     }
@@ -517,6 +548,35 @@ impl MixingResult {
     }
 }
 
+/// One sample of the MSD over a set of particles ([`MsdAccumulator::sample_sums`]).
+#[derive(Debug, Clone)]
+pub struct MsdSums {
+    /// Per age bin: Σ dy² (exact) [m²] and the number of particles [-].
+    pub sum: Vec<ExactSum>,
+    pub count: Vec<f64>,
+}
+
+impl MsdSums {
+    /// The sums as integers, to add over ranks (`allreduce_sum_i64`).
+    pub fn encode(&self, out: &mut Vec<i64>) {
+        out.extend(self.count.iter().map(|&c| c as i64));
+        for s in &self.sum {
+            out.extend(s.to_parts());
+        }
+    }
+    /// The sums of `bins` bins from the front of `v` (as [`Self::encode`]
+    /// wrote them, or their sum over ranks); `v` is advanced past them.
+    pub fn decode(bins: usize, v: &mut &[i64]) -> Self {
+        let count = v[..bins].iter().map(|&c| c as f64).collect();
+        *v = &v[bins..];
+        let sum = (0..bins)
+            .map(|b| ExactSum::from_parts(&v[b * ExactSum::PARTS..(b + 1) * ExactSum::PARTS]))
+            .collect();
+        *v = &v[bins * ExactSum::PARTS..];
+        Self { sum, count }
+    }
+}
+
 /// Mean-squared lateral displacement against time since entry.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MsdAccumulator {
@@ -539,6 +599,37 @@ impl MsdAccumulator {
             if b < self.sum.len() {
                 self.sum[b] += dy * dy;
                 self.count[b] += 1.0;
+            }
+        }
+    }
+    /// One sample's sums over particles (age since entry [s], lateral
+    /// displacement dy [m]): per bin the exact sum of dy² and the count,
+    /// which add up exactly over disjoint sets of particles (the ranks'
+    /// shares), so the sample is the same however the particles are split.
+    pub fn sample_sums(&self, items: impl Iterator<Item = (f64, f64)>) -> MsdSums {
+        let mut s = MsdSums {
+            sum: vec![ExactSum::new(); self.sum.len()],
+            count: vec![0.0; self.sum.len()],
+        };
+        for (age, dy) in items {
+            if age.is_finite() && age >= 0.0 {
+                let b = (age / self.bin_width) as usize;
+                if b < self.sum.len() {
+                    s.sum[b].add(dy * dy);
+                    s.count[b] += 1.0;
+                }
+            }
+        }
+        s
+    }
+
+    /// Add one sample's sums ([`Self::sample_sums`], or their exact sum over
+    /// the ranks), each bin's sum rounded once.
+    pub fn add_sums(&mut self, s: &MsdSums) {
+        for b in 0..self.sum.len().min(s.sum.len()) {
+            if s.count[b] > 0.0 {
+                self.sum[b] += s.sum[b].value();
+                self.count[b] += s.count[b];
             }
         }
     }

@@ -19,6 +19,7 @@
 //! (near 1 for one crystal orientation, ∼ 1/√N for a fluid or a
 //! polycrystal), averaged over the samples.
 
+use ductmix_core::exact::ExactSum;
 use serde::{Deserialize, Serialize};
 
 /// The shell above contact that g(σ) counts, in units of σ.
@@ -48,6 +49,65 @@ pub struct StructureAccumulator {
     psi6_global: Vec<f64>,
     bin_samples: Vec<f64>,
     pub samples: u64,
+}
+
+/// One sample's sums per bin along x over a set of particles
+/// ([`StructureAccumulator::sample_sums`]): counts, and exact sums of the
+/// ψ6 terms, so that the sums of the ranks' shares add up exactly.
+#[derive(Debug, Clone)]
+pub struct StructureSums {
+    /// Particles and shell neighbours per bin (integers) [-].
+    pub count: Vec<f64>,
+    pub shell: Vec<f64>,
+    /// Σ|ψ6_j|, Σ Re ψ6_j and Σ Im ψ6_j per bin (2D; zero in 3D) [-].
+    pub local: Vec<ExactSum>,
+    pub re: Vec<ExactSum>,
+    pub im: Vec<ExactSum>,
+}
+
+impl StructureSums {
+    fn empty(bins: usize) -> Self {
+        Self {
+            count: vec![0.0; bins],
+            shell: vec![0.0; bins],
+            local: vec![ExactSum::new(); bins],
+            re: vec![ExactSum::new(); bins],
+            im: vec![ExactSum::new(); bins],
+        }
+    }
+    /// The sums as integers, to add over ranks (`allreduce_sum_i64`); the
+    /// ψ6 sums only in 2D (`psi6`).
+    pub fn encode(&self, psi6: bool, out: &mut Vec<i64>) {
+        out.extend(self.count.iter().chain(&self.shell).map(|&c| c as i64));
+        if psi6 {
+            for s in self.local.iter().chain(&self.re).chain(&self.im) {
+                out.extend(s.to_parts());
+            }
+        }
+    }
+    /// The sums of `bins` bins from the front of `v` (as [`Self::encode`]
+    /// wrote them, or their sum over ranks); `v` is advanced past them.
+    pub fn decode(bins: usize, psi6: bool, v: &mut &[i64]) -> Self {
+        let mut s = Self::empty(bins);
+        for (k, c) in s.count.iter_mut().chain(s.shell.iter_mut()).enumerate() {
+            *c = v[k] as f64;
+        }
+        *v = &v[2 * bins..];
+        if psi6 {
+            let p = ExactSum::PARTS;
+            for (k, e) in s
+                .local
+                .iter_mut()
+                .chain(s.re.iter_mut())
+                .chain(s.im.iter_mut())
+                .enumerate()
+            {
+                *e = ExactSum::from_parts(&v[k * p..(k + 1) * p]);
+            }
+            *v = &v[3 * bins * p..];
+        }
+        s
+    }
 }
 
 /// The structure in one bin.
@@ -96,15 +156,59 @@ impl StructureAccumulator {
 
     /// Add one sample: the box particles' centres (z = 0 in 2D).
     pub fn sample(&mut self, pts: &[[f64; 3]]) {
+        let s = self.sample_sums(pts, 0..pts.len());
+        self.add_sums(&s);
+    }
+
+    /// The search cells of a sample per axis: the box cut into cells of
+    /// side ≥ 1.4 σ (the ψ6 cutoff).
+    fn cells(&self) -> [usize; 3] {
+        let cut = 2.0 * self.radius * PSI6_CUTOFF;
+        let mut nc = [1usize; 3];
+        for k in 0..self.dimension {
+            nc[k] = ((self.lengths[k] / cut).floor() as usize).max(1);
+        }
+        nc
+    }
+
+    /// The layers of search cells along x, and the layer of `x` [m].
+    pub fn x_layers(&self) -> usize {
+        self.cells()[0]
+    }
+    pub fn x_layer(&self, x: f64) -> usize {
+        let n = self.x_layers();
+        let c = (x / self.lengths[0] * n as f64).floor();
+        (c.max(0.0) as usize).min(n - 1)
+    }
+
+    /// Whether x-layer `l` neighbours (or is one of) the layers `lo..=hi`:
+    /// the layers a particle of `lo..=hi` reads.
+    pub fn layer_is_read(&self, l: usize, lo: usize, hi: usize) -> bool {
+        let n = self.x_layers();
+        if n < 3 || hi + 3 >= lo + n {
+            return true;
+        }
+        if self.periodic[0] {
+            let d = (l + n - lo) % n;
+            d <= hi - lo + 1 || d == n - 1
+        } else {
+            l + 1 >= lo && l <= hi + 1
+        }
+    }
+
+    /// One sample's sums for the particles `own` of `pts` (the box
+    /// particles' centres, z = 0 in 2D). `pts` must hold, besides `own`,
+    /// every particle in the x-layers next to theirs ([`Self::layer_is_read`]),
+    /// all in one fixed order (that of the whole set): each particle's
+    /// neighbours are then visited as in the whole set, and the sums of
+    /// disjoint shares add up exactly to those of the whole.
+    pub fn sample_sums(&self, pts: &[[f64; 3]], own: std::ops::Range<usize>) -> StructureSums {
         let d = self.dimension;
         let sigma = 2.0 * self.radius;
         let cut = sigma * PSI6_CUTOFF;
         let (lo2, hi2) = ((sigma * 0.98).powi(2), (sigma * (1.0 + SHELL)).powi(2));
         // A cell grid of side ≥ cut over the box (periodic axes wrap).
-        let mut nc = [1usize; 3];
-        for k in 0..d {
-            nc[k] = ((self.lengths[k] / cut).floor() as usize).max(1);
-        }
+        let nc = self.cells();
         let cell_of = |p: &[f64; 3]| -> [usize; 3] {
             std::array::from_fn(|k| {
                 if k < d {
@@ -125,10 +229,7 @@ impl StructureAccumulator {
             head[c] = i;
         }
         let bins = self.bins;
-        let mut count = vec![0.0; bins];
-        let mut shell = vec![0.0; bins];
-        let mut local = vec![0.0; bins];
-        let mut glob = vec![(0.0f64, 0.0f64); bins];
+        let mut out = StructureSums::empty(bins);
         let span = |k: usize| -> std::ops::RangeInclusive<isize> {
             if k < d {
                 if nc[k] >= 3 || !self.periodic[k] {
@@ -140,7 +241,7 @@ impl StructureAccumulator {
                 0..=0
             }
         };
-        for (i, p) in pts.iter().enumerate() {
+        for (i, p) in pts.iter().enumerate().take(own.end).skip(own.start) {
             let Some(b) = self.bin_of(p[0]) else {
                 continue;
             };
@@ -199,15 +300,26 @@ impl StructureAccumulator {
                     }
                 }
             }
-            count[b] += 1.0;
-            shell[b] += near;
+            out.count[b] += 1.0;
+            out.shell[b] += near;
             if n6 > 0.0 {
                 let (a, s) = (re / n6, im / n6);
-                local[b] += (a * a + s * s).sqrt();
-                glob[b].0 += a;
-                glob[b].1 += s;
+                out.local[b].add((a * a + s * s).sqrt());
+                out.re[b].add(a);
+                out.im[b].add(s);
             }
         }
+        out
+    }
+
+    /// Add one sample's sums ([`Self::sample_sums`], or their exact sum
+    /// over the ranks' shares).
+    pub fn add_sums(&mut self, s: &StructureSums) {
+        let d = self.dimension;
+        let bins = self.bins;
+        let sigma = 2.0 * self.radius;
+        let (lo2, hi2) = ((sigma * 0.98).powi(2), (sigma * (1.0 + SHELL)).powi(2));
+        let count = &s.count;
         // The uniform arrangement's shell count at each bin's density.
         let bin_volume = self.lengths[0] / bins as f64 * self.lengths[1] * self.lengths[2];
         let shell_volume = if d == 2 {
@@ -221,10 +333,11 @@ impl StructureAccumulator {
             }
             let density = count[b] / bin_volume;
             self.count[b] += count[b];
-            self.shell[b] += shell[b];
+            self.shell[b] += s.shell[b];
             self.shell_uniform[b] += count[b] * density * shell_volume;
-            self.psi6_local[b] += local[b];
-            self.psi6_global[b] += (glob[b].0.powi(2) + glob[b].1.powi(2)).sqrt() / count[b];
+            self.psi6_local[b] += s.local[b].value();
+            let (re, im) = (s.re[b].value(), s.im[b].value());
+            self.psi6_global[b] += (re.powi(2) + im.powi(2)).sqrt() / count[b];
             self.bin_samples[b] += 1.0;
         }
         self.samples += 1;
@@ -326,6 +439,82 @@ mod tests {
         for b in acc.evaluate() {
             assert!((b.g_contact - 1.0).abs() < 0.05, "{b:?}");
             assert!(b.psi6_local.is_nan());
+        }
+    }
+
+    /// The sums of a sample split into contiguous shares (as MPI ranks hold
+    /// a run's particles), each with the points of the others in the
+    /// layers it reads, add up exactly to the sums of the whole set, with a
+    /// periodic and a walled x axis, in 2D and 3D; leaving out the
+    /// neighbouring layers breaks that.
+    #[test]
+    fn shares_with_their_halos_add_up_to_the_whole() {
+        let r = 1.0;
+        for (d, periodic_x) in [(2, true), (2, false), (3, true), (3, false)] {
+            let mut rng = ductmix_core::CounterRng::new(
+                11 + d as u64,
+                ductmix_core::rng::StreamKind::Test,
+                0,
+            );
+            let l = [60.0, 24.0, if d == 3 { 12.0 } else { 1.0 }];
+            let n = if d == 2 { 300 } else { 1500 };
+            let mut pts: Vec<[f64; 3]> = (0..n)
+                .map(|_| {
+                    [
+                        l[0] * rng.uniform(),
+                        l[1] * rng.uniform(),
+                        if d == 3 { l[2] * rng.uniform() } else { 0.0 },
+                    ]
+                })
+                .collect();
+            // Roughly in x order, as storage in cell order is between builds.
+            pts.sort_by(|a, b| (a[0] / 4.0).floor().total_cmp(&(b[0] / 4.0).floor()));
+            let acc = StructureAccumulator::new(d, r, l, [periodic_x, true, d == 3], 7);
+            let whole = acc.sample_sums(&pts, 0..pts.len());
+            let encode = |s: &StructureSums| {
+                let mut v = Vec::new();
+                s.encode(d == 2, &mut v);
+                v
+            };
+            for parts in [2usize, 3, 5] {
+                for halo in [true, false] {
+                    let cut: Vec<usize> = (0..=parts).map(|k| k * n / parts).collect();
+                    let mut total = vec![0i64; encode(&whole).len()];
+                    for q in 0..parts {
+                        let own = cut[q]..cut[q + 1];
+                        let layers = pts[own.clone()]
+                            .iter()
+                            .map(|p| acc.x_layer(p[0]))
+                            .fold((usize::MAX, 0), |(a, b), l| (a.min(l), b.max(l)));
+                        let mut share = Vec::new();
+                        let mut mine = 0..0;
+                        for (j, p) in pts.iter().enumerate() {
+                            if own.contains(&j) {
+                                if mine.is_empty() {
+                                    mine = share.len()..share.len();
+                                }
+                                share.push(*p);
+                                mine.end = share.len();
+                            } else if halo
+                                && acc.layer_is_read(acc.x_layer(p[0]), layers.0, layers.1)
+                            {
+                                share.push(*p);
+                            }
+                        }
+                        for (t, x) in total.iter_mut().zip(encode(&acc.sample_sums(&share, mine))) {
+                            *t += x;
+                        }
+                    }
+                    let sum = StructureSums::decode(acc.bins, d == 2, &mut total.as_slice());
+                    let what = format!("{d}D, periodic x {periodic_x}, {parts} shares");
+                    assert_eq!(sum.count, whole.count, "{what}");
+                    if halo {
+                        assert_eq!(encode(&sum), encode(&whole), "{what}");
+                    } else {
+                        assert_ne!(sum.shell, whole.shell, "{what}");
+                    }
+                }
+            }
         }
     }
 }

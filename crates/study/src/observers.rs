@@ -221,6 +221,93 @@ impl Observers {
         ]);
     }
 
+    /// Whether the next analysis sample also samples the structure.
+    pub fn structure_due(&self) -> bool {
+        self.mixing.samples % STRUCTURE_EVERY == 0
+    }
+
+    /// One analysis sample's sums over the box particles of `w` (all of
+    /// them, or a rank's share) and, when the structure is due, over the
+    /// particles `own` of the points `pts` ([`box_points`] of the whole
+    /// world, or a rank's share with its halo).
+    pub fn sample_sums<const D: usize>(
+        &self,
+        w: &World<D>,
+        structure: Option<(&[[f64; 3]], std::ops::Range<usize>)>,
+    ) -> SampleSums {
+        let boxed = || (0..w.p.len()).filter(|&i| w.p.alive[i] && w.p.species[i] != 0);
+        SampleSums {
+            mixing: self
+                .mixing
+                .sample_counts(boxed().map(|i| (three(w.p.x[i]), w.p.species[i]))),
+            msd: self.msd.sample_sums(
+                boxed().map(|i| (w.time - w.p.entry_time[i], w.p.x[i][1] - w.p.entry_y[i])),
+            ),
+            box_count: w.box_count() as f64,
+            structure: structure.map(|(pts, own)| self.structure.sample_sums(pts, own)),
+        }
+    }
+
+    /// Add one analysis sample at `step`: its sums (of the whole, or summed
+    /// over the ranks), the world's contact onsets and time.
+    pub fn add_sample(
+        &mut self,
+        step: u64,
+        sch: &Schedule,
+        sums: &SampleSums,
+        onsets: ductmix_dem::world::Onsets,
+        time: f64,
+    ) {
+        let batch = (((step - sch.warm_steps - 1) * sch.batches as u64) / sch.measured)
+            .min(sch.batches as u64 - 1) as usize;
+        let structure_due = self.structure_due();
+        self.mixing.add_sample(batch, &sums.mixing);
+        self.msd.add_sums(&sums.msd);
+        if self.collisions_since.is_none() {
+            self.collisions_since = Some((onsets, time));
+        }
+        if let (true, Some(s)) = (structure_due, &sums.structure) {
+            self.structure.add_sums(s);
+        }
+        self.count_sum += sums.box_count;
+        self.count_n += 1.0;
+    }
+
+    /// The sums of one sample in the shape of these observers, as integers
+    /// that add exactly over ranks ([`SampleSums::decode`] reads them back).
+    pub fn encode(&self, s: &SampleSums) -> Vec<i64> {
+        let mut v = vec![s.box_count as i64];
+        v.extend(s.mixing.iter().map(|&c| c as i64));
+        s.msd.encode(&mut v);
+        if let Some(st) = &s.structure {
+            st.encode(self.structure.dimension == 2, &mut v);
+        }
+        v
+    }
+
+    /// The sums [`Self::encode`] wrote (or their sum over ranks).
+    pub fn decode(&self, v: &[i64], structure: bool) -> SampleSums {
+        let mut v = v;
+        let box_count = v[0] as f64;
+        let n = self.mixing.sample_len();
+        let mixing = v[1..1 + n].iter().map(|&c| c as f64).collect();
+        v = &v[1 + n..];
+        let msd = ductmix_analysis::MsdSums::decode(self.msd.sum.len(), &mut v);
+        let structure = structure.then(|| {
+            ductmix_analysis::StructureSums::decode(
+                self.structure.bins,
+                self.structure.dimension == 2,
+                &mut v,
+            )
+        });
+        SampleSums {
+            mixing,
+            msd,
+            box_count,
+            structure,
+        }
+    }
+
     pub fn observe<const D: usize>(
         &mut self,
         step: u64,
@@ -233,40 +320,12 @@ impl Observers {
         }
         let due = sch.due(step);
         if due.sample {
-            let batch = (((step - sch.warm_steps - 1) * sch.batches as u64) / sch.measured)
-                .min(sch.batches as u64 - 1) as usize;
-            let it = (0..w.p.len())
-                .filter(|&i| w.p.alive[i] && w.p.species[i] != 0)
-                .map(|i| {
-                    let x = w.p.x[i];
-                    (
-                        [x[0], x[1], if D == 3 { x[2] } else { 0.0 }],
-                        w.p.species[i],
-                    )
-                });
-            self.mixing.sample(batch, it);
-            for i in 0..w.p.len() {
-                if w.p.alive[i] && w.p.species[i] != 0 {
-                    self.msd
-                        .add(w.time - w.p.entry_time[i], w.p.x[i][1] - w.p.entry_y[i]);
-                }
-            }
+            // The sums come before the overlaps are sampled: that may build
+            // the list and reorder the particles.
+            let pts = self.structure_due().then(|| box_points(w));
+            let sums = self.sample_sums(w, pts.as_deref().map(|p| (p, 0..p.len())));
             w.sample_overlaps();
-            if self.collisions_since.is_none() {
-                self.collisions_since = Some((w.contacts.onsets, w.time));
-            }
-            if self.mixing.samples % STRUCTURE_EVERY == 1 {
-                let pts: Vec<[f64; 3]> = (0..w.p.len())
-                    .filter(|&i| w.p.alive[i] && w.p.species[i] != 0)
-                    .map(|i| {
-                        let x = w.p.x[i];
-                        [x[0], x[1], if D == 3 { x[2] } else { 0.0 }]
-                    })
-                    .collect();
-                self.structure.sample(&pts);
-            }
-            self.count_sum += w.box_count() as f64;
-            self.count_n += 1.0;
+            self.add_sample(step, sch, &sums, w.contacts.onsets, w.time);
         }
         if due.row {
             self.push_row(w.time, &w.row_statistics(), r);
@@ -287,6 +346,32 @@ impl Observers {
     }
 }
 
+/// What one analysis sample adds to the observers, summed over a set of box
+/// particles: counts and exact sums, so that the ranks' shares add up to
+/// the sums of the whole, bit for bit ([`Observers::sample_sums`]).
+#[derive(Debug, Clone)]
+pub struct SampleSums {
+    /// Counts per slice, box and species ([`MixingAccumulator::sample_counts`]).
+    pub mixing: Vec<f64>,
+    pub msd: ductmix_analysis::MsdSums,
+    /// Box particles (the reservoir excluded) [-].
+    pub box_count: f64,
+    /// g(σ) and ψ6 sums, when the structure is sampled.
+    pub structure: Option<ductmix_analysis::StructureSums>,
+}
+
+fn three<const D: usize>(x: ductmix_core::space::Vect<D>) -> [f64; 3] {
+    [x[0], x[1], if D == 3 { x[2] } else { 0.0 }]
+}
+
+/// The centres of the box particles of `w` (z = 0 in 2D), in storage order.
+pub fn box_points<const D: usize>(w: &World<D>) -> Vec<[f64; 3]> {
+    (0..w.p.len())
+        .filter(|&i| w.p.alive[i] && w.p.species[i] != 0)
+        .map(|i| three(w.p.x[i]))
+        .collect()
+}
+
 /// x, y, z and species of the box particles (the reservoir excluded).
 pub fn snapshot_table<const D: usize>(w: &World<D>) -> CsvTable {
     let mut t = CsvTable::new(&["x", "y", "z", "species"]);
@@ -302,4 +387,55 @@ pub fn snapshot_table<const D: usize>(w: &World<D>) -> CsvTable {
         }
     }
     t
+}
+
+/// A rank's points for a structure sample: its own box particles and, from
+/// the other ranks, every box particle in the x-layers its own read
+/// ([`StructureAccumulator::layer_is_read`]), all in the global order
+/// (rank by rank, each in storage order); and the range of its own. Every
+/// rank must call this.
+pub fn structure_share<const D: usize>(
+    comm: &dyn ductmix_core::comm::Communicator,
+    w: &World<D>,
+    acc: &ductmix_analysis::StructureAccumulator,
+) -> (Vec<[f64; 3]>, std::ops::Range<usize>) {
+    use ductmix_core::comm::from_bytes;
+    let mine = box_points(w);
+    let (lo, hi) = mine.iter().fold((u64::MAX, 0u64), |(lo, hi), p| {
+        let l = acc.x_layer(p[0]) as u64;
+        (lo.min(l), hi.max(l))
+    });
+    let ranges = comm.allgather_fixed(bytemuck::cast_slice(&[lo, hi]));
+    let me = comm.rank();
+    let send: Vec<Vec<u8>> = ranges
+        .iter()
+        .enumerate()
+        .map(|(q, m)| {
+            let r: Vec<u64> = from_bytes(m);
+            if q == me || r[0] > r[1] {
+                return Vec::new();
+            }
+            let (qlo, qhi) = (r[0] as usize, r[1] as usize);
+            let pts: Vec<f64> = mine
+                .iter()
+                .filter(|p| acc.layer_is_read(acc.x_layer(p[0]), qlo, qhi))
+                .flatten()
+                .copied()
+                .collect();
+            bytemuck::cast_slice(&pts).to_vec()
+        })
+        .collect();
+    let got = comm.exchange(send);
+    let mut pts = Vec::new();
+    let mut own = 0..0;
+    for (q, m) in got.iter().enumerate() {
+        if q == me {
+            own = pts.len()..pts.len() + mine.len();
+            pts.extend_from_slice(&mine);
+        } else {
+            let v: Vec<f64> = from_bytes(m);
+            pts.extend(v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+        }
+    }
+    (pts, own)
 }

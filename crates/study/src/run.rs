@@ -270,65 +270,57 @@ impl<const D: usize> ParticleRun<D> {
         snap
     }
 
-    /// The observers of a split world: the world gathered on rank 0 and
-    /// observed there as one process would (the overlap histogram it
-    /// samples is kept by rank 0's share); a failure they find is every
-    /// rank's.
+    /// The observers of a split world. Every rank holds the same observers:
+    /// an analysis sample's counts and exact sums are taken by each rank
+    /// over its own particles and added over the ranks (what one process
+    /// sums, bit for bit), a time-series row comes from reductions, and only
+    /// a snapshot gathers the particles on rank 0, which writes it. A
+    /// failure they find is every rank's.
     fn observe_split(&mut self) -> Option<Snapshot> {
-        let crate::observers::Due {
-            sample,
-            row,
-            snapshot,
-        } = self.schedule.due(self.step);
-        if !(sample || row || snapshot) {
+        let due = self.schedule.due(self.step);
+        if !(due.sample || due.row || due.snapshot) {
             return None;
         }
-        // A time-series row alone needs no particles on rank 0: its figures
-        // are reduced over the ranks.
-        if !sample && !snapshot {
-            let stats = self.world.row_statistics();
-            let mut failure = Vec::new();
-            if self.ranks.is_root() {
-                self.observers
-                    .push_row(self.world.time, &stats, &self.resolved);
-                if let Some(f) = self.impossible_state(&self.world) {
-                    failure = serde_json::to_vec(&f).unwrap_or_default();
-                }
-            }
-            return self.shared_failure(failure);
-        }
-        // Each rank samples the overlaps of its own pairs (the gathered
-        // world has no list); the particle files need the tracer pool.
-        if sample {
+        let comm = self.ranks.comm.clone()?;
+        if due.sample {
+            let share = self.observers.structure_due().then(|| {
+                crate::observers::structure_share(&*comm, &self.world, &self.observers.structure)
+            });
+            let mine = self.observers.sample_sums(
+                &self.world,
+                share.as_ref().map(|(p, own)| (p.as_slice(), own.clone())),
+            );
+            let mut v = self.observers.encode(&mine);
+            comm.allreduce_sum_i64(&mut v);
+            let sums = self.observers.decode(&v, share.is_some());
+            let onsets = self.world.total_onsets();
             self.world.sample_overlaps();
+            self.observers
+                .add_sample(self.step, &self.schedule, &sums, onsets, self.world.time);
         }
-        let o = &self.resolved.scene.output;
-        let files = snapshot && (o.vtk || o.lammps_dump || o.lammps_data);
-        let mut snap = None;
-        let mut failure = Vec::new();
-        if let Some(mut g) = self.world.gather_for_observers(files) {
-            let rows = self.observers.series.rows.len();
-            snap = self
-                .observers
-                .observe(self.step, &mut g, &self.schedule, &self.resolved);
-            if self.observers.series.rows.len() > rows
-                && let Some(f) = self.impossible_state(&g)
-            {
-                failure = serde_json::to_vec(&f).unwrap_or_default();
+        if due.row {
+            let stats = self.world.row_statistics();
+            self.observers
+                .push_row(self.world.time, &stats, &self.resolved);
+            // The row is the same on every rank, and so is this verdict.
+            if let Some(f) = self.impossible_state(&self.world) {
+                self.failure = Some(f);
             }
         }
-        self.shared_failure(failure);
-        snap
-    }
-
-    /// Rank 0's failure (JSON, empty: none) on every rank; returns no
-    /// snapshot.
-    fn shared_failure(&mut self, mine: Vec<u8>) -> Option<Snapshot> {
-        let failure = self.ranks.from_root(&mine);
-        if !failure.is_empty() {
-            self.failure = serde_json::from_slice(&failure).ok();
+        if !due.snapshot {
+            return None;
         }
-        None
+        self.observers.snap_no += 1;
+        let o = &self.resolved.scene.output;
+        let files = o.vtk || o.lammps_dump || o.lammps_data;
+        let density = self.resolved.scene.particles.density;
+        let g = self.world.gather_for_observers(files)?;
+        Some(Snapshot {
+            number: self.observers.snap_no,
+            time: g.time,
+            table: crate::observers::snapshot_table(&g),
+            particles: files.then(|| crate::particle_files::ParticleRows::of_world(&g, density)),
+        })
     }
 
     /// The largest speed a box particle can have from the flow [m/s]: the

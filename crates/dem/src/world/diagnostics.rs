@@ -172,6 +172,31 @@ impl<const D: usize> World<D> {
         }
     }
 
+    /// The contact onsets counted so far, over all ranks of a split world
+    /// (every rank must call this; the sums are exact, so every rank gets
+    /// what one process holds).
+    pub fn total_onsets(&self) -> Onsets {
+        let Some(slab) = &self.slab else {
+            return self.contacts.onsets;
+        };
+        let c = &self.contacts;
+        let mut ints = vec![c.onsets.count as i64];
+        ints.extend(c.onset_sums[0].to_parts());
+        ints.extend(c.onset_sums[1].to_parts());
+        slab.comm.allreduce_sum_i64(&mut ints);
+        let k = ExactSum::PARTS;
+        Onsets {
+            count: ints[0] as f64,
+            normal_speed_sum: ExactSum::from_parts(&ints[1..1 + k]).value(),
+            speed_sum: ExactSum::from_parts(&ints[1 + k..1 + 2 * k]).value(),
+        }
+    }
+
+    /// The communicator of a split world's ranks (`None` for one process).
+    pub fn ranks(&self) -> Option<&std::sync::Arc<dyn ductmix_core::comm::Communicator>> {
+        self.slab.as_ref().map(|s| &s.comm)
+    }
+
     /// Elastic energy stored in the contacts and walls, Σ ½ k δ² [J].
     pub fn potential_energy(&self) -> f64 {
         let Some(c) = self.cfg.contact else {
