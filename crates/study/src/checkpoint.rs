@@ -1,5 +1,7 @@
 //! Checkpoints of particle and tracer runs: one file format with a header
-//! that says what the file is and proves it is whole.
+//! that says what the file is and proves it is whole. A run split over MPI
+//! ranks writes one part per rank (its particles) and, once every part is
+//! complete, an index in `checkpoint.bin` that names them.
 //!
 //! Layout (little endian): magic `DUCTMIXK` (8 bytes), format version (u32),
 //! kind (u8: 1 particle run, 2 tracer run), dimension (u8), two zero bytes,
@@ -45,6 +47,53 @@ pub enum CheckpointKind {
     ParticleRun = 1,
     /// A free-tracer run (`ductmix tracers`).
     TracerRun = 2,
+    /// The index of a particle run split over MPI ranks: the run without
+    /// its particles, and the part files that hold them ([`PartEntry`]).
+    ParticleRunIndex = 3,
+    /// One rank's part of a split particle run (its particles and list rows).
+    RankPart = 4,
+}
+
+/// A part file of a split run's checkpoint, as its index names it: the
+/// index is written only once every part is complete, and a part whose
+/// length or checksum differs from its entry is refused.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+pub struct PartEntry {
+    /// File name in the run's directory.
+    pub file: String,
+    /// Length [bytes] and checksum (the header's FNV-1a) of the file.
+    pub len: u64,
+    pub checksum: u64,
+}
+
+/// The name of rank `rank`'s part of the checkpoint at `step` of a run on
+/// `ranks` ranks. Parts carry the step, so a new checkpoint never
+/// overwrites the parts of the complete one its index still names.
+pub fn part_name(step: u64, rank: usize, ranks: usize) -> String {
+    format!("checkpoint.{step}.{rank}of{ranks}.part")
+}
+
+/// Remove the checkpoint parts in `dir` that are not in `keep` (the parts
+/// of older checkpoints, or all of them); errors are ignored (a stale part
+/// costs disk space, not correctness: only the index names the parts).
+pub fn remove_parts(dir: &Path, keep: &[String]) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with("checkpoint.") && name.ends_with(".part") && !keep.contains(&name) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+/// The checksum stored in a checkpoint's header (see [`encode`]).
+pub fn stored_checksum(bytes: &[u8]) -> u64 {
+    bytes
+        .get(24..32)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or_default()))
+        .unwrap_or_default()
 }
 
 impl CheckpointKind {
@@ -52,12 +101,16 @@ impl CheckpointKind {
         match self {
             CheckpointKind::ParticleRun => "particle run",
             CheckpointKind::TracerRun => "tracer run",
+            CheckpointKind::ParticleRunIndex => "particle run split over ranks (index)",
+            CheckpointKind::RankPart => "rank's part of a split particle run",
         }
     }
     fn from_byte(b: u8) -> Option<Self> {
         match b {
             1 => Some(CheckpointKind::ParticleRun),
             2 => Some(CheckpointKind::TracerRun),
+            3 => Some(CheckpointKind::ParticleRunIndex),
+            4 => Some(CheckpointKind::RankPart),
             _ => None,
         }
     }

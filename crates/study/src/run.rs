@@ -391,6 +391,104 @@ impl<const D: usize> ParticleRun<D> {
         )
     }
 
+    /// Write the run's checkpoint into `dir` (rank 0's output directory;
+    /// the other ranks pass `None` and get it from rank 0). One process
+    /// writes `checkpoint.bin` atomically. A split run writes one part per
+    /// rank, each atomically under a name that carries the step; once every
+    /// rank's part is complete, rank 0 writes the index (the run without its
+    /// particles, and each part's name, length and checksum) as
+    /// `checkpoint.bin`, atomically, and only then removes the older
+    /// parts: until the new index is in place the previous checkpoint, with
+    /// all its parts, is the complete one. The ranks need a shared
+    /// directory. The outcome is the same on every rank (every rank must
+    /// call this).
+    pub fn write_checkpoint(&self, dir: Option<&Path>) -> Result<(), String> {
+        use ductmix_core::output::write_atomic;
+        let Some(comm) = &self.ranks.comm else {
+            let Some(dir) = dir else { return Ok(()) };
+            let bytes = self.checkpoint_bytes().map_err(|e| e.to_string())?;
+            write_atomic(&dir.join(CHECKPOINT_FILE), &bytes).map_err(|e| e.to_string())?;
+            checkpoint::remove_parts(dir, &[]);
+            return Ok(());
+        };
+        let (me, size) = (comm.rank(), comm.size());
+        let root_dir = dir
+            .map(|d| d.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let dir = PathBuf::from(
+            String::from_utf8_lossy(&self.ranks.from_root(root_dir.as_bytes())).into_owned(),
+        );
+        let head = self.world.head();
+        let file = checkpoint::part_name(self.step, me, size);
+        let written =
+            checkpoint::encode(CheckpointKind::RankPart, D, &self.world.share_bytes(true))
+                .map_err(|e| e.to_string())
+                .and_then(|bytes| {
+                    write_atomic(&dir.join(&file), &bytes)
+                        .map(|()| checkpoint::PartEntry {
+                            file: file.clone(),
+                            len: bytes.len() as u64,
+                            checksum: checkpoint::stored_checksum(&bytes),
+                        })
+                        .map_err(|e| e.to_string())
+                });
+        let mine: Result<checkpoint::PartEntry, String> = written;
+        let all = comm.allgather(&serde_json::to_vec(&mine).unwrap_or_default());
+        let mut parts = Vec::with_capacity(size);
+        for (q, m) in all.iter().enumerate() {
+            match serde_json::from_slice::<Result<checkpoint::PartEntry, String>>(m) {
+                Ok(Ok(p)) => parts.push(p),
+                Ok(Err(e)) => {
+                    return Err(format!(
+                        "rank {q} could not write its part of the checkpoint: {e}"
+                    ));
+                }
+                Err(e) => {
+                    return Err(format!(
+                        "rank {q}'s report on its checkpoint part is unreadable: {e}"
+                    ));
+                }
+            }
+        }
+        let indexed = match &head {
+            Some(head) => checkpoint::encode(
+                CheckpointKind::ParticleRunIndex,
+                D,
+                &(
+                    RunStateRef {
+                        scene: &self.scene_json,
+                        base_dir: &self.base_dir,
+                        step: self.step,
+                        world: head,
+                        observers: &self.observers,
+                    },
+                    &parts,
+                ),
+            )
+            .map_err(|e| e.to_string())
+            .and_then(|bytes| {
+                write_atomic(&dir.join(CHECKPOINT_FILE), &bytes).map_err(|e| e.to_string())
+            })
+            .map(|()| {
+                let keep: Vec<String> = parts.iter().map(|p| p.file.clone()).collect();
+                checkpoint::remove_parts(&dir, &keep);
+            }),
+            None => Ok(()),
+        };
+        let failed = self.ranks.from_root(match &indexed {
+            Err(e) => e.as_bytes(),
+            Ok(()) => &[],
+        });
+        if failed.is_empty() {
+            Ok(())
+        } else {
+            Err(format!(
+                "the checkpoint's index could not be written: {}",
+                String::from_utf8_lossy(&failed)
+            ))
+        }
+    }
+
     /// For a run split over ranks, on rank 0: per rank, the particles it
     /// holds, its ghosts, its collective calls, the bytes it sent, the
     /// seconds inside the calls and the seconds of the steps (for the
@@ -674,19 +772,53 @@ fn resume(o: &RunOptions, dir: &Path, ctl: &RunControl) -> StudyResult<RunOutcom
     })?;
     let v = checkpoint::verify(&bytes, &what)?;
     match v.dimension {
-        2 => resume_d::<2>(
-            o,
-            dir,
-            checkpoint::decode(&v, CheckpointKind::ParticleRun, &what)?,
-            ctl,
-        ),
-        _ => resume_d::<3>(
-            o,
-            dir,
-            checkpoint::decode(&v, CheckpointKind::ParticleRun, &what)?,
-            ctl,
-        ),
+        2 => resume_d::<2>(o, dir, load_state(&v, dir, &what)?, ctl),
+        _ => resume_d::<3>(o, dir, load_state(&v, dir, &what)?, ctl),
     }
+}
+
+/// The run state of a verified checkpoint: a one-process checkpoint as it
+/// is, or a split run's index with the parts it names, each checked against
+/// its entry and assembled into one process's world (the resumed run
+/// slices it again for its own ranks).
+fn load_state<const D: usize>(
+    v: &checkpoint::Verified<'_>,
+    dir: &Path,
+    what: &str,
+) -> StudyResult<RunState<D>> {
+    if v.kind != CheckpointKind::ParticleRunIndex {
+        return checkpoint::decode(v, CheckpointKind::ParticleRun, what);
+    }
+    let (mut st, parts): (RunState<D>, Vec<checkpoint::PartEntry>) =
+        checkpoint::decode(v, CheckpointKind::ParticleRunIndex, what)?;
+    let mut shares = Vec::with_capacity(parts.len());
+    for (q, p) in parts.iter().enumerate() {
+        let path = dir.join(&p.file);
+        let bad = |why: String| {
+            StudyError::Input(format!(
+                "invalid value for {what}: part {q} of the checkpoint ({}) {why}; the checkpoint is incomplete and cannot be resumed",
+                path.display()
+            ))
+        };
+        let bytes = std::fs::read(&path).map_err(|e| bad(format!("cannot be read ({e})")))?;
+        if bytes.len() as u64 != p.len || checkpoint::stored_checksum(&bytes) != p.checksum {
+            return Err(bad(format!(
+                "is not the one the index names ({} bytes, checksum {:016x}; the index says {} bytes, {:016x})",
+                bytes.len(),
+                checkpoint::stored_checksum(&bytes),
+                p.len,
+                p.checksum
+            )));
+        }
+        let pv =
+            checkpoint::verify(&bytes, &p.file).map_err(|e| bad(format!("is damaged ({e})")))?;
+        shares.push(
+            checkpoint::decode::<Vec<u8>>(&pv, CheckpointKind::RankPart, &p.file)
+                .map_err(|e| bad(format!("is unreadable ({e})")))?,
+        );
+    }
+    st.world = World::assemble(st.world, &shares, true);
+    Ok(st)
 }
 
 fn resume_d<const D: usize>(
@@ -871,28 +1003,8 @@ fn drive<const D: usize>(
         let interrupted = ranks.any(ctl.stop_requested());
         let due = ranks.root_says(last_ckpt.elapsed().as_secs_f64() >= interval);
         if interrupted || due {
-            let bytes = run.checkpoint_bytes()?;
+            let written = run.write_checkpoint(out.as_ref().map(|o| o.dir.as_path()));
             last_ckpt = Instant::now();
-            let written = match &out {
-                Some(out) => {
-                    ductmix_core::output::write_atomic(&out.dir.join(CHECKPOINT_FILE), &bytes)
-                }
-                None => Ok(()),
-            };
-            let written = match written {
-                Err(e) => Err(e.to_string()),
-                Ok(()) => Ok(()),
-            };
-            // Every rank learns whether rank 0's write failed.
-            let failed = ranks.from_root(match &written {
-                Err(e) => e.as_bytes(),
-                Ok(()) => &[],
-            });
-            let written = if failed.is_empty() {
-                Ok(())
-            } else {
-                Err(String::from_utf8_lossy(&failed).into_owned())
-            };
             match written {
                 Err(e) if interrupted => {
                     if let Some(out) = &mut out {
@@ -1036,6 +1148,7 @@ fn finish_root<const D: usize>(
     let keep = |out: &OutDir| -> StudyResult<()> {
         match &finished {
             Some(b) => ductmix_core::output::write_atomic(&out.dir.join(CHECKPOINT_FILE), b)
+                .map(|()| checkpoint::remove_parts(&out.dir, &[]))
                 .map_err(StudyError::from),
             None => Ok(()),
         }
@@ -1068,6 +1181,7 @@ fn finish_root<const D: usize>(
     if report.failure.is_none() && report.late_failure.is_none() {
         // A finished run needs no checkpoint; a failed one keeps its last good one.
         let _ = std::fs::remove_file(out.dir.join(CHECKPOINT_FILE));
+        checkpoint::remove_parts(&out.dir, &[]);
     } else if report.late_failure.is_some() {
         keep(&out)?;
     }

@@ -542,6 +542,16 @@ fn resumes_at_another_rank_count(scene: &std::path::Path, set: &[String], stop_a
             base.join(dir).join("checkpoint.bin").exists(),
             "{tag}, {dir}: no checkpoint"
         );
+        let parts = checkpoint_parts(&base.join(dir));
+        if first > 1 {
+            // One part per rank, named by the index (kind 3).
+            assert_eq!(parts.len(), first, "{tag}, {dir}: {parts:?}");
+            let index = std::fs::read(base.join(dir).join("checkpoint.bin")).unwrap();
+            assert_eq!(index[12], 3, "{tag}, {dir}: the checkpoint is an index");
+            incomplete_checkpoints_are_refused(&base.join(dir), &parts, tag);
+        } else {
+            assert!(parts.is_empty(), "{tag}, {dir}: {parts:?}");
+        }
         assert!(
             on_ranks(second, resumed(dir), 0),
             "{tag}, {dir}: the resumed part must finish"
@@ -551,8 +561,78 @@ fn resumes_at_another_rank_count(scene: &std::path::Path, set: &[String], stop_a
             &base.join(dir),
             &format!("{tag}, {dir}"),
         );
+        assert!(
+            checkpoint_parts(&base.join(dir)).is_empty()
+                && !base.join(dir).join("checkpoint.bin").exists(),
+            "{tag}, {dir}: a finished run keeps no checkpoint"
+        );
     }
     let _ = std::fs::remove_dir_all(&base);
+}
+
+/// The part files of a run directory's checkpoint.
+fn checkpoint_parts(dir: &std::path::Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("checkpoint.") && n.ends_with(".part"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// A split checkpoint with a part missing, damaged or taken from another
+/// checkpoint is refused with the part named, never resumed (on copies of
+/// the run directory `dir`).
+fn incomplete_checkpoints_are_refused(dir: &std::path::Path, parts: &[String], tag: &str) {
+    use ductmix_study::{RunControl, RunOptions, run_scene};
+    let copy = |name: &str| {
+        let c = dir.with_file_name(format!(
+            "{name}-{}",
+            dir.file_name().unwrap().to_string_lossy()
+        ));
+        let _ = std::fs::remove_dir_all(&c);
+        std::fs::create_dir_all(&c).unwrap();
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            if e.path().is_file() {
+                std::fs::copy(e.path(), c.join(e.file_name())).unwrap();
+            }
+        }
+        c
+    };
+    let last = parts.last().unwrap();
+    let missing = copy("missing");
+    std::fs::remove_file(missing.join(last)).unwrap();
+    let damaged = copy("damaged");
+    let mut b = std::fs::read(damaged.join(last)).unwrap();
+    let k = b.len() / 2;
+    b[k] ^= 1;
+    std::fs::write(damaged.join(last), &b).unwrap();
+    // The other part of the same checkpoint under this part's name: a
+    // whole file, but not the one the index names.
+    let swapped = copy("swapped");
+    std::fs::copy(dir.join(&parts[0]), swapped.join(last)).unwrap();
+    for (d, why) in [
+        (&missing, "cannot be read"),
+        (&damaged, "is damaged"),
+        (&swapped, "is not the one the index names"),
+    ] {
+        let o = RunOptions {
+            resume: Some(d.clone()),
+            ..Default::default()
+        };
+        let e = run_scene(&o, &RunControl::unattended()).unwrap_err();
+        let m = e.to_string();
+        assert!(
+            m.contains(&format!("part {} of the checkpoint", parts.len() - 1))
+                && m.contains(why)
+                && m.contains("incomplete"),
+            "{tag}: {m}"
+        );
+        assert_eq!(e.code(), 2, "{tag}: {m}");
+        let _ = std::fs::remove_dir_all(d);
+    }
 }
 
 /// A numerical failure on one rank stops every rank with the report one

@@ -1252,13 +1252,29 @@ impl<const D: usize> World<D> {
         let Some(slab) = &self.slab else {
             return Some(self.clone());
         };
-        let comm = &slab.comm;
+        let head = self.head();
+        let share = self.share_bytes(list);
+        let send: Vec<Vec<u8>> = (0..slab.size())
+            .map(|q| if q == 0 { share.clone() } else { Vec::new() })
+            .collect();
+        let got = slab.comm.exchange(send);
+        Some(World::assemble(head?, &got, list))
+    }
+
+    /// This rank's share of a split world as bytes: its particles at their
+    /// global positions and, with `list`, its neighbour-list rows in global
+    /// indices. [`World::assemble`] reads the shares of every rank back
+    /// into one process's world (a gather sends them to rank 0, a
+    /// checkpoint writes one file per rank).
+    pub fn share_bytes(&self, list: bool) -> Vec<u8> {
+        let Some(slab) = &self.slab else {
+            return Vec::new();
+        };
         let n = self.p.len();
         let all_idx: Vec<usize> = (0..n).collect();
         let pos: Vec<u64> = (0..n).map(|i| (slab.offset() + i) as u64).collect();
         let cells = vec![0u32; n];
-        let mut m = Message::default();
-        m.0 = self.pack(&all_idx, &pos, &cells);
+        let m = self.pack(&all_idx, &pos, &cells);
         let mut lists = Message::default();
         let gpos = |j: u32| -> u32 {
             let j = j as usize;
@@ -1283,6 +1299,28 @@ impl<const D: usize> World<D> {
             lists.put::<u32>(&[]);
             lists.put::<u32>(&[]);
         }
+        let mut both = Message::default();
+        both.put(&m);
+        both.put(&lists.0);
+        both.0
+    }
+
+    /// The state of a split world that is not its particles and list, with
+    /// the counters and contact statistics totalled over the ranks: one
+    /// process's world without particles, on rank 0 (`None` on the others;
+    /// a world that is not split is cloned without its particles). Every
+    /// rank must call it. [`World::assemble`] adds the particles.
+    pub fn head(&self) -> Option<World<D>> {
+        let Some(slab) = &self.slab else {
+            let mut w = self.clone();
+            w.p = Particles {
+                bound: self.p.bound.as_ref().map(|_| BoundTracers::default()),
+                ..Default::default()
+            };
+            w.nbr = NeighborList::default();
+            return Some(w);
+        };
+        let comm = &slab.comm;
         let c = &self.contacts;
         let mut stats: Vec<i64> = vec![
             c.contact_sum as i64,
@@ -1297,25 +1335,11 @@ impl<const D: usize> World<D> {
         comm.allreduce_sum_i64(&mut stats);
         let mut maxo = [c.max_overlap_ratio];
         comm.allreduce_max_f64(&mut maxo);
-        let send: Vec<Vec<u8>> = (0..slab.size())
-            .map(|q| {
-                if q == 0 {
-                    let mut both = Message::default();
-                    both.put(&m.0);
-                    both.put(&lists.0);
-                    both.0
-                } else {
-                    Vec::new()
-                }
-            })
-            .collect();
-        let got = comm.exchange(send);
         if slab.rank() != 0 {
             return None;
         }
-        let total = *slab.bounds.last().unwrap_or(&0);
         // The rest of the world is rank 0's (the same on every rank), cloned
-        // without the particles and the list, which come from the messages.
+        // without the particles and the list, which come from the shares.
         let mut w = World {
             cfg: self.cfg.clone(),
             time: self.time,
@@ -1356,32 +1380,7 @@ impl<const D: usize> World<D> {
             bound: self.p.bound.as_ref().map(|_| BoundTracers::default()),
             ..Default::default()
         };
-        w.p.resize_for_slab(total);
-        let mut cells = vec![0u32; total];
-        let mut start = vec![0u32];
-        let mut index = Vec::new();
-        for msg in &got {
-            let mut r = Reader::new(msg);
-            let (part, list) = (r.take::<u8>(), r.take::<u8>());
-            if !part.is_empty() {
-                self.unpack(&part, 0, &mut w.p, &mut cells);
-            }
-            let mut lr = Reader::new(&list);
-            let (cnt, idx) = (lr.take::<u32>(), lr.take::<u32>());
-            for c in cnt {
-                start.push(start.last().copied().unwrap_or(0) + c);
-            }
-            index.extend(idx);
-        }
-        if list {
-            w.nbr.start = start;
-            w.nbr.index = index;
-            w.nbr.builds = self.nbr.builds;
-            w.nbr.fill_owner();
-            w.nbr.fill_readers(total);
-        } else {
-            w.nbr.builds = self.nbr.builds;
-        }
+        w.nbr.builds = self.nbr.builds;
         w.contacts.contact_sum = stats[0] as f64;
         w.contacts.onsets.count = stats[1] as f64;
         w.inserted = stats[2] as u64;
@@ -1397,10 +1396,60 @@ impl<const D: usize> World<D> {
             .map(|&h| h as u64)
             .collect();
         w.contacts.max_overlap_ratio = maxo[0];
+        Some(w)
+    }
+
+    /// One process's world from its head ([`World::head`]) and the shares
+    /// of every rank in rank order ([`World::share_bytes`], with the list
+    /// if `list`): the particles in global order, the list in global
+    /// indices.
+    pub fn assemble(mut w: World<D>, shares: &[Vec<u8>], list: bool) -> World<D> {
+        let parts: Vec<(Vec<u8>, Vec<u8>)> = shares
+            .iter()
+            .map(|msg| {
+                let mut r = Reader::new(msg);
+                (r.take::<u8>(), r.take::<u8>())
+            })
+            .collect();
+        let total: usize = parts
+            .iter()
+            .map(|(part, _)| {
+                if part.is_empty() {
+                    0
+                } else {
+                    Reader::new(part).take::<u64>().len()
+                }
+            })
+            .sum();
+        let mut p = std::mem::take(&mut w.p);
+        p.resize_for_slab(total);
+        let mut cells = vec![0u32; total];
+        let mut start = vec![0u32];
+        let mut index = Vec::new();
+        for (part, list) in &parts {
+            if !part.is_empty() {
+                w.unpack(part, 0, &mut p, &mut cells);
+            }
+            let mut lr = Reader::new(list);
+            let (cnt, idx) = (lr.take::<u32>(), lr.take::<u32>());
+            for c in cnt {
+                start.push(start.last().copied().unwrap_or(0) + c);
+            }
+            index.extend(idx);
+        }
+        w.p = p;
+        let builds = w.nbr.builds;
+        if list {
+            w.nbr.start = start;
+            w.nbr.index = index;
+            w.nbr.fill_owner();
+            w.nbr.fill_readers(total);
+        }
+        w.nbr.builds = builds;
         w.dead = w.p.alive.iter().filter(|a| !**a).count();
         w.inbox = Vec::new();
         w.seen = Default::default();
-        Some(w)
+        w
     }
 }
 
