@@ -143,6 +143,26 @@ impl MixingAccumulator {
         self.samples += 1;
     }
 
+    /// The counts of every batch as integers, to add over ranks;
+    /// [`Self::set_count_parts`] reads them back.
+    pub fn count_parts(&self, out: &mut Vec<i64>) {
+        out.extend(self.counts.iter().map(|&c| c as i64));
+    }
+    /// The counts from the front of `v` (as [`Self::count_parts`] wrote
+    /// them, or their sum over ranks); `v` is advanced past them.
+    pub fn set_count_parts(&mut self, v: &mut &[i64]) {
+        let n = self.counts.len();
+        for (c, &x) in self.counts.iter_mut().zip(&v[..n]) {
+            *c = x as f64;
+        }
+        *v = &v[n..];
+    }
+    /// Forget every count, keeping the number of samples (a rank whose
+    /// counts went to rank 0).
+    pub fn clear_counts(&mut self) {
+        self.counts.iter_mut().for_each(|c| *c = 0.0);
+    }
+
     /// Add amounts (n1, n2) of the two species to box (y box `ky`, z box
     /// `kz`) of slice `s` in batch `batch`: the PDE's densities times cell
     /// volumes, measured with the same yardstick as particle counts.
@@ -548,40 +568,15 @@ impl MixingResult {
     }
 }
 
-/// One sample of the MSD over a set of particles ([`MsdAccumulator::sample_sums`]).
-#[derive(Debug, Clone)]
-pub struct MsdSums {
-    /// Per age bin: Σ dy² (exact) [m²] and the number of particles [-].
-    pub sum: Vec<ExactSum>,
-    pub count: Vec<f64>,
-}
-
-impl MsdSums {
-    /// The sums as integers, to add over ranks (`allreduce_sum_i64`).
-    pub fn encode(&self, out: &mut Vec<i64>) {
-        out.extend(self.count.iter().map(|&c| c as i64));
-        for s in &self.sum {
-            out.extend(s.to_parts());
-        }
-    }
-    /// The sums of `bins` bins from the front of `v` (as [`Self::encode`]
-    /// wrote them, or their sum over ranks); `v` is advanced past them.
-    pub fn decode(bins: usize, v: &mut &[i64]) -> Self {
-        let count = v[..bins].iter().map(|&c| c as f64).collect();
-        *v = &v[bins..];
-        let sum = (0..bins)
-            .map(|b| ExactSum::from_parts(&v[b * ExactSum::PARTS..(b + 1) * ExactSum::PARTS]))
-            .collect();
-        *v = &v[bins * ExactSum::PARTS..];
-        Self { sum, count }
-    }
-}
-
-/// Mean-squared lateral displacement against time since entry.
+/// Mean-squared lateral displacement against time since entry. The sums
+/// of Δy² are exact ([`ExactSum`]), so that the accumulators of disjoint
+/// sets of particles (the shares of MPI ranks) add up to the accumulator of
+/// the whole, bit for bit, whatever the order of the particles.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MsdAccumulator {
     pub bin_width: f64,
-    pub sum: Vec<f64>,
+    /// Σ Δy² per bin of age [m²] and the number of terms [-].
+    pub sum: Vec<ExactSum>,
     pub count: Vec<f64>,
 }
 
@@ -589,49 +584,46 @@ impl MsdAccumulator {
     pub fn new(max_age: f64, bins: usize) -> Self {
         Self {
             bin_width: max_age / bins as f64,
-            sum: vec![0.0; bins],
+            sum: vec![ExactSum::new(); bins],
             count: vec![0.0; bins],
         }
     }
+    /// Add a particle of age `age` [s] displaced by `dy` [m] since entry.
     pub fn add(&mut self, age: f64, dy: f64) {
         if age.is_finite() && age >= 0.0 {
             let b = (age / self.bin_width) as usize;
             if b < self.sum.len() {
-                self.sum[b] += dy * dy;
+                self.sum[b].add(dy * dy);
                 self.count[b] += 1.0;
             }
         }
     }
-    /// One sample's sums over particles (age since entry [s], lateral
-    /// displacement dy [m]): per bin the exact sum of dy² and the count,
-    /// which add up exactly over disjoint sets of particles (the ranks'
-    /// shares), so the sample is the same however the particles are split.
-    pub fn sample_sums(&self, items: impl Iterator<Item = (f64, f64)>) -> MsdSums {
-        let mut s = MsdSums {
-            sum: vec![ExactSum::new(); self.sum.len()],
-            count: vec![0.0; self.sum.len()],
-        };
-        for (age, dy) in items {
-            if age.is_finite() && age >= 0.0 {
-                let b = (age / self.bin_width) as usize;
-                if b < self.sum.len() {
-                    s.sum[b].add(dy * dy);
-                    s.count[b] += 1.0;
-                }
-            }
+    /// The sums as integers (counts, then each bin's exact sum), to add
+    /// over ranks; [`Self::set_parts`] reads them back.
+    pub fn parts(&self, out: &mut Vec<i64>) {
+        out.extend(self.count.iter().map(|&c| c as i64));
+        for s in &self.sum {
+            out.extend(s.to_parts());
         }
-        s
     }
-
-    /// Add one sample's sums ([`Self::sample_sums`], or their exact sum over
-    /// the ranks), each bin's sum rounded once.
-    pub fn add_sums(&mut self, s: &MsdSums) {
-        for b in 0..self.sum.len().min(s.sum.len()) {
-            if s.count[b] > 0.0 {
-                self.sum[b] += s.sum[b].value();
-                self.count[b] += s.count[b];
-            }
+    /// The sums from the front of `v` (as [`Self::parts`] wrote them, or
+    /// their sum over ranks); `v` is advanced past them.
+    pub fn set_parts(&mut self, v: &mut &[i64]) {
+        let n = self.count.len();
+        for (c, &x) in self.count.iter_mut().zip(&v[..n]) {
+            *c = x as f64;
         }
+        *v = &v[n..];
+        let p = ExactSum::PARTS;
+        for (b, s) in self.sum.iter_mut().enumerate() {
+            *s = ExactSum::from_parts(&v[b * p..(b + 1) * p]);
+        }
+        *v = &v[n * p..];
+    }
+    /// Forget every term (a rank whose terms went to rank 0).
+    pub fn clear(&mut self) {
+        self.sum.iter_mut().for_each(|s| *s = ExactSum::new());
+        self.count.iter_mut().for_each(|c| *c = 0.0);
     }
     /// (t, ⟨Δy²⟩) for bins with samples.
     pub fn curve(&self) -> Vec<(f64, f64)> {
@@ -640,7 +632,7 @@ impl MsdAccumulator {
             .map(|b| {
                 (
                     (b as f64 + 0.5) * self.bin_width,
-                    self.sum[b] / self.count[b],
+                    self.sum[b].value() / self.count[b],
                 )
             })
             .collect()
@@ -841,4 +833,94 @@ pub fn quadratic_through_origin(pts: &[(f64, f64)]) -> Option<f64> {
         (a.0 + p.0 * p.0 * p.1, a.1 + p.0.powi(4))
     });
     (good.len() >= 2 && sxx > 0.0).then(|| sxy / sxx)
+}
+
+#[cfg(test)]
+mod share_tests {
+    use super::*;
+
+    fn geometry(n_slices: usize, lx: f64) -> SliceGeometry {
+        SliceGeometry {
+            positions: (0..n_slices)
+                .map(|i| (i as f64 + 0.5) * lx / n_slices as f64)
+                .collect(),
+            width: 0.5 * lx / n_slices as f64,
+            ly: 0.001,
+            boxes: 8,
+            lz: 1.0,
+            boxes_z: 1,
+        }
+    }
+
+    /// The slices' counts and the MSD of disjoint shares of the particles
+    /// (as MPI ranks hold them), added up through their integer parts, are
+    /// those of the whole set bit for bit, in whatever order the shares
+    /// came; a float sum of the MSD would not be.
+    #[test]
+    fn shares_add_up_to_the_whole_exactly() {
+        let g = geometry(6, 0.01);
+        let mut rng = ductmix_core::CounterRng::new(21, ductmix_core::rng::StreamKind::Test, 0);
+        let pts: Vec<([f64; 3], u8, f64, f64)> = (0..5000)
+            .map(|_| {
+                let x = [0.01 * rng.uniform(), g.ly * rng.uniform(), 0.0];
+                let sp = if rng.uniform() < 0.5 { 1 } else { 2 };
+                // Ages over the bins and displacements over 12 decades.
+                (
+                    x,
+                    sp,
+                    0.02 * rng.uniform(),
+                    1e-9 * 1e6f64.powf(rng.uniform()) - 5e-10,
+                )
+            })
+            .collect();
+        let fill = |set: &[([f64; 3], u8, f64, f64)]| {
+            let mut m = MixingAccumulator::new(g.clone(), 2);
+            let mut d = MsdAccumulator::new(0.02, 10);
+            m.sample(1, set.iter().map(|p| (p.0, p.1)));
+            for p in set {
+                d.add(p.2, p.3);
+            }
+            let mut v = Vec::new();
+            m.count_parts(&mut v);
+            d.parts(&mut v);
+            v
+        };
+        let whole = fill(&pts);
+        for cuts in [vec![0, 1700, 5000], vec![0, 10, 2500, 2600, 5000]] {
+            let mut total = vec![0i64; whole.len()];
+            for w in cuts.windows(2).rev() {
+                for (t, x) in total.iter_mut().zip(fill(&pts[w[0]..w[1]])) {
+                    *t += x;
+                }
+            }
+            let (mut m, mut d) = (
+                MixingAccumulator::new(g.clone(), 2),
+                MsdAccumulator::new(0.02, 10),
+            );
+            let mut v = total.as_slice();
+            m.set_count_parts(&mut v);
+            d.set_parts(&mut v);
+            let mut back = Vec::new();
+            m.count_parts(&mut back);
+            d.parts(&mut back);
+            assert_eq!(back, whole, "{cuts:?}");
+        }
+        // Reversed order: the exact curve is unchanged, the plain float
+        // sum of one bin moves in its last bits.
+        let mut d = MsdAccumulator::new(0.02, 10);
+        let mut r = MsdAccumulator::new(0.02, 10);
+        for p in &pts {
+            d.add(p.2, p.3);
+        }
+        for p in pts.iter().rev() {
+            r.add(p.2, p.3);
+        }
+        assert_eq!(d.curve(), r.curve());
+        let plain = |it: &mut dyn Iterator<Item = f64>| it.fold(0.0, |a, x| a + x);
+        let sq: Vec<f64> = pts.iter().map(|p| p.3 * p.3).collect();
+        assert_ne!(
+            plain(&mut sq.iter().copied()),
+            plain(&mut sq.iter().rev().copied())
+        );
+    }
 }

@@ -35,8 +35,10 @@ const MAGIC: &[u8; 8] = b"DUCTMIXK";
 /// and the structure; 8 since the common velocity and the onset speeds are
 /// exact sums over the blocks (the same at any thread and rank count: a
 /// version 7 state would go on with other round-off than the run that
-/// wrote it, and its onset sums are not exact).
-pub const FORMAT_VERSION: u32 = 8;
+/// wrote it, and its onset sums are not exact); 9 since the MSD's sums are
+/// exact (they accumulate per MPI rank and add up at a checkpoint) and a
+/// split run may write its checkpoint as an index and one part per rank.
+pub const FORMAT_VERSION: u32 = 9;
 
 const HEADER: usize = 8 + 4 + 1 + 1 + 2 + 8 + 8;
 

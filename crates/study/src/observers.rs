@@ -226,86 +226,67 @@ impl Observers {
         self.mixing.samples % STRUCTURE_EVERY == 0
     }
 
-    /// One analysis sample's sums over the box particles of `w` (all of
-    /// them, or a rank's share) and, when the structure is due, over the
-    /// particles `own` of the points `pts` ([`box_points`] of the whole
-    /// world, or a rank's share with its halo).
-    pub fn sample_sums<const D: usize>(
-        &self,
-        w: &World<D>,
-        structure: Option<(&[[f64; 3]], std::ops::Range<usize>)>,
-    ) -> SampleSums {
-        let boxed = || (0..w.p.len()).filter(|&i| w.p.alive[i] && w.p.species[i] != 0);
-        SampleSums {
-            mixing: self
-                .mixing
-                .sample_counts(boxed().map(|i| (three(w.p.x[i]), w.p.species[i]))),
-            msd: self.msd.sample_sums(
-                boxed().map(|i| (w.time - w.p.entry_time[i], w.p.x[i][1] - w.p.entry_y[i])),
-            ),
-            box_count: w.box_count() as f64,
-            structure: structure.map(|(pts, own)| self.structure.sample_sums(pts, own)),
-        }
-    }
-
-    /// Add one analysis sample at `step`: its sums (of the whole, or summed
-    /// over the ranks), the world's contact onsets and time.
-    pub fn add_sample(
+    /// Add one analysis sample at `step` of the box particles of `w` (all
+    /// of them, or a rank's share: the slices' counts, the MSD and the box
+    /// count then accumulate per rank, [`Self::reduce`] adds them up), the
+    /// structure's sums of this sample (of the whole, or summed over the
+    /// ranks; `None` when it is not due), the contact onsets so far (of the
+    /// whole) and the time [s].
+    pub fn sample<const D: usize>(
         &mut self,
         step: u64,
         sch: &Schedule,
-        sums: &SampleSums,
+        w: &World<D>,
+        structure: Option<&ductmix_analysis::StructureSums>,
         onsets: ductmix_dem::world::Onsets,
-        time: f64,
     ) {
         let batch = (((step - sch.warm_steps - 1) * sch.batches as u64) / sch.measured)
             .min(sch.batches as u64 - 1) as usize;
         let structure_due = self.structure_due();
-        self.mixing.add_sample(batch, &sums.mixing);
-        self.msd.add_sums(&sums.msd);
-        if self.collisions_since.is_none() {
-            self.collisions_since = Some((onsets, time));
+        let boxed = || (0..w.p.len()).filter(|&i| w.p.alive[i] && w.p.species[i] != 0);
+        self.mixing
+            .sample(batch, boxed().map(|i| (three(w.p.x[i]), w.p.species[i])));
+        for i in boxed() {
+            self.msd
+                .add(w.time - w.p.entry_time[i], w.p.x[i][1] - w.p.entry_y[i]);
         }
-        if let (true, Some(s)) = (structure_due, &sums.structure) {
+        if self.collisions_since.is_none() {
+            self.collisions_since = Some((onsets, w.time));
+        }
+        if let (true, Some(s)) = (structure_due, structure) {
             self.structure.add_sums(s);
         }
-        self.count_sum += sums.box_count;
+        self.count_sum += w.box_count() as f64;
         self.count_n += 1.0;
     }
 
-    /// The sums of one sample in the shape of these observers, as integers
-    /// that add exactly over ranks ([`SampleSums::decode`] reads them back).
-    pub fn encode(&self, s: &SampleSums) -> Vec<i64> {
-        let mut v = vec![s.box_count as i64];
-        v.extend(s.mixing.iter().map(|&c| c as i64));
-        s.msd.encode(&mut v);
-        if let Some(st) = &s.structure {
-            st.encode(self.structure.dimension == 2, &mut v);
+    /// The observers of a split run after every rank sampled its own
+    /// particles: the slices' counts, the MSD sums and the box counts added
+    /// up over the ranks (exactly: counts and exact sums), kept by rank 0,
+    /// forgotten by the others (so that the sum over the ranks stays the
+    /// whole). Every rank must call it; rank 0 then holds what one process
+    /// holds.
+    pub fn reduce(&mut self, comm: &dyn ductmix_core::comm::Communicator) {
+        let mut v = vec![self.count_sum as i64];
+        self.mixing.count_parts(&mut v);
+        self.msd.parts(&mut v);
+        comm.allreduce_sum_i64(&mut v);
+        if comm.rank() == 0 {
+            self.count_sum = v[0] as f64;
+            let mut rest = &v[1..];
+            self.mixing.set_count_parts(&mut rest);
+            self.msd.set_parts(&mut rest);
+        } else {
+            self.forget_own();
         }
-        v
     }
 
-    /// The sums [`Self::encode`] wrote (or their sum over ranks).
-    pub fn decode(&self, v: &[i64], structure: bool) -> SampleSums {
-        let mut v = v;
-        let box_count = v[0] as f64;
-        let n = self.mixing.sample_len();
-        let mixing = v[1..1 + n].iter().map(|&c| c as f64).collect();
-        v = &v[1 + n..];
-        let msd = ductmix_analysis::MsdSums::decode(self.msd.sum.len(), &mut v);
-        let structure = structure.then(|| {
-            ductmix_analysis::StructureSums::decode(
-                self.structure.bins,
-                self.structure.dimension == 2,
-                &mut v,
-            )
-        });
-        SampleSums {
-            mixing,
-            msd,
-            box_count,
-            structure,
-        }
+    /// Forget what this rank accumulated for [`Self::reduce`]: a rank other
+    /// than 0 of a run resumed from a checkpoint (which holds the whole).
+    pub fn forget_own(&mut self) {
+        self.count_sum = 0.0;
+        self.mixing.clear_counts();
+        self.msd.clear();
     }
 
     pub fn observe<const D: usize>(
@@ -322,10 +303,12 @@ impl Observers {
         if due.sample {
             // The sums come before the overlaps are sampled: that may build
             // the list and reorder the particles.
-            let pts = self.structure_due().then(|| box_points(w));
-            let sums = self.sample_sums(w, pts.as_deref().map(|p| (p, 0..p.len())));
+            let structure = self.structure_due().then(|| {
+                let pts = box_points(w);
+                self.structure.sample_sums(&pts, 0..pts.len())
+            });
+            self.sample(step, sch, w, structure.as_ref(), w.contacts.onsets);
             w.sample_overlaps();
-            self.add_sample(step, sch, &sums, w.contacts.onsets, w.time);
         }
         if due.row {
             self.push_row(w.time, &w.row_statistics(), r);
@@ -344,20 +327,6 @@ impl Observers {
         }
         None
     }
-}
-
-/// What one analysis sample adds to the observers, summed over a set of box
-/// particles: counts and exact sums, so that the ranks' shares add up to
-/// the sums of the whole, bit for bit ([`Observers::sample_sums`]).
-#[derive(Debug, Clone)]
-pub struct SampleSums {
-    /// Counts per slice, box and species ([`MixingAccumulator::sample_counts`]).
-    pub mixing: Vec<f64>,
-    pub msd: ductmix_analysis::MsdSums,
-    /// Box particles (the reservoir excluded) [-].
-    pub box_count: f64,
-    /// g(σ) and ψ6 sums, when the structure is sampled.
-    pub structure: Option<ductmix_analysis::StructureSums>,
 }
 
 fn three<const D: usize>(x: ductmix_core::space::Vect<D>) -> [f64; 3] {

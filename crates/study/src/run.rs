@@ -133,8 +133,14 @@ impl<const D: usize> ParticleRun<D> {
             world.attach_field(d.input.field.clone());
         }
         let ranks = Ranks::of(ctl);
+        let mut observers = state.observers;
         if let Some(c) = &ranks.comm {
             world = world.split(c.clone()).map_err(StudyError::Input)?;
+            // The state's accumulations are the whole run's: rank 0 keeps
+            // them, the others accumulate their own from zero.
+            if c.rank() != 0 {
+                observers.forget_own();
+            }
         }
         let mut me = ParticleRun {
             resolved: r.clone(),
@@ -142,7 +148,7 @@ impl<const D: usize> ParticleRun<D> {
             base_dir: state.base_dir,
             step: state.step,
             world,
-            observers: state.observers,
+            observers,
             schedule: Schedule::of(r),
             duct,
             failure: None,
@@ -283,20 +289,32 @@ impl<const D: usize> ParticleRun<D> {
         }
         let comm = self.ranks.comm.clone()?;
         if due.sample {
-            let share = self.observers.structure_due().then(|| {
-                crate::observers::structure_share(&*comm, &self.world, &self.observers.structure)
+            // The structure needs each particle's neighbours: a halo of the
+            // layers a rank's particles read, and its sums of this sample
+            // added over the ranks. The rest accumulates per rank.
+            let structure = self.observers.structure_due().then(|| {
+                let acc = &self.observers.structure;
+                let (pts, own) = crate::observers::structure_share(&*comm, &self.world, acc);
+                let psi6 = acc.dimension == 2;
+                let mut v = Vec::new();
+                acc.sample_sums(&pts, own).encode(psi6, &mut v);
+                comm.allreduce_sum_i64(&mut v);
+                ductmix_analysis::StructureSums::decode(acc.bins, psi6, &mut v.as_slice())
             });
-            let mine = self.observers.sample_sums(
+            // The same on every rank, so is this collective.
+            let onsets = if self.observers.collisions_since.is_none() {
+                self.world.total_onsets()
+            } else {
+                Default::default()
+            };
+            self.observers.sample(
+                self.step,
+                &self.schedule,
                 &self.world,
-                share.as_ref().map(|(p, own)| (p.as_slice(), own.clone())),
+                structure.as_ref(),
+                onsets,
             );
-            let mut v = self.observers.encode(&mine);
-            comm.allreduce_sum_i64(&mut v);
-            let sums = self.observers.decode(&v, share.is_some());
-            let onsets = self.world.total_onsets();
             self.world.sample_overlaps();
-            self.observers
-                .add_sample(self.step, &self.schedule, &sums, onsets, self.world.time);
         }
         if due.row {
             let stats = self.world.row_statistics();
@@ -365,7 +383,10 @@ impl<const D: usize> ParticleRun<D> {
     /// every rank must call this, rank 0 gets the checkpoint of the whole
     /// run (as one process writes it, so that it resumes at any rank
     /// count), the others an empty one.
-    pub fn checkpoint_bytes(&self) -> StudyResult<Vec<u8>> {
+    pub fn checkpoint_bytes(&mut self) -> StudyResult<Vec<u8>> {
+        if let Some(c) = &self.ranks.comm {
+            self.observers.reduce(&**c);
+        }
         let gathered;
         let world = if self.ranks.comm.is_some() {
             match self.world.gather() {
@@ -402,9 +423,9 @@ impl<const D: usize> ParticleRun<D> {
     /// all its parts, is the complete one. The ranks need a shared
     /// directory. The outcome is the same on every rank (every rank must
     /// call this).
-    pub fn write_checkpoint(&self, dir: Option<&Path>) -> Result<(), String> {
+    pub fn write_checkpoint(&mut self, dir: Option<&Path>) -> Result<(), String> {
         use ductmix_core::output::write_atomic;
-        let Some(comm) = &self.ranks.comm else {
+        let Some(comm) = self.ranks.comm.clone() else {
             let Some(dir) = dir else { return Ok(()) };
             let bytes = self.checkpoint_bytes().map_err(|e| e.to_string())?;
             write_atomic(&dir.join(CHECKPOINT_FILE), &bytes).map_err(|e| e.to_string())?;
@@ -418,6 +439,7 @@ impl<const D: usize> ParticleRun<D> {
         let dir = PathBuf::from(
             String::from_utf8_lossy(&self.ranks.from_root(root_dir.as_bytes())).into_owned(),
         );
+        self.observers.reduce(&*comm);
         let head = self.world.head();
         let file = checkpoint::part_name(self.step, me, size);
         let written =
@@ -533,10 +555,11 @@ impl<const D: usize> ParticleRun<D> {
 
     /// The run as one process holds it: a split world gathered on rank 0
     /// (every rank must call this; `None` on the others).
-    pub fn gathered(self) -> Option<Self> {
-        if self.ranks.comm.is_none() {
+    pub fn gathered(mut self) -> Option<Self> {
+        let Some(c) = self.ranks.comm.clone() else {
             return Some(self);
-        }
+        };
+        self.observers.reduce(&*c);
         let world = self.world.gather()?;
         Some(Self {
             world,
