@@ -3,9 +3,10 @@
 # writes the files of the plain binary, byte for byte (bar the wall-clock
 # figures of summary.json), at 2 and 3 ranks of 1 thread and 2 ranks of 2
 # threads, in 2D and 3D, and the paper's channel (inflow and outflow) at 2
-# and 3 ranks; a scene the slabs do not handle is refused with exit code 2
-# and the reason; `bench mpi --smoke` runs. Installs OpenMPI and libclang (Debian) when
-# missing. Run by .ci/run after the README's test command.
+# and 3 ranks, and a run killed on 2 ranks and resumed on 3; a scene the
+# slabs do not handle is refused with exit code 2 and the reason; `bench mpi
+# --smoke` runs. Installs OpenMPI and libclang (Debian) when missing. Run by
+# .ci/run after the README's test command.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 if ! dpkg -s openmpi-bin libopenmpi-dev libclang-dev >/dev/null 2>&1; then
@@ -77,6 +78,24 @@ run_mpi 2 -q --threads 1 sweep run "$tmp/sweep.toml" --out "$tmp/sweep-np2" >/de
 for c in "$tmp"/sweep-plain/cases/*; do
     same "$c" "$tmp/sweep-np2/cases/$(basename "$c")" "sweep case $(basename "$c"), mpirun -np 2"
 done
+# A crash at any moment leaves a complete checkpoint: a run on 2 ranks that
+# writes its checkpoint (one part per rank and an index) every 0.2 s is
+# killed (SIGKILL, every rank) after 5 s, resumed on 3 ranks, and ends with
+# the files of the plain run that never stopped.
+crash=(--set time.duration=0.08 --set effects.mean_flow.velocity=0.5)
+"$plain" -q --threads 1 run "$scene" "${crash[@]}" --out "$tmp/crash-plain" >/dev/null 2>&1
+run_mpi 2 -q --threads 1 run "$scene" "${crash[@]}" --out "$tmp/crash" --checkpoint-every 0.2 >/dev/null 2>&1 &
+launcher=$!
+sleep 5
+pkill -KILL -f "^$mpi -q --threads 1 run $scene" || true
+wait $launcher || true
+if [ -f "$tmp/crash/summary.json" ] || [ ! -f "$tmp/crash/checkpoint.bin" ]; then
+    echo "FAIL: the run on 2 ranks was not killed mid-run with a checkpoint in place"
+    exit 1
+fi
+parts=$(ls "$tmp/crash" | grep -c '^checkpoint\..*\.part$' || true)
+run_mpi 3 -q --threads 1 run --resume "$tmp/crash" >/dev/null 2>&1
+same "$tmp/crash-plain" "$tmp/crash" "killed on 2 ranks ($parts checkpoint parts on disk), resumed on 3"
 # Refused: a duct scene is not split yet (exit 2, the reason named).
 set +e
 msg=$(run_mpi 2 -q --threads 1 run configs/duct-wall-2d.toml --set time.transits=0.1 --out "$tmp/refused" 2>&1)
