@@ -3,8 +3,9 @@
 # writes the files of the plain binary, byte for byte (bar the wall-clock
 # figures of summary.json), at 2 and 3 ranks of 1 thread and 2 ranks of 2
 # threads, in 2D and 3D, and the paper's channel (inflow and outflow) at 2
-# and 3 ranks, and a run killed on 2 ranks and resumed on 3; a scene the
-# slabs do not handle is refused with exit code 2 and the reason; `bench mpi
+# and 3 ranks, a duct scene at 2 and 3 ranks, and a run killed on 2 ranks and
+# resumed on 3; multi-rate stepping, which the slabs do not handle yet, is
+# refused with exit code 2 and the reason; `bench mpi
 # --smoke` runs. Installs OpenMPI and libclang (Debian) when missing. Run by
 # .ci/run after the README's test command.
 set -euo pipefail
@@ -40,6 +41,8 @@ import json, sys
 a, b = (json.load(open(p)) for p in sys.argv[1:3])
 for k in ("wall_time_s", "particle_steps_per_second", "tracer_wall_time_s"):
     a.pop(k, None); b.pop(k, None)
+for d in (a, b):
+    d.get("mean_flow", {}).pop("factorisation_share", None)
 bad = [k for k in set(a) | set(b) if a.get(k) != b.get(k)]
 if bad:
     sys.exit(f"FAIL: {sys.argv[3]}: summary.json differs in {sorted(bad)}")
@@ -96,16 +99,28 @@ fi
 parts=$(ls "$tmp/crash" | grep -c '^checkpoint\..*\.part$' || true)
 run_mpi 3 -q --threads 1 run --resume "$tmp/crash" >/dev/null 2>&1
 same "$tmp/crash-plain" "$tmp/crash" "killed on 2 ranks ($parts checkpoint parts on disk), resumed on 3"
-# Refused: a duct scene is not split yet (exit 2, the reason named).
+# A duct scene: the k-ε mean flow with a wall, particle-bound tracers,
+# collisions, insertion at the local rate and the outflow flux.
+duct=(--set 'domain.length=[0.02,0.1]' --set particles.radius=5e-5 --set particles.volume_fraction=0.05
+      --set time.transits=1.5 --set time.scheme='"fixed"' --set analysis.warmup_transits=0.5
+      --set analysis.slices=4 --set analysis.boxes=5 --set effects.mean_flow.cells_y=24
+      --set effects.mean_flow.cells_z=40 --set effects.mean_flow.first_cell=1e-4
+      --set effects.collisions.stiffness=1.0 --set effects.collisions.damping=1e-6)
+"$plain" -q --threads 1 run configs/duct-wall-2d.toml "${duct[@]}" --out "$tmp/duct-plain" >/dev/null 2>&1
+for np in 2 3; do
+    run_mpi "$np" -q --threads 1 run configs/duct-wall-2d.toml "${duct[@]}" --out "$tmp/duct-np$np" >/dev/null 2>&1
+    same "$tmp/duct-plain" "$tmp/duct-np$np" "duct (k-ε, wall, insertion, outflow flux), mpirun -np $np"
+done
+# Refused: multi-rate stepping is not split yet (exit 2, the reason named).
 set +e
-msg=$(run_mpi 2 -q --threads 1 run configs/duct-wall-2d.toml --set time.transits=0.1 --out "$tmp/refused" 2>&1)
+msg=$(run_mpi 2 -q --threads 1 run "$scene" --set time.duration=0.001 --set time.scheme='"multi-rate"' --out "$tmp/refused" 2>&1)
 code=$?
 set -e
 if [ $code -ne 2 ] || ! grep -q "cannot be split over ranks" <<<"$msg"; then
-    echo "FAIL: a split duct scene was not refused with exit 2 (exit $code): $msg"
+    echo "FAIL: a split multi-rate run was not refused with exit 2 (exit $code): $msg"
     exit 1
 fi
-echo "ok: a duct scene on 2 ranks is refused (exit $code)"
+echo "ok: multi-rate stepping on 2 ranks is refused (exit $code)"
 # The scaling benchmark runs (smoke sizes, oversubscribed: that it works).
 out=$("$mpi" bench mpi --smoke --repeat 1)
 grep -q "prediction for 1e7 spheres" <<<"$out" || { echo "FAIL: bench mpi --smoke: $out"; exit 1; }

@@ -261,7 +261,8 @@ impl Observers {
     }
 
     /// The observers of a split run after every rank sampled its own
-    /// particles: the slices' counts, the MSD sums and the box counts added
+    /// particles: the slices' counts, the MSD sums, the box counts and the
+    /// outflow flux (each rank counts the exits through its own part) added
     /// up over the ranks (exactly: counts and exact sums), kept by rank 0,
     /// forgotten by the others (so that the sum over the ranks stays the
     /// whole). Every rank must call it; rank 0 then holds what one process
@@ -270,12 +271,20 @@ impl Observers {
         let mut v = vec![self.count_sum as i64];
         self.mixing.count_parts(&mut v);
         self.msd.parts(&mut v);
+        if let Some(f) = &self.flux {
+            v.extend(f.counts.iter().map(|&c| c as i64));
+        }
         comm.allreduce_sum_i64(&mut v);
         if comm.rank() == 0 {
             self.count_sum = v[0] as f64;
             let mut rest = &v[1..];
             self.mixing.set_count_parts(&mut rest);
             self.msd.set_parts(&mut rest);
+            if let Some(f) = &mut self.flux {
+                for (c, &x) in f.counts.iter_mut().zip(rest) {
+                    *c = x as u64;
+                }
+            }
         } else {
             self.forget_own();
         }
@@ -287,6 +296,9 @@ impl Observers {
         self.count_sum = 0.0;
         self.mixing.clear_counts();
         self.msd.clear();
+        if let Some(f) = &mut self.flux {
+            f.counts.fill(0);
+        }
     }
 
     pub fn observe<const D: usize>(

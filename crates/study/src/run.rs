@@ -276,6 +276,14 @@ impl<const D: usize> ParticleRun<D> {
         snap
     }
 
+    /// Count the exits this rank's world recorded into the outflow flux (a
+    /// split world: each rank its own, added up by `Observers::reduce`).
+    fn drain_exits(&mut self) {
+        if let Some(f) = &mut self.observers.flux {
+            f.drain(&mut self.world);
+        }
+    }
+
     /// The observers of a split world. Every rank holds the same observers:
     /// an analysis sample's counts and exact sums are taken by each rank
     /// over its own particles and added over the ranks (what one process
@@ -288,6 +296,7 @@ impl<const D: usize> ParticleRun<D> {
             return None;
         }
         let comm = self.ranks.comm.clone()?;
+        self.drain_exits();
         if due.sample {
             // The structure needs each particle's neighbours: a halo of the
             // layers a rank's particles read, and its sums of this sample
@@ -384,8 +393,9 @@ impl<const D: usize> ParticleRun<D> {
     /// run (as one process writes it, so that it resumes at any rank
     /// count), the others an empty one.
     pub fn checkpoint_bytes(&mut self) -> StudyResult<Vec<u8>> {
-        if let Some(c) = &self.ranks.comm {
-            self.observers.reduce(&**c);
+        if let Some(c) = self.ranks.comm.clone() {
+            self.drain_exits();
+            self.observers.reduce(&*c);
         }
         let gathered;
         let world = if self.ranks.comm.is_some() {
@@ -439,6 +449,7 @@ impl<const D: usize> ParticleRun<D> {
         let dir = PathBuf::from(
             String::from_utf8_lossy(&self.ranks.from_root(root_dir.as_bytes())).into_owned(),
         );
+        self.drain_exits();
         self.observers.reduce(&*comm);
         let head = self.world.head();
         let file = checkpoint::part_name(self.step, me, size);
@@ -559,6 +570,7 @@ impl<const D: usize> ParticleRun<D> {
         let Some(c) = self.ranks.comm.clone() else {
             return Some(self);
         };
+        self.drain_exits();
         self.observers.reduce(&*c);
         let world = self.world.gather()?;
         Some(Self {

@@ -12,6 +12,9 @@ use ductmix_study::build::world_with_duct;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+#[path = "common/duct_scene.rs"]
+mod duct_scene;
+
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
@@ -378,6 +381,10 @@ fn same_files(a: &std::path::Path, b: &std::path::Path, what: &str) {
                 ] {
                     v.as_object_mut().unwrap().remove(k);
                 }
+                // The mean flow's share of its time in factorisations.
+                if let Some(f) = v.get_mut("mean_flow").and_then(|f| f.as_object_mut()) {
+                    f.remove("factorisation_share");
+                }
                 v
             };
             assert_eq!(strip(&x), strip(&y), "{what}: summary.json differs");
@@ -397,6 +404,57 @@ fn compared_files(dir: &std::path::Path) -> Vec<String> {
         .collect();
     v.sort();
     v
+}
+
+/// A duct scene: the k-ε mean flow with a wall, particle-bound tracers,
+/// collisions, insertion at the local rate through the inflow face (the
+/// ranks agree on where, the last one stores) and the outflow flux
+/// (counted by each rank, added up). On 2 and 3 ranks it writes the tables
+/// and summary of one process.
+#[test]
+fn a_split_duct_writes_the_files_of_one_process() {
+    use ductmix_study::{RunControl, RunOptions, run_scene};
+    let base = std::env::temp_dir().join(format!("ductmix-slabs-duct-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    std::fs::create_dir_all(&base).unwrap();
+    let scene = duct_scene::scene(&base, "k-epsilon", true);
+    let set: Vec<String> = [
+        "time.transits=1.5",
+        "time.scheme=\"fixed\"",
+        "analysis.warmup_transits=0.5",
+        "particles.volume_fraction=0.05",
+        "effects.collisions.stiffness=1.0",
+        "effects.collisions.damping=1e-6",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let opts = |dir: &str| RunOptions {
+        scene: Some(scene.clone()),
+        out: Some(base.join(dir)),
+        set: set.clone(),
+        ..Default::default()
+    };
+    one_thread(|| run_scene(&opts("one"), &RunControl::unattended()).unwrap());
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(base.join("one").join("summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(summary["inserted"].as_u64().unwrap() > 50, "{summary}");
+    assert!(
+        summary["outflow_flux_ratio"].as_f64().unwrap() > 0.5,
+        "{summary}"
+    );
+    for ranks in [2, 3] {
+        let name = format!("ranks{ranks}");
+        run_split(ranks, &opts(&name));
+        same_files(
+            &base.join("one"),
+            &base.join(&name),
+            &format!("duct, {ranks} ranks"),
+        );
+    }
+    let _ = std::fs::remove_dir_all(&base);
 }
 
 /// A world split between two list builds (as a checkpoint resumed at

@@ -330,7 +330,7 @@ impl<const D: usize> World<D> {
         let deferred: Vec<bool> = (0..nb)
             .map(|b| {
                 share_of[self.nbr.first_reader[b] as usize] != share_of[b]
-                    || remote_read.is_some_and(|r| r[b])
+                    || remote_read.is_some_and(|r| r.get(b).copied().unwrap_or(false))
             })
             .collect();
         // Ghost copies of the deferred blocks for their readers.

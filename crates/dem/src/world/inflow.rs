@@ -199,6 +199,26 @@ impl<const D: usize> World<D> {
             .filter(|&i| self.p.alive[i] && self.p.x[i][0] < reach + 2.0 * r)
             .map(|i| self.p.x[i])
             .collect();
+        // A split world: the particles near the face from every rank (their
+        // order does not matter, only whether one is too close), so that
+        // every rank takes the same decisions; the last rank stores the new
+        // particles, at the end of the global order where one process
+        // appends them, and the others only number them.
+        let stores = self.slab.as_ref().is_none_or(|s| s.rank() + 1 == s.size());
+        if let Some(slab) = &self.slab {
+            let mine: Vec<f64> = near.iter().flat_map(|x| x.iter().copied()).collect();
+            near = slab
+                .comm
+                .allgather(bytemuck::cast_slice(&mine))
+                .iter()
+                .flat_map(|m| {
+                    ductmix_core::comm::from_bytes::<f64>(m)
+                        .chunks_exact(D)
+                        .map(Vect::<D>::from_column_slice)
+                        .collect::<Vec<_>>()
+                })
+                .collect();
+        }
         let lengths = self.cfg.lengths;
         let periodic = self.periodic();
         let images = Images::new(lengths, periodic);
@@ -227,19 +247,29 @@ impl<const D: usize> World<D> {
                 }
                 let mut v = Vect::<D>::zeros();
                 v[0] = u;
-                let i = self.add_particle(x, v, None);
-                self.need_rebuild = need_rebuild;
-                if listed {
-                    let last = *self.nbr.start.last().unwrap_or(&0);
-                    self.nbr.start.push(last);
+                if stores {
+                    let i = self.add_particle(x, v, None);
+                    self.need_rebuild = need_rebuild;
+                    if listed {
+                        let last = *self.nbr.start.last().unwrap_or(&0);
+                        self.nbr.start.push(last);
+                    }
+                    self.p.entry_time[i] = self.time - x[0] / u;
+                    self.inserted += 1;
+                } else {
+                    self.next_id += 1;
                 }
-                self.p.entry_time[i] = self.time - x[0] / u;
-                self.inserted += 1;
+                // The last rank's share, and the total, grew by one.
+                if let Some(slab) = self.slab.as_mut()
+                    && let Some(total) = slab.bounds.last_mut()
+                {
+                    *total += 1;
+                }
                 near.push(x);
                 placed = true;
                 break;
             }
-            if !placed {
+            if !placed && stores {
                 self.insertions_skipped += 1;
             }
         }

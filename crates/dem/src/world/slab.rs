@@ -418,9 +418,6 @@ impl<const D: usize> World<D> {
         if self.slab.is_some() {
             return Err("the world is split already".into());
         }
-        if self.cfg.duct.is_some() {
-            return Err("duct scenes cannot be split over ranks yet (run them on one rank)".into());
-        }
         if self
             .cfg
             .multirate
@@ -454,6 +451,9 @@ impl<const D: usize> World<D> {
             self.inserted = 0;
             self.removed = 0;
             self.insertions_skipped = 0;
+            if let Some(e) = &mut self.exits {
+                e.clear();
+            }
         }
         let bounds = balanced_bounds(n, ranks);
         let (lo, hi) = (bounds[comm.rank()], bounds[comm.rank() + 1]);
