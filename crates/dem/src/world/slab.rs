@@ -1484,6 +1484,62 @@ mod tests {
     use ductmix_core::comm::ThreadComm;
     use ductmix_core::rng::{CounterRng, StreamKind};
 
+    /// A particle that migrates (`pack`, `unpack`) or stays (`keep`) at a
+    /// build arrives with every column of the storage: the copy equals the
+    /// original in every serialised field, bound tracers included. A column
+    /// added to `Particles` or `BoundTracers` and forgotten in one of them
+    /// fails here, instead of silently breaking runs over ranks.
+    #[test]
+    fn every_particle_column_migrates() {
+        let faces = vec![[FaceKind::Periodic; 2]; 3];
+        let cfg = WorldConfig::collisions_only([1e-3; 3], faces, 1e-5, 1e-11, 1e-7, None);
+        let mut w = World::<3>::new(cfg).unwrap();
+        w.p = Particles {
+            bound: Some(BoundTracers::default()),
+            ..Default::default()
+        };
+        let n = 7;
+        for i in 0..n {
+            let a = i as f64 + 1.0;
+            let x = Vect::<3>::new(1e-4 * a, 2e-4 * a, 3e-4 * a);
+            w.p.push(100 + i as u64, (i % 3) as u8, x, -x, 0.5 * a);
+            w.p.f[i] = 3.0 * x;
+            w.p.tracer[i] = 11 * i as u32;
+            w.p.binds[i] = 2 + i as u32;
+            w.p.entry_y[i] = 0.25 * a;
+            w.p.alive[i] = i % 4 != 1;
+            let b = w.p.bound.as_mut().unwrap();
+            b.w[i] = 5.0 * x;
+            b.beta[i] = 6.0 * x;
+            b.u_prev[i] = 7.0 * x;
+            b.u_now[i] = 8.0 * x;
+            b.zeta[i] = 9.0 * a;
+            b.rng[i] = CounterRng::new(3, StreamKind::ParticleTracer, i as u64);
+            b.rng[i].set_position(i as u64 + 4);
+        }
+        let idx: Vec<usize> = (0..n).collect();
+        let pos: Vec<u64> = (0..n as u64).collect();
+        let cells: Vec<u32> = (0..n as u32).map(|c| 3 * c).collect();
+        let fresh = || {
+            let mut q = Particles::<3> {
+                bound: Some(BoundTracers::default()),
+                ..Default::default()
+            };
+            q.resize_for_slab(n);
+            q
+        };
+        let json = |p: &Particles<3>| serde_json::to_value(p).unwrap();
+        let (mut moved, mut moved_cells) = (fresh(), vec![0u32; n]);
+        let m = w.pack(&idx, &pos, &cells);
+        w.unpack(&m, 0, &mut moved, &mut moved_cells);
+        assert_eq!(json(&moved), json(&w.p), "pack and unpack");
+        assert_eq!(moved_cells, cells);
+        let (mut kept, mut kept_cells) = (fresh(), vec![0u32; n]);
+        w.keep(&idx, &pos, &cells, 0, &mut kept, &mut kept_cells);
+        assert_eq!(json(&kept), json(&w.p), "keep");
+        assert_eq!(kept_cells, cells);
+    }
+
     /// The positions of the distributed sort equal those of one global
     /// stable sort by cell (rank order, then storage order within a rank),
     /// for slabs that overlap their neighbours, wrap round a periodic face
