@@ -453,18 +453,21 @@ impl<const D: usize> ParticleRun<D> {
         self.observers.reduce(&*comm);
         let head = self.world.head();
         let file = checkpoint::part_name(self.step, me, size);
-        let written =
-            checkpoint::encode(CheckpointKind::RankPart, D, &self.world.share_bytes(true))
+        let written = checkpoint::encode(
+            CheckpointKind::RankPart,
+            D,
+            &self.world.share_bytes(true, true),
+        )
+        .map_err(|e| e.to_string())
+        .and_then(|bytes| {
+            write_atomic(&dir.join(&file), &bytes)
+                .map(|()| checkpoint::PartEntry {
+                    file: file.clone(),
+                    len: bytes.len() as u64,
+                    checksum: checkpoint::stored_checksum(&bytes),
+                })
                 .map_err(|e| e.to_string())
-                .and_then(|bytes| {
-                    write_atomic(&dir.join(&file), &bytes)
-                        .map(|()| checkpoint::PartEntry {
-                            file: file.clone(),
-                            len: bytes.len() as u64,
-                            checksum: checkpoint::stored_checksum(&bytes),
-                        })
-                        .map_err(|e| e.to_string())
-                });
+        });
         let mine: Result<checkpoint::PartEntry, String> = written;
         let all = comm.allgather(&serde_json::to_vec(&mine).unwrap_or_default());
         let mut parts = Vec::with_capacity(size);

@@ -193,6 +193,36 @@ impl<const D: usize> TracerPool<D> {
     pub fn len(&self) -> usize {
         self.chi.len()
     }
+
+    /// The tracers `lo..hi` as a pool of their own (an MPI rank's share of
+    /// the pool: each tracer's stream is its own, so the share advances as
+    /// those tracers of the whole pool do).
+    pub fn slice(&self, lo: usize, hi: usize) -> Self {
+        Self {
+            model: self.model,
+            integrator: self.integrator,
+            step: self.step,
+            steps_done: self.steps_done,
+            chi: self.chi[lo..hi].to_vec(),
+            u: self.u[lo * D..hi * D].to_vec(),
+            a_norm: self.a_norm[lo * D..hi * D].to_vec(),
+            rng: self.rng[lo..hi].to_vec(),
+        }
+    }
+
+    /// The pool whose consecutive shares are `parts` (from [`Self::slice`],
+    /// in order); `None` without parts.
+    pub fn concat(parts: &[Self]) -> Option<Self> {
+        let first = parts.first()?;
+        let mut all = first.slice(0, 0);
+        for p in parts {
+            all.chi.extend_from_slice(&p.chi);
+            all.u.extend_from_slice(&p.u);
+            all.a_norm.extend_from_slice(&p.a_norm);
+            all.rng.extend_from_slice(&p.rng);
+        }
+        Some(all)
+    }
     pub fn is_empty(&self) -> bool {
         self.chi.is_empty()
     }
@@ -215,6 +245,21 @@ impl<const D: usize> TracerPool<D> {
     /// tracer stops the run with a [`NumericalFailure`] naming it.
     pub fn advance(&mut self) -> Result<(), NumericalFailure> {
         self.advance_with(|_, _, _| {})
+    }
+
+    /// [`Self::advance`] for a share of a pool whose first tracer is number
+    /// `first` of the whole (a failure names the tracer by that number).
+    pub fn advance_share(&mut self, first: usize) -> Result<(), NumericalFailure> {
+        self.advance_with(|_, _, _| {}).map_err(|mut f| {
+            if let Some(i) = f
+                .entity
+                .strip_prefix("tracer ")
+                .and_then(|i| i.parse::<usize>().ok())
+            {
+                f.entity = format!("tracer {}", i + first);
+            }
+            f
+        })
     }
 
     /// Advance by one step and call `observe(i, u_old, u_new)` for each tracer

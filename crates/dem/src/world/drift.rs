@@ -472,7 +472,7 @@ impl<const D: usize> World<D> {
         if let Some(i) = chunks.iter().find_map(|c| c.nonfinite) {
             if self.slab.is_some() {
                 // The other ranks' sums wait for this one's.
-                self.across_ranks([ExactSum::new(); D], 0, 0.0, true, 0);
+                self.across_ranks([ExactSum::new(); D], 0, 0.0, true, 0, 0);
             }
             return Err(self.nonfinite(i));
         }
@@ -494,16 +494,26 @@ impl<const D: usize> World<D> {
         // What this step fails on or removes is known before the events
         // are applied, so that the ranks agree on it with the sums.
         let (mut escapes, mut removed) = (false, 0usize);
+        let mut rebound = Vec::new();
         if self.slab.is_some() {
             for c in &chunks {
-                for &(_, ev, _) in &c.events {
+                for &(i, ev, _) in &c.events {
                     escapes |= ev & EV_ESCAPE != 0;
                     removed += (ev & EV_REMOVED != 0) as usize;
+                    if ev & (EV_REBIND | EV_ENTERED) != 0 && ev & EV_REMOVED == 0 {
+                        rebound.push(i as usize);
+                    }
                 }
             }
         }
-        let (sum, rows, dev) =
-            self.across_ranks(sum, self.p.len(), dev, failing || escapes, removed);
+        let (sum, rows, dev) = self.across_ranks(
+            sum,
+            self.p.len(),
+            dev,
+            failing || escapes,
+            removed,
+            rebound.len(),
+        );
         if rows > 0 {
             self.mean_velocity = sum / rows as f64;
         }
@@ -541,6 +551,12 @@ impl<const D: usize> World<D> {
                     self.inserted += 1;
                 }
             }
+        }
+        // A split world with a shared pool: the particles bound anew read
+        // their tracers through the cache, which the ranks fill now (they
+        // agreed with the sums that some rank has such particles).
+        if self.pool.is_some() && self.agreed.as_ref().is_some_and(|a| a.rebinds) {
+            self.fetch_seen(Some(&rebound));
         }
         Ok(())
     }

@@ -20,6 +20,10 @@ pub(crate) struct FluidAt<'a, const D: usize> {
     /// The pool tracers' fluctuations gathered per particle (`SeenCache`),
     /// where it is current.
     pub(crate) seen: Option<&'a SeenCache<D>>,
+    /// The number of the pool's first tracer: a split world holds a share
+    /// of the pool, and its particles read their tracers from the cache,
+    /// which the ranks fill for each other.
+    pub(crate) pool_first: usize,
 }
 
 /// The pool fluctuation seen by each particle at the two tracer times of
@@ -90,6 +94,7 @@ impl<'a, const D: usize> FluidAt<'a, D> {
                 _ => 0.0,
             },
             seen: None,
+            pool_first: 0,
         }
     }
 
@@ -105,7 +110,15 @@ impl<'a, const D: usize> FluidAt<'a, D> {
         if let Some(pool) = self.pool {
             us += match self.seen {
                 Some(c) if c.tracer.get(i) == Some(&tracer) => c.base[i] + self.frac * c.delta[i],
-                _ => World::<D>::tracer_velocity(pool, self.prev, self.frac, tracer),
+                _ => {
+                    let t = (tracer as usize)
+                        .checked_sub(self.pool_first)
+                        .filter(|&t| t < pool.len())
+                        .expect(
+                            "a particle of a split world reads a tracer its cache does not hold",
+                        );
+                    World::<D>::tracer_velocity(pool, self.prev, self.frac, t as u32)
+                }
             };
         }
         if let Some(b) = self.local {
@@ -170,12 +183,39 @@ impl<const D: usize> World<D> {
                 f.seen = Some(&self.seen);
             }
         }
+        f.pool_first = self.pool_first();
         f
+    }
+
+    /// The number of this world's first pool tracer (a split world holds a
+    /// share of the pool; one process all of it: 0).
+    pub(crate) fn pool_first(&self) -> usize {
+        self.slab
+            .as_ref()
+            .and_then(|s| s.pool_bounds.get(s.rank()).copied())
+            .unwrap_or(0)
+    }
+
+    /// The number of tracers in the whole pool.
+    pub(crate) fn pool_total(&self) -> usize {
+        match &self.slab {
+            Some(s) if !s.pool_bounds.is_empty() => *s.pool_bounds.last().unwrap_or(&0),
+            _ => self.pool.as_ref().map_or(0, |p| p.len()),
+        }
     }
 
     /// Gather the pool fluctuations each particle sees (`SeenCache`), in
     /// particle order.
     pub(crate) fn gather_seen(&mut self) {
+        if self.pool.is_some()
+            && self
+                .slab
+                .as_ref()
+                .is_some_and(|s| !s.pool_bounds.is_empty())
+        {
+            self.fetch_seen(None);
+            return;
+        }
         let Some(pool) = &self.pool else {
             return;
         };
@@ -233,9 +273,9 @@ impl<const D: usize> World<D> {
             }
             return;
         }
-        if let Some(pool) = &self.pool {
+        if self.pool.is_some() {
             let (seed, id, binds) = (self.cfg.seed, self.p.id[i], self.p.binds[i]);
-            self.p.tracer[i] = pool_binding(seed, id, binds, pool.len() as u64);
+            self.p.tracer[i] = pool_binding(seed, id, binds, self.pool_total() as u64);
             self.p.binds[i] += 1;
         }
     }
@@ -262,15 +302,27 @@ impl<const D: usize> World<D> {
     pub(crate) fn advance_pool(&mut self) -> Result<(), NumericalFailure> {
         let t_now = self.time;
         let mut moved = false;
-        if let Some(pool) = self.pool.as_mut() {
+        let first = self.pool_first();
+        let split = self.slab.is_some();
+        if let Some(mut pool) = self.pool.take() {
             while self.pool_time < t_now {
                 self.pool_prev.clone_from(&pool.u);
-                pool.advance()?;
+                let mut r = pool.advance_share(first);
+                if split {
+                    // Each rank advanced its share: a failure on one is
+                    // every rank's (the pool steps at the same times on all).
+                    r = self.agree_now(r);
+                }
+                if r.is_err() {
+                    self.pool = Some(pool);
+                    return r;
+                }
                 self.pool_time += pool.step;
                 moved = true;
             }
+            self.pool = Some(pool);
         }
-        if moved && self.cfg.drag.is_some() {
+        if moved && (self.cfg.drag.is_some() || split) {
             self.gather_seen();
         }
         Ok(())

@@ -46,6 +46,11 @@ pub struct Slab<const D: usize> {
     /// Per owned block, whether another rank reads it (it is then finished
     /// only after that rank's contributions have arrived).
     pub(crate) remote_read: Vec<bool>,
+    /// Per rank, the number of the first pool tracer it holds and advances;
+    /// then the pool's size (empty without a tracer pool). The shares are
+    /// fixed for the run: a tracer's state stays with its rank, and the
+    /// particles bound to it read it through their caches.
+    pub(crate) pool_bounds: Vec<usize>,
 }
 
 impl<const D: usize> std::fmt::Debug for Slab<D> {
@@ -100,6 +105,9 @@ pub(crate) struct StepAgreement {
     rebuild: bool,
     /// Whether a stop was asked for on some rank.
     stop: bool,
+    /// Whether some rank's particles were bound to new pool tracers in the
+    /// step's drift (their cache entries are then fetched).
+    pub(crate) rebinds: bool,
 }
 
 impl StepAgreement {
@@ -473,22 +481,34 @@ impl<const D: usize> World<D> {
         self.p.permute(&keep);
         self.dead = self.p.alive.iter().filter(|a| !**a).count();
         self.dead_everywhere = dead;
-        // The pool's fluctuations per particle, gathered again for the new
-        // order (a stale cache would send every particle to the pool).
-        self.gather_seen();
         let mut remote_read = vec![false; (hi - lo).div_ceil(BLOCK)];
         for list in &send {
             for &i in list {
                 remote_read[i as usize / BLOCK] = true;
             }
         }
+        // Each rank keeps its share of the tracer pool.
+        let pool_bounds = match self.pool.as_mut() {
+            Some(pool) => {
+                let pb = balanced_bounds(pool.len(), ranks);
+                let (a, b) = (pb[comm.rank()], pb[comm.rank() + 1]);
+                *pool = pool.slice(a, b);
+                self.pool_prev = self.pool_prev[a * D..b * D].to_vec();
+                pb
+            }
+            None => Vec::new(),
+        };
         self.slab = Some(Box::new(Slab {
             comm,
             bounds,
             ghosts,
             send,
             remote_read,
+            pool_bounds,
         }));
+        // The pool's fluctuations per particle, gathered again for the new
+        // order (a stale cache would send every particle to the pool).
+        self.gather_seen();
         match local_list {
             Some((start, index)) => {
                 self.nbr.start = start;
@@ -606,6 +626,7 @@ impl<const D: usize> World<D> {
         dev: f64,
         failed: bool,
         removed: usize,
+        rebinds: usize,
     ) -> (Vect<D>, usize, f64) {
         let Some(slab) = &self.slab else {
             return (Vect::<D>::from_fn(|k, _| sum[k].value()), rows, dev);
@@ -614,7 +635,7 @@ impl<const D: usize> World<D> {
         // cost grows with log P, not an all-gather, which grows with P) and
         // one maximum. The limbs of the exact sums add as integers; their
         // flags of a NaN or an infinity are counted and OR-ed after.
-        let mut tot: Vec<i64> = Vec::with_capacity(D * (ExactSum::PARTS + 2) + 6);
+        let mut tot: Vec<i64> = Vec::with_capacity(D * (ExactSum::PARTS + 2) + 7);
         for s in &sum {
             let parts = s.to_parts();
             let special = parts[ExactSum::PARTS - 1];
@@ -629,6 +650,7 @@ impl<const D: usize> World<D> {
             (self.dead + removed) as i64,
             self.p.len() as i64,
             self.stop_asked as i64,
+            rebinds as i64,
         ]);
         slab.comm.allreduce_sum_i64(&mut tot);
         let mut dev_max = [dev];
@@ -640,6 +662,7 @@ impl<const D: usize> World<D> {
             failure_used: false,
             rebuild: tot[k + 2] > 0 || tot[k + 3] * 8 > tot[k + 4],
             stop: tot[k + 5] > 0,
+            rebinds: tot[k + 6] > 0,
         });
         let stride = ExactSum::PARTS + 2;
         let v = Vect::<D>::from_fn(|c, _| {
@@ -696,6 +719,113 @@ impl<const D: usize> World<D> {
             }
         }
         unreachable!("a failure was counted but none was sent")
+    }
+
+    /// A phase's outcome on every rank, agreed now (whatever the step's
+    /// drift agreed): the lowest failing rank's failure, naming it, on every
+    /// rank, or success everywhere. Every rank must call it.
+    pub(crate) fn agree_now(
+        &mut self,
+        r: Result<(), NumericalFailure>,
+    ) -> Result<(), NumericalFailure> {
+        let Some(slab) = &self.slab else {
+            return r;
+        };
+        let mut flag = [r.is_err() as i64];
+        slab.comm.allreduce_sum_i64(&mut flag);
+        if flag[0] == 0 {
+            return Ok(());
+        }
+        let mine = match &r {
+            Ok(()) => Vec::new(),
+            Err(f) => serde_json::to_vec(f).unwrap_or_else(|_| b"{}".to_vec()),
+        };
+        let all = slab.comm.allgather(&mine);
+        for (q, m) in all.iter().enumerate() {
+            if !m.is_empty() {
+                let f: NumericalFailure = serde_json::from_slice(m).unwrap_or(NumericalFailure {
+                    step: self.step,
+                    time: self.time,
+                    entity: String::new(),
+                    quantity: "a numerical failure".into(),
+                    cause: "its report could not be read".into(),
+                });
+                return Err(failure_on(q, f));
+            }
+        }
+        unreachable!("a failure was counted but none was sent")
+    }
+
+    /// The seen-velocity cache of a split world with a shared pool: each
+    /// rank asks the owners of the tracers its particles are bound to (of
+    /// `rows`, or of every particle: a fresh cache) for their fluctuations
+    /// at the two tracer times, and answers the others' requests from its
+    /// share. The entries are those one process gathers from the whole pool.
+    /// Every rank must call it.
+    pub(crate) fn fetch_seen(&mut self, rows: Option<&[usize]>) {
+        let (Some(slab), Some(pool)) = (&self.slab, &self.pool) else {
+            return;
+        };
+        let comm = slab.comm.clone();
+        let pb = &slab.pool_bounds;
+        let (me, ranks) = (comm.rank(), comm.size());
+        let n = self.p.len();
+        let all: Vec<usize>;
+        let rows = match rows {
+            Some(r) => r,
+            None => {
+                all = (0..n).collect();
+                &all
+            }
+        };
+        let owner = |t: u32| pb.partition_point(|&b| b <= t as usize) - 1;
+        let mut ask: Vec<Vec<u32>> = vec![Vec::new(); ranks];
+        let mut slot = Vec::with_capacity(rows.len());
+        for &i in rows {
+            let t = self.p.tracer[i];
+            let q = owner(t);
+            slot.push((q, ask[q].len()));
+            ask[q].push(t);
+        }
+        let asks: Vec<Vec<u8>> = ask
+            .iter()
+            .map(|a| bytemuck::cast_slice(a).to_vec())
+            .collect();
+        let got = comm.exchange(asks);
+        let first = pb[me];
+        let prev = &self.pool_prev;
+        let answers: Vec<Vec<u8>> = got
+            .iter()
+            .map(|m| {
+                let ts: Vec<u32> = from_bytes(m);
+                let mut v: Vec<f64> = Vec::with_capacity(ts.len() * 2 * D);
+                for t in ts {
+                    let l = t as usize - first;
+                    v.extend_from_slice(&prev[l * D..l * D + D]);
+                    v.extend_from_slice(&pool.u[l * D..l * D + D]);
+                }
+                bytemuck::cast_slice(&v).to_vec()
+            })
+            .collect();
+        let replies: Vec<Vec<f64>> = comm
+            .exchange(answers)
+            .iter()
+            .map(|m| from_bytes(m))
+            .collect();
+        let steps_done = pool.steps_done;
+        let c = &mut self.seen;
+        if c.pool_step != Some(steps_done) || c.tracer.len() != n {
+            c.tracer.resize(n, u32::MAX);
+            c.base.resize(n, Vect::<D>::zeros());
+            c.delta.resize(n, Vect::<D>::zeros());
+        }
+        for (&i, &(q, j)) in rows.iter().zip(&slot) {
+            let r = &replies[q][j * 2 * D..(j + 1) * 2 * D];
+            c.tracer[i] = self.p.tracer[i];
+            c.base[i] = Vect::<D>::from_fn(|k, _| r[k]);
+            c.delta[i] = Vect::<D>::from_fn(|k, _| r[D + k] - r[k]);
+        }
+        c.pool_step = Some(steps_done);
     }
 
     /// Whether the list must be built before the next step, as all ranks
@@ -833,6 +963,7 @@ impl<const D: usize> World<D> {
     pub(crate) fn rebuild_slab(&mut self) {
         let slab = self.slab.take().expect("a split world");
         let comm = slab.comm.clone();
+        let pool_bounds = slab.pool_bounds.clone();
         let (me, ranks) = (comm.rank(), comm.size());
         let alive_here = self.p.alive.iter().filter(|a| **a).count();
         let mut tot = [alive_here as i64];
@@ -910,9 +1041,6 @@ impl<const D: usize> World<D> {
             }
         }
         self.p = newp;
-        // The pool's fluctuations per particle, gathered again for the new
-        // order (a stale cache would send every particle to the pool).
-        self.gather_seen();
         self.dead = 0;
         self.dead_everywhere = 0;
         // The ghosts: each rank asks for the particles of later ranks in its
@@ -1095,7 +1223,11 @@ impl<const D: usize> World<D> {
             ghosts: g,
             send: send_lists,
             remote_read,
+            pool_bounds,
         }));
+        // The pool's fluctuations per particle, gathered again for the new
+        // order (a stale cache would send every particle to the pool).
+        self.gather_seen();
     }
 
     /// The particles `idx` with their new global positions and cells, as
@@ -1219,7 +1351,7 @@ impl<const D: usize> World<D> {
     /// particles in global order, the list in global indices, the counters
     /// and the contact statistics of all ranks. Every rank must call it.
     pub fn gather(&self) -> Option<World<D>> {
-        self.gather_parts(true)
+        self.gather_parts(true, true)
     }
 
     /// The particles and statistics of the whole world on rank 0, for the
@@ -1231,29 +1363,19 @@ impl<const D: usize> World<D> {
         if self.slab.is_none() {
             return Some(self.clone());
         }
-        let tracers = if pool { None } else { self.pool.take() };
-        let prev = if pool {
-            Vec::new()
-        } else {
-            std::mem::take(&mut self.pool_prev)
-        };
-        let mut g = self.gather_parts(false);
-        if !pool {
-            self.pool = tracers;
-            self.pool_prev = prev;
-        }
+        let mut g = self.gather_parts(false, pool);
         if let Some(g) = &mut g {
             g.sampled_by_ranks = true;
         }
         g
     }
 
-    fn gather_parts(&self, list: bool) -> Option<World<D>> {
+    fn gather_parts(&self, list: bool, pool: bool) -> Option<World<D>> {
         let Some(slab) = &self.slab else {
             return Some(self.clone());
         };
         let head = self.head();
-        let share = self.share_bytes(list);
+        let share = self.share_bytes(list, pool);
         let send: Vec<Vec<u8>> = (0..slab.size())
             .map(|q| if q == 0 { share.clone() } else { Vec::new() })
             .collect();
@@ -1262,11 +1384,11 @@ impl<const D: usize> World<D> {
     }
 
     /// This rank's share of a split world as bytes: its particles at their
-    /// global positions and, with `list`, its neighbour-list rows in global
-    /// indices. [`World::assemble`] reads the shares of every rank back
-    /// into one process's world (a gather sends them to rank 0, a
-    /// checkpoint writes one file per rank).
-    pub fn share_bytes(&self, list: bool) -> Vec<u8> {
+    /// global positions, with `list` its neighbour-list rows in global
+    /// indices, with `pool` its share of the tracer pool. [`World::assemble`]
+    /// reads the shares of every rank back into one process's world (a
+    /// gather sends them to rank 0, a checkpoint writes one file per rank).
+    pub fn share_bytes(&self, list: bool, pool: bool) -> Vec<u8> {
         let Some(slab) = &self.slab else {
             return Vec::new();
         };
@@ -1299,10 +1421,15 @@ impl<const D: usize> World<D> {
             lists.put::<u32>(&[]);
             lists.put::<u32>(&[]);
         }
-        let mut both = Message::default();
-        both.put(&m);
-        both.put(&lists.0);
-        both.0
+        let tracers = match (&self.pool, pool) {
+            (Some(p), true) => postcard::to_stdvec(&(p, &self.pool_prev)).unwrap_or_default(),
+            _ => Vec::new(),
+        };
+        let mut all = Message::default();
+        all.put(&m);
+        all.put(&lists.0);
+        all.put(&tracers);
+        all.0
     }
 
     /// The state of a split world that is not its particles and list, with
@@ -1346,8 +1473,9 @@ impl<const D: usize> World<D> {
             step: self.step,
             p: Particles::default(),
             nbr: NeighborList::default(),
-            pool: self.pool.clone(),
-            pool_prev: self.pool_prev.clone(),
+            // The pool's shares come with the particles (`assemble`).
+            pool: None,
+            pool_prev: Vec::new(),
             pool_time: self.pool_time,
             seen: Default::default(),
             field: self.field.clone(),
@@ -1411,6 +1539,22 @@ impl<const D: usize> World<D> {
                 (r.take::<u8>(), r.take::<u8>())
             })
             .collect();
+        // The pool from its shares, in rank order (tracer order).
+        let pools: Vec<(TracerPool<D>, Vec<f64>)> = shares
+            .iter()
+            .filter_map(|msg| {
+                let mut r = Reader::new(msg);
+                let (_, _, t) = (r.take::<u8>(), r.take::<u8>(), r.take::<u8>());
+                (!t.is_empty())
+                    .then(|| postcard::from_bytes(&t).ok())
+                    .flatten()
+            })
+            .collect();
+        if !pools.is_empty() {
+            let (ps, prevs): (Vec<_>, Vec<_>) = pools.into_iter().unzip();
+            w.pool = TracerPool::concat(&ps);
+            w.pool_prev = prevs.concat();
+        }
         let total: usize = parts
             .iter()
             .map(|(part, _)| {
