@@ -522,11 +522,11 @@ fn round3(v: &[f64]) -> Vec<f64> {
 /// it every rank does in full, and what a rank exchanges per step.
 #[derive(Debug, Clone, Copy)]
 struct Fit {
-    /// Divisible work per particle-step at one rank [s].
+    /// Divisible work per particle-step at one rank [s]: everything, the
+    /// tracer pool included (each rank advances its share of the pool; the
+    /// caches' fetches from the other shares are all-to-alls at the pool's
+    /// rate, counted with the build calls and the bytes).
     per_particle: f64,
-    /// Work every rank does in full, per particle of the box and step (the
-    /// tracer pool, advanced whole on every rank) [s].
-    replicated_per_particle: f64,
     /// Ghosts per rank at two ranks, per m² of cross-section [1/m²].
     ghosts_per_area: f64,
     /// Bytes a rank sends per ghost and step [B].
@@ -545,15 +545,12 @@ impl Fit {
         let steps = one.steps;
         let n = one.particles;
         let t1 = one.step_s[0] / steps;
-        let pool1 = one.pool_s[0] / steps;
         let ghosts = max(&two.ghosts).max(1.0);
         let t2 = max(&two.step_s) / two.steps;
         let comm2 = max(&two.comm_s) / two.steps;
-        let divisible = (t1 - pool1).max(0.0);
-        let rest = (t2 - divisible / 2.0 - pool1 - comm2).max(0.0);
+        let rest = (t2 - t1 / 2.0 - comm2).max(0.0);
         Fit {
-            per_particle: divisible / n,
-            replicated_per_particle: pool1 / n,
+            per_particle: t1 / n,
             ghosts_per_area: ghosts / area,
             bytes_per_ghost: max(&two.bytes) / two.steps / ghosts,
             build_calls: (max(&two.calls) / two.steps - STEP_CALLS).max(0.0),
@@ -586,7 +583,6 @@ impl Fit {
             0.0
         };
         n * self.per_particle / p
-            + n * self.replicated_per_particle
             + ghosts * (self.per_ghost + self.bytes_per_ghost / beta)
             + latency
     }
@@ -608,16 +604,15 @@ fn model(o: &MpiBench, c1: &Measured, c2: &Measured, a1: &Measured, a2: &Measure
     let area_bench = ly * lz;
     println!();
     println!(
-        "communication model (docs/PARALLEL.md): T(P) = N·t_div/P + N·t_rep + G(P)·(t_ghost + b_ghost/β) + 2α + 3α(⌈log2 P⌉ + 1) + c_build·(α(⌈log2 P⌉ + 1) + o(P − 1))"
+        "communication model (docs/PARALLEL.md): T(P) = N·t_div/P + G(P)·(t_ghost + b_ghost/β) + 2α + 3α(⌈log2 P⌉ + 1) + c_build·(α(⌈log2 P⌉ + 1) + o(P − 1))"
     );
     let fits: Vec<(&str, Fit)> = [("collisions", c1, c2), ("all", a1, a2)]
         .into_iter()
         .map(|(tag, one, two)| {
             let f = Fit::new(one, two, area_bench);
             println!(
-                "  {tag}: t_div = {:.2} ns, t_rep = {:.2} ns per particle-step (the tracer pool, on every rank); at 2 ranks G = {:.0} ghosts per rank, b_ghost = {:.1} B, c_build = {:.2} build calls per step, t_ghost = {:.1} ns (fitted to the measured 2-rank step)",
+                "  {tag}: t_div = {:.2} ns per particle-step (the tracer pool's share included); at 2 ranks G = {:.0} ghosts per rank, b_ghost = {:.1} B, c_build = {:.2} all-to-all calls per step (builds, the pool's cache fetches), t_ghost = {:.1} ns (fitted to the measured 2-rank step)",
                 f.per_particle * 1e9,
-                f.replicated_per_particle * 1e9,
                 f.ghosts_per_area * area_bench,
                 f.bytes_per_ghost,
                 f.build_calls,

@@ -814,11 +814,14 @@ impl<const D: usize> World<D> {
             .collect();
         let steps_done = pool.steps_done;
         let c = &mut self.seen;
-        if c.pool_step != Some(steps_done) || c.tracer.len() != n {
-            c.tracer.resize(n, u32::MAX);
-            c.base.resize(n, Vect::<D>::zeros());
-            c.delta.resize(n, Vect::<D>::zeros());
+        // Entries of another pool step match nothing (rows not asked for
+        // would otherwise keep old fluctuations under a current tracer).
+        if c.pool_step != Some(steps_done) {
+            c.tracer.clear();
         }
+        c.tracer.resize(n, u32::MAX);
+        c.base.resize(n, Vect::<D>::zeros());
+        c.delta.resize(n, Vect::<D>::zeros());
         for (&i, &(q, j)) in rows.iter().zip(&slot) {
             let r = &replies[q][j * 2 * D..(j + 1) * 2 * D];
             c.tracer[i] = self.p.tracer[i];
@@ -1040,6 +1043,24 @@ impl<const D: usize> World<D> {
                 self.unpack(m, bounds[me], &mut newp, &mut new_cells);
             }
         }
+        // The cache entries of the particles that stay move with them; the
+        // migrants' are fetched once the slab is set up.
+        let old = std::mem::take(&mut self.seen);
+        if old.pool_step.is_some() && self.pool.is_some() {
+            let c = &mut self.seen;
+            c.pool_step = old.pool_step;
+            c.tracer = vec![u32::MAX; n_new];
+            c.base = vec![Vect::<D>::zeros(); n_new];
+            c.delta = vec![Vect::<D>::zeros(); n_new];
+            for &i in &pick[me] {
+                if i < old.tracer.len() {
+                    let k = pos[i] as usize - bounds[me];
+                    c.tracer[k] = old.tracer[i];
+                    c.base[k] = old.base[i];
+                    c.delta[k] = old.delta[i];
+                }
+            }
+        }
         self.p = newp;
         self.dead = 0;
         self.dead_everywhere = 0;
@@ -1225,9 +1246,24 @@ impl<const D: usize> World<D> {
             remote_read,
             pool_bounds,
         }));
-        // The pool's fluctuations per particle, gathered again for the new
-        // order (a stale cache would send every particle to the pool).
-        self.gather_seen();
+        // The pool's fluctuations per particle for the new order: with a
+        // shared pool the entries that did not move with their particles
+        // are fetched; otherwise gathered again (a stale cache would send
+        // every particle to the pool).
+        let shared = self.pool.is_some()
+            && self
+                .slab
+                .as_ref()
+                .is_some_and(|s| !s.pool_bounds.is_empty());
+        let current = self.pool.as_ref().map(|p| p.steps_done) == self.seen.pool_step;
+        if shared && current {
+            let stale: Vec<usize> = (0..self.p.len())
+                .filter(|&i| self.seen.tracer.get(i) != Some(&self.p.tracer[i]))
+                .collect();
+            self.fetch_seen(Some(&stale));
+        } else {
+            self.gather_seen();
+        }
     }
 
     /// The particles `idx` with their new global positions and cells, as
