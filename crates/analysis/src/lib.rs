@@ -668,6 +668,78 @@ mod tests {
         }
     }
 
+    /// The slices' counts and the MSD of disjoint shares of the particles
+    /// (as MPI ranks hold them), added up through their integer parts, are
+    /// those of the whole set bit for bit, in whatever order the shares
+    /// came; a float sum of the MSD would not be.
+    #[test]
+    fn shares_add_up_to_the_whole_exactly() {
+        let g = geometry(6, 0.01);
+        let mut rng = ductmix_core::CounterRng::new(21, ductmix_core::rng::StreamKind::Test, 0);
+        let pts: Vec<([f64; 3], u8, f64, f64)> = (0..5000)
+            .map(|_| {
+                let x = [0.01 * rng.uniform(), g.ly * rng.uniform(), 0.0];
+                let sp = if rng.uniform() < 0.5 { 1 } else { 2 };
+                // Ages over the bins and displacements over 12 decades.
+                (
+                    x,
+                    sp,
+                    0.02 * rng.uniform(),
+                    1e-9 * 1e6f64.powf(rng.uniform()) - 5e-10,
+                )
+            })
+            .collect();
+        let fill = |set: &[([f64; 3], u8, f64, f64)]| {
+            let mut m = MixingAccumulator::new(g.clone(), 2);
+            let mut d = MsdAccumulator::new(0.02, 10);
+            m.sample(1, set.iter().map(|p| (p.0, p.1)));
+            for p in set {
+                d.add(p.2, p.3);
+            }
+            let mut v = Vec::new();
+            m.count_parts(&mut v);
+            d.parts(&mut v);
+            v
+        };
+        let whole = fill(&pts);
+        for cuts in [vec![0, 1700, 5000], vec![0, 10, 2500, 2600, 5000]] {
+            let mut total = vec![0i64; whole.len()];
+            for w in cuts.windows(2).rev() {
+                for (t, x) in total.iter_mut().zip(fill(&pts[w[0]..w[1]])) {
+                    *t += x;
+                }
+            }
+            let (mut m, mut d) = (
+                MixingAccumulator::new(g.clone(), 2),
+                MsdAccumulator::new(0.02, 10),
+            );
+            let mut v = total.as_slice();
+            m.set_count_parts(&mut v);
+            d.set_parts(&mut v);
+            let mut back = Vec::new();
+            m.count_parts(&mut back);
+            d.parts(&mut back);
+            assert_eq!(back, whole, "{cuts:?}");
+        }
+        // Reversed order: the exact curve is unchanged, the plain float
+        // sum of one bin moves in its last bits.
+        let mut d = MsdAccumulator::new(0.02, 10);
+        let mut r = MsdAccumulator::new(0.02, 10);
+        for p in &pts {
+            d.add(p.2, p.3);
+        }
+        for p in pts.iter().rev() {
+            r.add(p.2, p.3);
+        }
+        assert_eq!(d.curve(), r.curve());
+        let plain = |it: &mut dyn Iterator<Item = f64>| it.fold(0.0, |a, x| a + x);
+        let sq: Vec<f64> = pts.iter().map(|p| p.3 * p.3).collect();
+        assert_ne!(
+            plain(&mut sq.iter().copied()),
+            plain(&mut sq.iter().rev().copied())
+        );
+    }
+
     /// Fully segregated: µ = 0 everywhere except the interface box; fully
     /// mixed: Λ = n_s.
     #[test]
@@ -833,94 +905,4 @@ pub fn quadratic_through_origin(pts: &[(f64, f64)]) -> Option<f64> {
         (a.0 + p.0 * p.0 * p.1, a.1 + p.0.powi(4))
     });
     (good.len() >= 2 && sxx > 0.0).then(|| sxy / sxx)
-}
-
-#[cfg(test)]
-mod share_tests {
-    use super::*;
-
-    fn geometry(n_slices: usize, lx: f64) -> SliceGeometry {
-        SliceGeometry {
-            positions: (0..n_slices)
-                .map(|i| (i as f64 + 0.5) * lx / n_slices as f64)
-                .collect(),
-            width: 0.5 * lx / n_slices as f64,
-            ly: 0.001,
-            boxes: 8,
-            lz: 1.0,
-            boxes_z: 1,
-        }
-    }
-
-    /// The slices' counts and the MSD of disjoint shares of the particles
-    /// (as MPI ranks hold them), added up through their integer parts, are
-    /// those of the whole set bit for bit, in whatever order the shares
-    /// came; a float sum of the MSD would not be.
-    #[test]
-    fn shares_add_up_to_the_whole_exactly() {
-        let g = geometry(6, 0.01);
-        let mut rng = ductmix_core::CounterRng::new(21, ductmix_core::rng::StreamKind::Test, 0);
-        let pts: Vec<([f64; 3], u8, f64, f64)> = (0..5000)
-            .map(|_| {
-                let x = [0.01 * rng.uniform(), g.ly * rng.uniform(), 0.0];
-                let sp = if rng.uniform() < 0.5 { 1 } else { 2 };
-                // Ages over the bins and displacements over 12 decades.
-                (
-                    x,
-                    sp,
-                    0.02 * rng.uniform(),
-                    1e-9 * 1e6f64.powf(rng.uniform()) - 5e-10,
-                )
-            })
-            .collect();
-        let fill = |set: &[([f64; 3], u8, f64, f64)]| {
-            let mut m = MixingAccumulator::new(g.clone(), 2);
-            let mut d = MsdAccumulator::new(0.02, 10);
-            m.sample(1, set.iter().map(|p| (p.0, p.1)));
-            for p in set {
-                d.add(p.2, p.3);
-            }
-            let mut v = Vec::new();
-            m.count_parts(&mut v);
-            d.parts(&mut v);
-            v
-        };
-        let whole = fill(&pts);
-        for cuts in [vec![0, 1700, 5000], vec![0, 10, 2500, 2600, 5000]] {
-            let mut total = vec![0i64; whole.len()];
-            for w in cuts.windows(2).rev() {
-                for (t, x) in total.iter_mut().zip(fill(&pts[w[0]..w[1]])) {
-                    *t += x;
-                }
-            }
-            let (mut m, mut d) = (
-                MixingAccumulator::new(g.clone(), 2),
-                MsdAccumulator::new(0.02, 10),
-            );
-            let mut v = total.as_slice();
-            m.set_count_parts(&mut v);
-            d.set_parts(&mut v);
-            let mut back = Vec::new();
-            m.count_parts(&mut back);
-            d.parts(&mut back);
-            assert_eq!(back, whole, "{cuts:?}");
-        }
-        // Reversed order: the exact curve is unchanged, the plain float
-        // sum of one bin moves in its last bits.
-        let mut d = MsdAccumulator::new(0.02, 10);
-        let mut r = MsdAccumulator::new(0.02, 10);
-        for p in &pts {
-            d.add(p.2, p.3);
-        }
-        for p in pts.iter().rev() {
-            r.add(p.2, p.3);
-        }
-        assert_eq!(d.curve(), r.curve());
-        let plain = |it: &mut dyn Iterator<Item = f64>| it.fold(0.0, |a, x| a + x);
-        let sq: Vec<f64> = pts.iter().map(|p| p.3 * p.3).collect();
-        assert_ne!(
-            plain(&mut sq.iter().copied()),
-            plain(&mut sq.iter().rev().copied())
-        );
-    }
 }

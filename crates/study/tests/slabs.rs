@@ -252,16 +252,7 @@ fn a_split_channel_with_inflow_and_outflow_writes_the_files_of_one_process() {
         s1["inserted"]
     );
     assert!(s1["removed"].as_f64().unwrap() > 100.0, "{}", s1["removed"]);
-    for ranks in [2, 3] {
-        let name = format!("ranks{ranks}");
-        run_split(ranks, &opts(&name));
-        same_files(
-            &base.join("one"),
-            &base.join(&name),
-            &format!("channel, {ranks} ranks"),
-        );
-    }
-    let _ = std::fs::remove_dir_all(&base);
+    on_two_and_three_ranks_as_one_process(&base, opts, "channel");
 }
 
 /// A sweep whose cases each take all the ranks (`mpirun -np N ductmix sweep
@@ -445,16 +436,26 @@ fn a_split_duct_writes_the_files_of_one_process() {
         summary["outflow_flux_ratio"].as_f64().unwrap() > 0.5,
         "{summary}"
     );
+    on_two_and_three_ranks_as_one_process(&base, opts, "duct");
+}
+
+/// The run `opts(name)` on 2 and 3 ranks writes the files of the one
+/// process in `base/one`; `base` is removed after.
+fn on_two_and_three_ranks_as_one_process(
+    base: &std::path::Path,
+    opts: impl Fn(&str) -> ductmix_study::RunOptions,
+    tag: &str,
+) {
     for ranks in [2, 3] {
         let name = format!("ranks{ranks}");
         run_split(ranks, &opts(&name));
         same_files(
             &base.join("one"),
             &base.join(&name),
-            &format!("duct, {ranks} ranks"),
+            &format!("{tag}, {ranks} ranks"),
         );
     }
-    let _ = std::fs::remove_dir_all(&base);
+    let _ = std::fs::remove_dir_all(base);
 }
 
 /// A world split between two list builds (as a checkpoint resumed at

@@ -685,9 +685,9 @@ impl<const D: usize> World<D> {
         &mut self,
         r: Result<(), NumericalFailure>,
     ) -> Result<(), NumericalFailure> {
-        let Some(slab) = &self.slab else {
+        if self.slab.is_none() {
             return r;
-        };
+        }
         // This step's drift has agreed that no rank failed (every failure
         // of the step is known by then): nothing to exchange.
         if let Some(a) = self.agreed.as_mut()
@@ -696,29 +696,7 @@ impl<const D: usize> World<D> {
             debug_assert!(r.is_ok(), "a failure the drift did not count");
             return r;
         }
-        let mine = match &r {
-            Ok(()) => Vec::new(),
-            Err(f) => serde_json::to_vec(f).unwrap_or_else(|_| b"{}".to_vec()),
-        };
-        let mut flag = [if r.is_err() { 1i64 } else { 0 }];
-        slab.comm.allreduce_sum_i64(&mut flag);
-        if flag[0] == 0 {
-            return Ok(());
-        }
-        let all = slab.comm.allgather(&mine);
-        for (q, m) in all.iter().enumerate() {
-            if !m.is_empty() {
-                let f: NumericalFailure = serde_json::from_slice(m).unwrap_or(NumericalFailure {
-                    step: self.step,
-                    time: self.time,
-                    entity: String::new(),
-                    quantity: "a numerical failure".into(),
-                    cause: "its report could not be read".into(),
-                });
-                return Err(failure_on(q, f));
-            }
-        }
-        unreachable!("a failure was counted but none was sent")
+        self.agree_now(r)
     }
 
     /// A phase's outcome on every rank, agreed now (whatever the step's
