@@ -323,8 +323,29 @@ fn a_sweep_over_ranks_writes_the_cases_of_one_process() {
     let _ = std::fs::remove_dir_all(&base);
 }
 
-/// `run_scene(o)` on `ranks` in-process ranks of one thread each.
+/// `run_scene(o)` on `ranks` in-process ranks of one thread each; it must
+/// finish on every rank.
 fn run_split(ranks: usize, o: &ductmix_study::RunOptions) {
+    if let Err(e) = on_ranks(ranks, o, u64::MAX) {
+        panic!("{ranks} ranks: {e}");
+    }
+}
+
+/// Raises its flag once the run reaches step `.0` (a stop request).
+struct StopAt<'a>(u64, &'a std::sync::atomic::AtomicBool);
+
+impl ductmix_study::ProgressSink for StopAt<'_> {
+    fn tick(&self, phase: &str, done: u64, _total: u64) {
+        if phase == "run" && done >= self.0 {
+            self.1.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+}
+
+/// `run_scene(o)` on `ranks` in-process ranks of one thread each (one
+/// process for 1), every rank asked to stop once it reaches step `stop_at`
+/// (`u64::MAX`: never); the first rank's error, if any rank failed.
+fn on_ranks(ranks: usize, o: &ductmix_study::RunOptions, stop_at: u64) -> Result<(), String> {
     use ductmix_study::{RunControl, run_scene};
     let comms = ThreadComm::group(ranks);
     std::thread::scope(|s| {
@@ -333,19 +354,25 @@ fn run_split(ranks: usize, o: &ductmix_study::RunOptions) {
             .map(|c| {
                 let o = o.clone();
                 s.spawn(move || {
+                    let flag = std::sync::atomic::AtomicBool::new(false);
+                    let sink = StopAt(stop_at, &flag);
                     let comm: Arc<dyn Communicator> = Arc::new(c);
                     let ctl = RunControl {
-                        ranks: Some(&comm),
+                        stop: &flag,
+                        progress: &sink,
+                        ranks: (ranks > 1).then_some(&comm),
                         ..RunControl::unattended()
                     };
-                    one_thread(|| run_scene(&o, &ctl).unwrap())
+                    one_thread(|| run_scene(&o, &ctl).map(|_| ()).map_err(|e| e.to_string()))
                 })
             })
             .collect();
-        for h in hs {
-            h.join().unwrap();
-        }
-    });
+        hs.into_iter()
+            .map(|h| h.join().unwrap())
+            .collect::<Vec<_>>()
+            .into_iter()
+            .collect::<Result<(), String>>()
+    })
 }
 
 fn one_thread<R: Send>(f: impl FnOnce() -> R + Send) -> R {
@@ -544,16 +571,7 @@ fn a_channel_resumes_at_another_rank_count() {
 /// stopped in one process and resumed on 2, end with the files of the run
 /// that never stopped.
 fn resumes_at_another_rank_count(scene: &std::path::Path, set: &[String], stop_at: u64, tag: &str) {
-    use ductmix_study::{ProgressSink, RunControl, RunOptions, run_scene};
-    use std::sync::atomic::{AtomicBool, Ordering};
-    struct StopAt<'a>(u64, &'a AtomicBool);
-    impl ProgressSink for StopAt<'_> {
-        fn tick(&self, phase: &str, done: u64, _total: u64) {
-            if phase == "run" && done >= self.0 {
-                self.1.store(true, Ordering::Relaxed);
-            }
-        }
-    }
+    use ductmix_study::{RunControl, RunOptions, run_scene};
     let base = std::env::temp_dir().join(format!("ductmix-resume-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let fresh = |dir: &str| RunOptions {
@@ -567,34 +585,9 @@ fn resumes_at_another_rank_count(scene: &std::path::Path, set: &[String], stop_a
         ..Default::default()
     };
     one_thread(|| run_scene(&fresh("whole"), &RunControl::unattended()).unwrap());
-    // `ranks` ranks run `o`; the first stops at step `stop_at` (0: never).
-    let on_ranks = |ranks: usize, o: RunOptions, stop_at: u64| -> bool {
-        let comms = ThreadComm::group(ranks);
-        std::thread::scope(|s| {
-            let hs: Vec<_> = comms
-                .into_iter()
-                .map(|c| {
-                    let o = o.clone();
-                    s.spawn(move || {
-                        let flag = AtomicBool::new(false);
-                        let sink = StopAt(if stop_at == 0 { u64::MAX } else { stop_at }, &flag);
-                        let comm: Arc<dyn Communicator> = Arc::new(c);
-                        let ctl = RunControl {
-                            stop: &flag,
-                            checkpoint_every: None,
-                            progress: &sink,
-                            ranks: if ranks > 1 { Some(&comm) } else { None },
-                        };
-                        one_thread(|| run_scene(&o, &ctl).is_ok())
-                    })
-                })
-                .collect();
-            hs.into_iter().map(|h| h.join().unwrap()).all(|ok| ok)
-        })
-    };
     for (first, second, dir) in [(2, 3, "two-then-three"), (1, 2, "one-then-two")] {
         assert!(
-            !on_ranks(first, fresh(dir), stop_at),
+            on_ranks(first, &fresh(dir), stop_at).is_err(),
             "{tag}, {dir}: the first part must stop"
         );
         assert!(
@@ -612,7 +605,7 @@ fn resumes_at_another_rank_count(scene: &std::path::Path, set: &[String], stop_a
             assert!(parts.is_empty(), "{tag}, {dir}: {parts:?}");
         }
         assert!(
-            on_ranks(second, resumed(dir), 0),
+            on_ranks(second, &resumed(dir), u64::MAX).is_ok(),
             "{tag}, {dir}: the resumed part must finish"
         );
         same_files(
