@@ -382,9 +382,9 @@ pub fn structure_share<const D: usize>(
 ) -> (Vec<[f64; 3]>, std::ops::Range<usize>) {
     use ductmix_core::comm::from_bytes;
     let mine = box_points(w);
-    let (lo, hi) = mine.iter().fold((u64::MAX, 0u64), |(lo, hi), p| {
-        let l = acc.x_layer(p[0]) as u64;
-        (lo.min(l), hi.max(l))
+    let layers: Vec<usize> = mine.iter().map(|p| acc.x_layer(p[0])).collect();
+    let (lo, hi) = layers.iter().fold((u64::MAX, 0u64), |(lo, hi), &l| {
+        (lo.min(l as u64), hi.max(l as u64))
     });
     let ranges = comm.allgather_fixed(bytemuck::cast_slice(&[lo, hi]));
     let me = comm.rank();
@@ -399,9 +399,9 @@ pub fn structure_share<const D: usize>(
             let (qlo, qhi) = (r[0] as usize, r[1] as usize);
             let pts: Vec<f64> = mine
                 .iter()
-                .filter(|p| acc.layer_is_read(acc.x_layer(p[0]), qlo, qhi))
-                .flatten()
-                .copied()
+                .zip(&layers)
+                .filter(|&(_, &l)| acc.layer_is_read(l, qlo, qhi))
+                .flat_map(|(p, _)| p.iter().copied())
                 .collect();
             bytemuck::cast_slice(&pts).to_vec()
         })

@@ -204,15 +204,19 @@ impl<const D: usize> World<D> {
         }
     }
 
-    /// Gather the pool fluctuations each particle sees (`SeenCache`), in
-    /// particle order.
-    pub(crate) fn gather_seen(&mut self) {
-        if self.pool.is_some()
+    /// Whether this world holds a share of a tracer pool split over ranks.
+    pub(crate) fn pool_is_shared(&self) -> bool {
+        self.pool.is_some()
             && self
                 .slab
                 .as_ref()
                 .is_some_and(|s| !s.pool_bounds.is_empty())
-        {
+    }
+
+    /// Gather the pool fluctuations each particle sees (`SeenCache`), in
+    /// particle order.
+    pub(crate) fn gather_seen(&mut self) {
+        if self.pool_is_shared() {
             self.fetch_seen(None);
             return;
         }

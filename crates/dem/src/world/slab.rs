@@ -1228,13 +1228,8 @@ impl<const D: usize> World<D> {
         // shared pool the entries that did not move with their particles
         // are fetched; otherwise gathered again (a stale cache would send
         // every particle to the pool).
-        let shared = self.pool.is_some()
-            && self
-                .slab
-                .as_ref()
-                .is_some_and(|s| !s.pool_bounds.is_empty());
         let current = self.pool.as_ref().map(|p| p.steps_done) == self.seen.pool_step;
-        if shared && current {
+        if self.pool_is_shared() && current {
             let stale: Vec<usize> = (0..self.p.len())
                 .filter(|&i| self.seen.tracer.get(i) != Some(&self.p.tracer[i]))
                 .collect();
