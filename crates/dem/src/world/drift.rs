@@ -199,6 +199,13 @@ impl<const D: usize> DriftKernel<'_, D> {
         let mut poison = 0.0f64;
         let n = xs.len();
         let (vs, fs, ss, al, ts) = (&mut vs[..n], &fs[..n], &ss[..n], &al[..n], &ts[..n]);
+        // The axes on which each row was mirrored. The deviation bound is
+        // taken in a loop of its own after the faces: in the same loop as
+        // the out-of-line face call its running sum and maximum lived in
+        // memory (every vector register is the callee's to clobber), a chain
+        // of store-to-load forwarding through every row.
+        assert!(n <= BLOCK, "a drift chunk holds at most one block");
+        let mut mirrored = [0u8; BLOCK];
         if FLAT {
             // Every row is a live box particle without drag: the kicks and
             // the drift are the same on every component, one flat loop that
@@ -228,9 +235,8 @@ impl<const D: usize> DriftKernel<'_, D> {
                 *v += h * f;
                 *x += dt * *v;
             }
-            // The faces and the deviation bound, reading the components in
-            // place (copies of a 3-vector to the stack and back stall store
-            // forwarding).
+            // The faces, reading the components in place (copies of a
+            // 3-vector to the stack and back stall store forwarding).
             for (li, (xc, vc)) in xf
                 .chunks_exact_mut(D)
                 .zip(vf.chunks_exact_mut(D))
@@ -241,7 +247,6 @@ impl<const D: usize> DriftKernel<'_, D> {
                 for k in 0..D {
                     inside &= (xc[k] >= self.inside_lo[k]) & (xc[k] < self.inside_hi[k]);
                 }
-                let (mut ev, mut axis, mut mirrored) = (0u8, 0u8, 0u8);
                 if !inside {
                     if !xc.iter().all(|c| c.is_finite()) {
                         poison = f64::NAN;
@@ -251,19 +256,22 @@ impl<const D: usize> DriftKernel<'_, D> {
                     let mut v = [0.0; D];
                     x.copy_from_slice(xc);
                     v.copy_from_slice(vc);
-                    (ev, axis, mirrored) = self.faces(&mut x, &mut v);
+                    let (ev, axis, m) = self.faces(&mut x, &mut v);
                     xc.copy_from_slice(&x);
                     vc.copy_from_slice(&v);
-                }
-                if track {
-                    deviation(vc, &vbar, mirrored, &mut velocity_sum, &mut max_dev2);
-                }
-                if ev != 0 {
-                    events.push(((base + li) as u32, ev, axis));
+                    mirrored[li] = m;
+                    if ev != 0 {
+                        events.push(((base + li) as u32, ev, axis));
+                    }
                 }
             }
-            if track && !velocity_sum.iter().all(|c| c.is_finite()) {
-                poison = f64::NAN;
+            if track {
+                for (vc, &m) in vf.chunks_exact(D).zip(&mirrored[..n]) {
+                    deviation(vc, &vbar, m, &mut velocity_sum, &mut max_dev2);
+                }
+                if !velocity_sum.iter().all(|c| c.is_finite()) {
+                    poison = f64::NAN;
+                }
             }
         }
         // The general row loop (the flat path above has done every row).
@@ -303,7 +311,6 @@ impl<const D: usize> DriftKernel<'_, D> {
             }
             let mut ev = 0u8;
             let mut axis = 0u8;
-            let mut mirrored = 0u8;
             if sp == RESERVOIR {
                 x[0] += dt * uin;
                 if x[0] >= 0.0 {
@@ -321,17 +328,23 @@ impl<const D: usize> DriftKernel<'_, D> {
                     outside |= x[k] < self.inside_lo[k] || x[k] >= self.inside_hi[k];
                 }
                 if outside {
-                    (ev, axis, mirrored) = self.faces(&mut x, &mut v);
+                    (ev, axis, mirrored[li]) = self.faces(&mut x, &mut v);
                 }
-            }
-            if track {
-                let vi = if sp == RESERVOIR { v_res } else { v };
-                deviation(&vi, &vbar, mirrored, &mut velocity_sum, &mut max_dev2);
             }
             xs[li] = x.into();
             vs[li] = v.into();
             if ev != 0 {
                 events.push(((base + li) as u32, ev, axis));
+            }
+        }
+        if track && !FLAT {
+            for li in 0..n {
+                let vi: [f64; D] = if ss[li] == RESERVOIR {
+                    v_res
+                } else {
+                    vs[li].into()
+                };
+                deviation(&vi, &vbar, mirrored[li], &mut velocity_sum, &mut max_dev2);
             }
         }
         // The first non-finite state of the chunk, found only when there is one.
