@@ -199,13 +199,6 @@ impl<const D: usize> DriftKernel<'_, D> {
         let mut poison = 0.0f64;
         let n = xs.len();
         let (vs, fs, ss, al, ts) = (&mut vs[..n], &fs[..n], &ss[..n], &al[..n], &ts[..n]);
-        // The axes on which each row was mirrored. The deviation bound is
-        // taken in a loop of its own after the faces: in the same loop as
-        // the out-of-line face call its running sum and maximum lived in
-        // memory (every vector register is the callee's to clobber), a chain
-        // of store-to-load forwarding through every row.
-        assert!(n <= BLOCK, "a drift chunk holds at most one block");
-        let mut mirrored = [0u8; BLOCK];
         if FLAT {
             // Every row is a live box particle without drag: the kicks and
             // the drift are the same on every component, one flat loop that
@@ -235,117 +228,150 @@ impl<const D: usize> DriftKernel<'_, D> {
                 *v += h * f;
                 *x += dt * *v;
             }
-            // The faces, reading the components in place (copies of a
-            // 3-vector to the stack and back stall store forwarding).
-            for (li, (xc, vc)) in xf
-                .chunks_exact_mut(D)
-                .zip(vf.chunks_exact_mut(D))
-                .enumerate()
-            {
-                // Not inside (NaN is never inside).
-                let mut inside = true;
-                for k in 0..D {
-                    inside &= (xc[k] >= self.inside_lo[k]) & (xc[k] < self.inside_hi[k]);
-                }
-                if !inside {
-                    if !xc.iter().all(|c| c.is_finite()) {
-                        poison = f64::NAN;
-                        continue;
+            // The faces and the deviation bound, reading the components in
+            // place (copies of a 3-vector to the stack and back stall store
+            // forwarding). The rows that need no face action run in an inner
+            // loop without a call, so that the running sum and maximum stay
+            // in registers there (every vector register is the out-of-line
+            // face call's to clobber: in one loop with the call they lived
+            // in memory, a chain of store-to-load forwarding through every
+            // row); the loop leaves it for a row outside the interior.
+            let mut li = 0;
+            while li < n {
+                while li < n {
+                    let xc = &xf[li * D..li * D + D];
+                    // Not inside (NaN is never inside).
+                    let mut inside = true;
+                    for k in 0..D {
+                        inside &= (xc[k] >= self.inside_lo[k]) & (xc[k] < self.inside_hi[k]);
                     }
-                    let mut x = [0.0; D];
-                    let mut v = [0.0; D];
-                    x.copy_from_slice(xc);
-                    v.copy_from_slice(vc);
-                    let (ev, axis, m) = self.faces(&mut x, &mut v);
-                    xc.copy_from_slice(&x);
-                    vc.copy_from_slice(&v);
-                    mirrored[li] = m;
-                    if ev != 0 {
-                        events.push(((base + li) as u32, ev, axis));
+                    if !inside {
+                        break;
                     }
+                    if track {
+                        let vc = &vf[li * D..li * D + D];
+                        deviation(vc, &vbar, 0, &mut velocity_sum, &mut max_dev2);
+                    }
+                    li += 1;
                 }
-            }
-            if track {
-                for (vc, &m) in vf.chunks_exact(D).zip(&mirrored[..n]) {
+                if li == n {
+                    break;
+                }
+                let (xc, vc) = (&mut xf[li * D..li * D + D], &mut vf[li * D..li * D + D]);
+                if !xc.iter().all(|c| c.is_finite()) {
+                    poison = f64::NAN;
+                    li += 1;
+                    continue;
+                }
+                let mut x = [0.0; D];
+                let mut v = [0.0; D];
+                x.copy_from_slice(xc);
+                v.copy_from_slice(vc);
+                let (ev, axis, m) = self.faces(&mut x, &mut v);
+                xc.copy_from_slice(&x);
+                vc.copy_from_slice(&v);
+                if track {
                     deviation(vc, &vbar, m, &mut velocity_sum, &mut max_dev2);
                 }
-                if !velocity_sum.iter().all(|c| c.is_finite()) {
-                    poison = f64::NAN;
+                if ev != 0 {
+                    events.push(((base + li) as u32, ev, axis));
                 }
+                li += 1;
+            }
+            if track && !velocity_sum.iter().all(|c| c.is_finite()) {
+                poison = f64::NAN;
             }
         }
-        // The general row loop (the flat path above has done every row).
+        // The general row loop (the flat path above has done every row). As
+        // there, the rows without a face action or an event run in an inner
+        // loop without a call; it leaves the row that needs one to the
+        // outer loop.
         let rows = if FLAT { 0 } else { n };
-        for li in 0..rows {
-            // Component by component on copies, each vector written once: a
-            // store and a reload of differently split halves of one vector
-            // stall store forwarding, which cost more than the arithmetic.
-            let mut x: [f64; D] = xs[li].into();
-            let mut v: [f64; D] = vs[li].into();
-            let sp = ss[li];
-            let alive = al[li];
-            let f: [f64; D] = fs[li].into();
-            if close {
-                if DRAG {
-                    let mut vv = Vect::<D>::from(v);
-                    self.fluid.close_step(
-                        &mut vv,
-                        &fs[li],
-                        &xs[li],
-                        base + li,
-                        sp,
-                        ts[li],
-                        alive,
-                        h,
-                        dt,
-                    );
-                    v = vv.into();
-                } else if sp != RESERVOIR {
+        let mut li = 0;
+        while li < rows {
+            let mut stop = None;
+            while li < rows {
+                // Component by component on copies, each vector written once:
+                // a store and a reload of differently split halves of one
+                // vector stall store forwarding, which cost more than the
+                // arithmetic.
+                let mut x: [f64; D] = xs[li].into();
+                let mut v: [f64; D] = vs[li].into();
+                let sp = ss[li];
+                let alive = al[li];
+                let f: [f64; D] = fs[li].into();
+                if close {
+                    if DRAG {
+                        let mut vv = Vect::<D>::from(v);
+                        self.fluid.close_step(
+                            &mut vv,
+                            &fs[li],
+                            &xs[li],
+                            base + li,
+                            sp,
+                            ts[li],
+                            alive,
+                            h,
+                            dt,
+                        );
+                        v = vv.into();
+                    } else if sp != RESERVOIR {
+                        for k in 0..D {
+                            v[k] += h * f[k];
+                        }
+                    }
                     for k in 0..D {
-                        v[k] += h * f[k];
+                        poison += 0.0 * (v[k] + x[k]);
                     }
                 }
-                for k in 0..D {
-                    poison += 0.0 * (v[k] + x[k]);
-                }
-            }
-            let mut ev = 0u8;
-            let mut axis = 0u8;
-            if sp == RESERVOIR {
-                x[0] += dt * uin;
-                if x[0] >= 0.0 {
-                    ev |= EV_ENTERED;
-                }
-            } else if alive {
-                for k in 0..D {
-                    v[k] += h * f[k];
-                    x[k] += dt * v[k];
-                }
-                // Most particles touch no face: one conservative test here,
-                // the face logic out of line (so x and v stay in registers).
+                let mut entered = false;
                 let mut outside = false;
-                for k in 0..D {
-                    outside |= x[k] < self.inside_lo[k] || x[k] >= self.inside_hi[k];
+                if sp == RESERVOIR {
+                    x[0] += dt * uin;
+                    entered = x[0] >= 0.0;
+                } else if alive {
+                    for k in 0..D {
+                        v[k] += h * f[k];
+                        x[k] += dt * v[k];
+                    }
+                    // Most particles touch no face: one conservative test
+                    // here, the face logic out of line.
+                    for k in 0..D {
+                        outside |= x[k] < self.inside_lo[k] || x[k] >= self.inside_hi[k];
+                    }
                 }
-                if outside {
-                    (ev, axis, mirrored[li]) = self.faces(&mut x, &mut v);
+                if entered | outside {
+                    stop = Some((x, v, outside));
+                    break;
                 }
+                if track {
+                    let vi = if sp == RESERVOIR { v_res } else { v };
+                    deviation(&vi, &vbar, 0, &mut velocity_sum, &mut max_dev2);
+                }
+                xs[li] = x.into();
+                vs[li] = v.into();
+                li += 1;
+            }
+            let Some((mut x, mut v, outside)) = stop else {
+                break;
+            };
+            // A particle that entered from the reservoir, or one outside the
+            // interior: the faces (periodic wrap, reflection, outflow, wall
+            // escape).
+            let (mut ev, mut axis, mut mirrored) = (EV_ENTERED, 0u8, 0u8);
+            if outside {
+                (ev, axis, mirrored) = self.faces(&mut x, &mut v);
+            }
+            if track {
+                let vi = if ss[li] == RESERVOIR { v_res } else { v };
+                deviation(&vi, &vbar, mirrored, &mut velocity_sum, &mut max_dev2);
             }
             xs[li] = x.into();
             vs[li] = v.into();
             if ev != 0 {
                 events.push(((base + li) as u32, ev, axis));
             }
-        }
-        if track && !FLAT {
-            for li in 0..n {
-                let vi: [f64; D] = if ss[li] == RESERVOIR {
-                    v_res
-                } else {
-                    vs[li].into()
-                };
-                deviation(&vi, &vbar, mirrored[li], &mut velocity_sum, &mut max_dev2);
-            }
+            li += 1;
         }
         // The first non-finite state of the chunk, found only when there is one.
         let nonfinite = if poison == 0.0 {
