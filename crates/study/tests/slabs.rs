@@ -21,7 +21,13 @@ fn root() -> PathBuf {
 
 /// The world of the periodic clustering scene with `set` applied.
 fn world<const D: usize>(set: &[&str]) -> World<D> {
-    let path = root().join("configs/clustering-periodic-2d.toml");
+    scene_world("configs/clustering-periodic-2d.toml", set)
+}
+
+/// The world of the scene file `rel` (from the repository's root) with
+/// `set` applied.
+fn scene_world<const D: usize>(rel: &str, set: &[&str]) -> World<D> {
+    let path = root().join(rel);
     let overrides: Vec<String> = set.iter().map(|s| s.to_string()).collect();
     let scene = load_scene_file(&path, &overrides).unwrap_or_else(|e| panic!("{e}"));
     let r = resolve(&scene, path.parent()).unwrap_or_else(|e| panic!("{e}"));
@@ -80,6 +86,10 @@ fn split_run<const D: usize>(set: &[&str], steps: u64, ranks: usize, threads: us
                             "rank {rank} of {ranks} reads no ghosts"
                         );
                         eprintln!("{D}D rank {rank}/{ranks}: {owned} particles, {ghosts} ghosts");
+                        // Without entries and exits every share keeps its
+                        // count: the cuts follow the particles at every build.
+                        let b = w.balance().unwrap();
+                        assert!(b.builds >= 3 && b.rebalances == 0, "{b:?}");
                         w.gather().map(|g| fingerprint(&g))
                     })
                 })
@@ -253,6 +263,64 @@ fn a_split_channel_with_inflow_and_outflow_writes_the_files_of_one_process() {
     );
     assert!(s1["removed"].as_f64().unwrap() > 100.0, "{}", s1["removed"]);
     on_two_and_three_ranks_as_one_process(&base, opts, "channel");
+}
+
+/// The cuts of a channel follow its particles (a rank keeps what it held;
+/// the entries, exits and face crossings migrate) until the counts drift
+/// beyond the threshold: rank 0 gains the particles that enter, the last rank
+/// loses those that leave, and the cuts are then balanced anew. The split run
+/// stays the state of one process throughout.
+#[test]
+fn the_cuts_of_a_channel_follow_its_particles_until_the_counts_drift() {
+    let set = ["domain.length=[0.004, 0.002]", "time.scheme=\"fixed\""];
+    let steps = 6000;
+    let reference = one_thread(|| {
+        let mut w = scene_world::<2>("configs/quickstart.toml", &set);
+        w.advance(steps).unwrap();
+        fingerprint(&w)
+    });
+    let comms = ThreadComm::group(2);
+    let got = std::thread::scope(|s| {
+        let hs: Vec<_> = comms
+            .into_iter()
+            .map(|c| {
+                s.spawn(move || {
+                    one_thread(|| {
+                        let comm: Arc<dyn Communicator> = Arc::new(c);
+                        let mut w = scene_world::<2>("configs/quickstart.toml", &set)
+                            .split(comm)
+                            .unwrap();
+                        w.advance(steps).unwrap();
+                        let b = w.balance().unwrap();
+                        let (owned, _) = w.slab_counts().unwrap();
+                        eprintln!("rank {:?}: {b:?}, {owned} particles", w.rank_of());
+                        (b, owned, w.gather().map(|g| fingerprint(&g)))
+                    })
+                })
+            })
+            .collect();
+        hs.into_iter()
+            .map(|h| h.join().unwrap())
+            .collect::<Vec<_>>()
+    });
+    assert_eq!(got[0].0.builds, got[1].0.builds);
+    assert_eq!(got[0].0.rebalances, got[1].0.rebalances);
+    let b = got[0].0;
+    assert!(
+        b.builds >= 10 && b.rebalances >= 1 && b.rebalances < b.builds,
+        "the cuts should mostly follow the particles and move now and then: {b:?}"
+    );
+    let first = got[0]
+        .2
+        .as_ref()
+        .unwrap()
+        .iter()
+        .zip(&reference)
+        .position(|(a, b)| a != b);
+    assert!(
+        first.is_none(),
+        "the state differs from one process at word {first:?}"
+    );
 }
 
 /// A sweep whose cases each take all the ranks (`mpirun -np N ductmix sweep

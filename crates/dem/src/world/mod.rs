@@ -59,8 +59,8 @@ use images::*;
 pub use multirate::MultiRateStats;
 pub use neighbors::NeighborList;
 pub use particles::*;
-pub use slab::Slab;
 pub(crate) use slab::StepAgreement;
+pub use slab::{BalanceStats, Slab};
 use threads::*;
 
 /// The reservoir feeding the inflow: a pre-packed periodic slab of length

@@ -51,6 +51,21 @@ pub struct Slab<const D: usize> {
     /// fixed for the run: a tracer's state stays with its rank, and the
     /// particles bound to it read it through their caches.
     pub(crate) pool_bounds: Vec<usize>,
+    /// What the builds did to the cuts.
+    pub(crate) balance: BalanceStats,
+}
+
+/// What the builds of a split run did to the cuts (this rank's view; the
+/// build and rebalance counts are the same on every rank).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BalanceStats {
+    /// Neighbour-list builds since the split [-].
+    pub builds: u64,
+    /// Builds that balanced the cuts anew (the imbalance of the cuts that
+    /// follow the particles exceeded `REBALANCE_ABOVE`) [-].
+    pub rebalances: u64,
+    /// Particles this rank handed to other ranks at builds [-].
+    pub migrants: u64,
 }
 
 impl<const D: usize> std::fmt::Debug for Slab<D> {
@@ -167,6 +182,50 @@ pub(crate) fn balanced_bounds(total: usize, ranks: usize) -> Vec<usize> {
         .collect();
     b.push(total);
     b
+}
+
+/// Imbalance of the shares' particle counts above which a build moves the
+/// cuts back to equal counts [-]: how far the largest share exceeds that of
+/// the balanced cuts, over the mean share. Below it the cuts follow the particles: each rank keeps the ones it
+/// held, and only those that crossed a slab face relative to their
+/// neighbours, entered from the reservoir or were refilled into it migrate.
+/// Balanced cuts would also shift every cut q by the entries and exits
+/// before it, about (P − 1)/2 times the entries of a build interval in all,
+/// a cost that grows with the rank count. Two per cent: a rank's step is at
+/// most that much longer than the mean's (its cost is its particles').
+pub(crate) const REBALANCE_ABOVE: f64 = 0.02;
+
+/// The cuts of a build from each rank's live particles `[box, reservoir]`
+/// before it (same on every rank: deterministic). The cuts that follow the
+/// particles put the reservoir first (its cells lie upstream of x = 0, at
+/// the front of the order) and then each rank's box particles in rank order,
+/// rounded to the nearest multiple of `BLOCK`; they are kept while their
+/// largest share exceeds that of the balanced cuts by at most
+/// `REBALANCE_ABOVE` of the mean, otherwise the cuts are balanced by count. Returns the cuts and whether they were balanced anew.
+pub(crate) fn next_bounds(counts: &[[u64; 2]]) -> (Vec<usize>, bool) {
+    let ranks = counts.len();
+    let total: u64 = counts.iter().map(|c| c[0] + c[1]).sum();
+    let total = total as usize;
+    let reservoir: u64 = counts.iter().map(|c| c[1]).sum();
+    let mut b = Vec::with_capacity(ranks + 1);
+    let mut at = reservoir as usize;
+    b.push(0);
+    for c in &counts[..ranks - 1] {
+        at += c[0] as usize;
+        let cut = ((at + BLOCK / 2) / BLOCK * BLOCK).min(total);
+        b.push(cut.max(*b.last().unwrap()));
+    }
+    b.push(total);
+    // Against the balanced cuts' own largest share: cut at whole blocks,
+    // a small run cannot be balanced better than to a block.
+    let largest = |b: &[usize]| b.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0) as f64;
+    let balanced = balanced_bounds(total, ranks);
+    let mean = total as f64 / ranks as f64;
+    if b != balanced && largest(&b) > largest(&balanced) + REBALANCE_ABOVE * mean {
+        (balanced, true)
+    } else {
+        (b, false)
+    }
 }
 
 /// A failure on some rank, as every rank reports it.
@@ -505,6 +564,7 @@ impl<const D: usize> World<D> {
             send,
             remote_read,
             pool_bounds,
+            balance: BalanceStats::default(),
         }));
         // The pool's fluctuations per particle, gathered again for the new
         // order (a stale cache would send every particle to the pool).
@@ -601,6 +661,11 @@ impl<const D: usize> World<D> {
 
     /// What this rank has exchanged with the others so far (`None` for a
     /// world that is not split).
+    /// What the builds did to the cuts (`None` unless split).
+    pub fn balance(&self) -> Option<BalanceStats> {
+        self.slab.as_ref().map(|s| s.balance)
+    }
+
     pub fn traffic(&self) -> Option<ductmix_core::comm::Traffic> {
         self.slab.as_ref().map(|s| s.comm.traffic())
     }
@@ -946,10 +1011,22 @@ impl<const D: usize> World<D> {
         let comm = slab.comm.clone();
         let pool_bounds = slab.pool_bounds.clone();
         let (me, ranks) = (comm.rank(), comm.size());
-        let alive_here = self.p.alive.iter().filter(|a| **a).count();
-        let mut tot = [alive_here as i64];
-        comm.allreduce_sum_i64(&mut tot);
-        let total = tot[0] as usize;
+        // Each rank's live box and reservoir particles, for the cuts.
+        let mut mine = [0u64; 2];
+        for (a, s) in self.p.alive.iter().zip(&self.p.species) {
+            if *a {
+                mine[(*s == RESERVOIR) as usize] += 1;
+            }
+        }
+        let counts: Vec<[u64; 2]> = comm
+            .allgather(bytemuck::cast_slice(&mine))
+            .iter()
+            .map(|m| {
+                let v = from_bytes::<u64>(m);
+                [v[0], v[1]]
+            })
+            .collect();
+        let total: usize = counts.iter().map(|c| (c[0] + c[1]) as usize).sum();
         let rc = self.cutoff();
         let periodic = self.periodic();
         // The grid of one process: with an inflow, it reaches three
@@ -973,7 +1050,10 @@ impl<const D: usize> World<D> {
         // the ranks occupy (no histogram of all cells).
         let per_layer: usize = ncells / grid.nc[0];
         let pos = global_positions(comm.as_ref(), &cells, per_layer, grid.nc[0]);
-        let bounds = balanced_bounds(total, ranks);
+        let (bounds, rebalanced) = next_bounds(&counts);
+        let mut balance = slab.balance;
+        balance.builds += 1;
+        balance.rebalances += rebalanced as u64;
         // Migration: every live particle to the rank of its position.
         let dest_of = |p: u64| bounds.partition_point(|&b| b as u64 <= p) - 1;
         let mut pick: Vec<Vec<usize>> = vec![Vec::new(); ranks];
@@ -1000,6 +1080,12 @@ impl<const D: usize> World<D> {
                 }
             })
             .collect();
+        balance.migrants += pick
+            .iter()
+            .enumerate()
+            .filter(|(q, _)| *q != me)
+            .map(|(_, idx)| idx.len() as u64)
+            .sum::<u64>();
         let got = comm.exchange(send);
         let n_new = bounds[me + 1] - bounds[me];
         let mut newp = Particles::<D> {
@@ -1223,6 +1309,7 @@ impl<const D: usize> World<D> {
             send: send_lists,
             remote_read,
             pool_bounds,
+            balance,
         }));
         // The pool's fluctuations per particle for the new order: with a
         // shared pool the entries that did not move with their particles
@@ -1691,6 +1778,66 @@ mod tests {
         w.keep(&idx, &pos, &cells, 0, &mut kept, &mut kept_cells);
         assert_eq!(json(&kept), json(&w.p), "keep");
         assert_eq!(kept_cells, cells);
+    }
+
+    /// The cuts follow the particles while the shares stay within
+    /// `REBALANCE_ABOVE` of the mean, and are balanced anew beyond it.
+    #[test]
+    fn cuts_follow_the_particles_until_the_imbalance_exceeds_the_threshold() {
+        let check = |b: &[usize], total: usize| {
+            assert_eq!(b[0], 0);
+            assert_eq!(*b.last().unwrap(), total);
+            assert!(b.windows(2).all(|w| w[0] <= w[1]), "{b:?}");
+            assert!(b[1..b.len() - 1].iter().all(|c| c % BLOCK == 0), "{b:?}");
+        };
+        // A periodic box after a build: the shares of the balanced cuts.
+        let total = 300 * BLOCK + 17;
+        let even = balanced_bounds(total, 3);
+        let counts: Vec<[u64; 2]> = even.windows(2).map(|w| [(w[1] - w[0]) as u64, 0]).collect();
+        let (b, re) = next_bounds(&counts);
+        assert_eq!(
+            (b.clone(), re),
+            (even.clone(), false),
+            "unchanged counts keep the cuts"
+        );
+        check(&b, total);
+        // A channel: the reservoir on rank 0 (upstream, first in the order),
+        // 1 % more box particles on rank 0 (entries), fewer on the last
+        // (exits): rank 0 holds one block (1 % of the mean) more than the
+        // balanced cuts' largest share. The cuts follow:
+        // rank 0 keeps its reservoir and its box particles, rank 1 starts
+        // after them.
+        let share = 100 * BLOCK as u64;
+        let blocks = |k: u64| k * BLOCK as u64;
+        let counts = vec![
+            [share + blocks(1), blocks(1)],
+            [share, 0],
+            [share - blocks(1), 0],
+        ];
+        let (b, re) = next_bounds(&counts);
+        assert!(!re);
+        assert_eq!(b[1], (1 + 101) * BLOCK);
+        assert_eq!(b[2], (1 + 101 + 100) * BLOCK);
+        check(&b, (1 + 101 + 100 + 99) * BLOCK);
+        // Rounding: a cut falls on the nearest multiple of a block.
+        let (b, _) = next_bounds(&[[share + 100, 0], [share - 100, 0]]);
+        assert_eq!(b[1], 100 * BLOCK);
+        let (b, _) = next_bounds(&[[share + 300, 0], [share - 300, 0]]);
+        assert_eq!(b[1], 101 * BLOCK);
+        // Beyond the threshold (rank 0 holds 3 % of the mean more than the
+        // balanced cuts' largest share): the balanced cuts.
+        let counts = vec![[share + 3 * BLOCK as u64, 0], [share - 3 * BLOCK as u64, 0]];
+        let (b, re) = next_bounds(&counts);
+        assert!(re);
+        assert_eq!(b, balanced_bounds(200 * BLOCK, 2));
+        // A run of a few blocks: the balanced cuts are a block apart from
+        // equal shares; cuts that follow the particles to within a block of
+        // them are kept.
+        let (b, re) = next_bounds(&[[1500, 0], [1500, 0]]);
+        assert_eq!((b, re), (vec![0, 3 * BLOCK, 3000], false));
+        // Nothing to hold: empty shares, no rebalance.
+        let (b, re) = next_bounds(&[[0, 0], [0, 0], [0, 0]]);
+        assert_eq!((b, re), (vec![0, 0, 0, 0], false));
     }
 
     /// The positions of the distributed sort equal those of one global
