@@ -6,7 +6,7 @@
 # and 3 ranks, a duct scene at 2 and 3 ranks, and a run killed on 2 ranks and
 # resumed on 3; multi-rate stepping, which the slabs do not handle yet, is
 # refused with exit code 2 and the reason; `bench mpi
-# --smoke` runs. Installs OpenMPI and libclang (Debian) when missing. Run by
+# --smoke` and `bench mpi --reference --smoke` run. Installs OpenMPI and libclang (Debian) when missing. Run by
 # .ci/run after the README's test command.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -125,3 +125,7 @@ echo "ok: multi-rate stepping on 2 ranks is refused (exit $code)"
 out=$("$mpi" bench mpi --smoke --repeat 1)
 grep -q "prediction for 1e7 spheres" <<<"$out" || { echo "FAIL: bench mpi --smoke: $out"; exit 1; }
 echo "ok: bench mpi --smoke"
+# The reference workloads against LAMMPS's recorded figures (20 steps each).
+out=$("$mpi" bench mpi --reference --smoke --repeat 1)
+grep -q "^3d-phi0.2-U4 " <<<"$out" || { echo "FAIL: bench mpi --reference --smoke: $out"; exit 1; }
+echo "ok: bench mpi --reference --smoke"

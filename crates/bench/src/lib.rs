@@ -332,6 +332,7 @@ fn bench_tracers(smoke: bool, rep: usize) -> Result<(), CliError> {
 }
 
 /// The reference workloads (`crates/bench/peers/lammps/README.md`), collision only.
+#[derive(Clone)]
 struct Workload {
     tag: &'static str,
     dim: usize,

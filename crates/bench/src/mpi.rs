@@ -24,10 +24,19 @@ use std::time::Instant;
 /// workloads' contact law, the LAMMPS-identical start) and every effect
 /// (collisions, quadratic drag, the tracer pool of the turbulence model,
 /// a streaming mean flow).
+/// `Reference(tag)`: a 3D reference workload of `bench dem` (143,239
+/// spheres from the start LAMMPS reads), for the comparison with LAMMPS at
+/// the same rank count.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MpiCase {
     Collisions,
     AllEffects,
+    Reference(&'static str),
+}
+
+/// The 3D reference workloads of `bench dem`.
+fn reference_workloads() -> impl Iterator<Item = &'static Workload> {
+    super::WORKLOADS.iter().filter(|w| w.dim == 3)
 }
 
 impl MpiCase {
@@ -35,13 +44,16 @@ impl MpiCase {
         match s {
             "collisions" => Some(Self::Collisions),
             "all" => Some(Self::AllEffects),
-            _ => None,
+            _ => reference_workloads()
+                .find(|w| w.tag == s)
+                .map(|w| Self::Reference(w.tag)),
         }
     }
     fn tag(self) -> &'static str {
         match self {
             Self::Collisions => "collisions",
             Self::AllEffects => "all",
+            Self::Reference(tag) => tag,
         }
     }
 }
@@ -121,6 +133,14 @@ pub fn worker(
             workload_world::<3>(&w, 1.0, Some(&start))
         }
         MpiCase::AllEffects => all_effects_world(stack, smoke)?,
+        MpiCase::Reference(tag) => {
+            let w = reference_workloads()
+                .find(|w| w.tag == tag)
+                .expect("a reference workload");
+            let start = peer_start(w)
+                .ok_or_else(|| CliError::Io(format!("the start of {tag} could not be written")))?;
+            workload_world::<3>(w, 1.0, Some(&start))
+        }
     };
     let total = world.p.len();
     let ranks = comm.as_ref().map(|c| c.size()).unwrap_or(1);
@@ -323,6 +343,112 @@ fn run_child(
 
 fn max(v: &[f64]) -> f64 {
     v.iter().cloned().fold(0.0, f64::max)
+}
+
+/// `bench mpi --reference`: the 3D reference workloads of `bench dem` on 1
+/// and 2 ranks × 1 thread, alternating with LAMMPS on 1 and 2 ranks from the
+/// same start (its decks and skins), `rounds` rounds; the best of each. Each
+/// measurement times the workload's own steps (2,000) after 20 of warm-up.
+pub fn bench_mpi_reference(o: &MpiBench, mpi_build: bool) -> Result<(), CliError> {
+    if !mpi_build {
+        return Err(CliError::Input(
+            "bench mpi needs the MPI build of ductmix: cargo build --release -p ductmix-cli --features mpi (with Debian's openmpi-bin, libopenmpi-dev and libclang-dev)".into(),
+        ));
+    }
+    let works: Vec<&Workload> = reference_workloads().collect();
+    // [workload][ranks - 1]: (ductmix, LAMMPS) best rates.
+    let mut best = vec![[[0.0f64; 2]; 2]; works.len()];
+    let mut per_round = vec![[[Vec::new(), Vec::new()], [Vec::new(), Vec::new()]]; works.len()];
+    for round in 0..o.rounds.max(1) {
+        for (wi, w) in works.iter().enumerate() {
+            peer_start(w).ok_or_else(|| {
+                CliError::Io(format!("the start of {} could not be written", w.tag))
+            })?;
+            for ranks in [1usize, 2] {
+                let l = Layout {
+                    ranks,
+                    threads: 1,
+                    stack: 1,
+                };
+                // Smoke: a few steps, oversubscribed (that it works).
+                let steps = o.steps.unwrap_or(if o.smoke { 20 } else { w.steps });
+                let d = run_child(MpiCase::Reference(w.tag), l, steps, false, o.smoke)?.rate;
+                let mut lw = (*w).clone();
+                lw.steps = steps;
+                let m = if o.lammps {
+                    lammps_rate(&lw, ranks)?
+                } else {
+                    [w.lammps.0, w.lammps.1][ranks - 1]
+                };
+                let b = &mut best[wi][ranks - 1];
+                b[0] = b[0].max(d);
+                b[1] = b[1].max(m);
+                per_round[wi][ranks - 1][0].push(d);
+                per_round[wi][ranks - 1][1].push(m);
+            }
+        }
+        eprintln!(
+            "bench mpi --reference: round {} of {} done",
+            round + 1,
+            o.rounds.max(1)
+        );
+    }
+    println!(
+        "bench mpi --reference: the 3D reference workloads of bench dem (143,239 spheres), 1 thread per rank; LAMMPS {}; best of {} alternating rounds{}",
+        if o.lammps {
+            "run in the same sitting (--with-lammps)"
+        } else {
+            "from its recorded figures"
+        },
+        o.rounds.max(1),
+        if o.smoke {
+            " (smoke: 20 steps, oversubscribed; checks that it works, not how fast)"
+        } else {
+            ""
+        }
+    );
+    println!(
+        "{:<16} {:>14} {:>14} {:>6} {:>14} {:>14} {:>6} {:>9}",
+        "workload",
+        "ductmix 1 rank",
+        "LAMMPS 1",
+        "ratio",
+        "ductmix 2",
+        "LAMMPS 2",
+        "ratio",
+        "2r/1r"
+    );
+    for (wi, w) in works.iter().enumerate() {
+        let [[d1, l1], [d2, l2]] = best[wi];
+        println!(
+            "{:<16} {:>14.4e} {:>14.4e} {:>6.2} {:>14.4e} {:>14.4e} {:>6.2} {:>9.2}",
+            w.tag,
+            d1,
+            l1,
+            d1 / l1,
+            d2,
+            l2,
+            d2 / l2,
+            d2 / d1
+        );
+    }
+    for (wi, w) in works.iter().enumerate() {
+        let fmt = |v: &[f64]| {
+            v.iter()
+                .map(|x| format!("{x:.3e}"))
+                .collect::<Vec<_>>()
+                .join("/")
+        };
+        println!(
+            "(per round, {}: ductmix 1 rank {}, LAMMPS 1 {}, ductmix 2 {}, LAMMPS 2 {})",
+            w.tag,
+            fmt(&per_round[wi][0][0]),
+            fmt(&per_round[wi][0][1]),
+            fmt(&per_round[wi][1][0]),
+            fmt(&per_round[wi][1][1])
+        );
+    }
+    Ok(())
 }
 
 /// The driver: every layout of both workloads in alternating rounds, LAMMPS

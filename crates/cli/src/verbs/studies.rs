@@ -428,6 +428,11 @@ pub struct BenchArgs {
     /// `bench mpi`: run LAMMPS at 1 and 2 ranks beside the collision workload (needs `lmp`).
     #[arg(long)]
     pub with_lammps: bool,
+    /// `bench mpi`: the 3D reference workloads of `bench dem` on 1 and 2 ranks against LAMMPS
+    /// on 1 and 2 ranks (its recorded figures, or run with --with-lammps), instead of the scaling
+    /// study.
+    #[arg(long)]
+    pub reference: bool,
     /// Internal: one measurement of `bench mpi` (`collisions` or `all`), started by the driver.
     #[arg(long, value_name = "CASE", hide = true)]
     pub worker: Option<String>,
@@ -444,7 +449,7 @@ pub fn bench(
     if let Some(w) = &a.worker {
         let case = ductmix_bench::mpi::MpiCase::parse(w).ok_or_else(|| {
             CliError::Input(format!(
-                "invalid value for `--worker` = {w}: expected `collisions` or `all`"
+                "invalid value for `--worker` = {w}: expected `collisions`, `all` or a 3D reference workload"
             ))
         })?;
         let steps = a.steps.unwrap_or(200);
@@ -460,6 +465,9 @@ pub fn bench(
             per_peer: a.per_peer_us * 1e-6,
             bandwidth: a.bandwidth_gbs * 1e9,
         };
+        if a.reference {
+            return ductmix_bench::mpi::bench_mpi_reference(&o, cfg!(feature = "mpi"));
+        }
         return ductmix_bench::mpi::bench_mpi(&o, cfg!(feature = "mpi"));
     }
     let o = ductmix_bench::BenchOptions {
