@@ -279,29 +279,15 @@ fn the_cuts_of_a_channel_follow_its_particles_until_the_counts_drift() {
         w.advance(steps).unwrap();
         fingerprint(&w)
     });
-    let comms = ThreadComm::group(2);
-    let got = std::thread::scope(|s| {
-        let hs: Vec<_> = comms
-            .into_iter()
-            .map(|c| {
-                s.spawn(move || {
-                    one_thread(|| {
-                        let comm: Arc<dyn Communicator> = Arc::new(c);
-                        let mut w = scene_world::<2>("configs/quickstart.toml", &set)
-                            .split(comm)
-                            .unwrap();
-                        w.advance(steps).unwrap();
-                        let b = w.balance().unwrap();
-                        let (owned, _) = w.slab_counts().unwrap();
-                        eprintln!("rank {:?}: {b:?}, {owned} particles", w.rank_of());
-                        (b, owned, w.gather().map(|g| fingerprint(&g)))
-                    })
-                })
-            })
-            .collect();
-        hs.into_iter()
-            .map(|h| h.join().unwrap())
-            .collect::<Vec<_>>()
+    let got = on_world_ranks(2, |comm| {
+        let mut w = scene_world::<2>("configs/quickstart.toml", &set)
+            .split(comm)
+            .unwrap();
+        w.advance(steps).unwrap();
+        let b = w.balance().unwrap();
+        let (owned, _) = w.slab_counts().unwrap();
+        eprintln!("rank {:?}: {b:?}, {owned} particles", w.rank_of());
+        (b, owned, w.gather().map(|g| fingerprint(&g)))
     });
     assert_eq!(got[0].0.builds, got[1].0.builds);
     assert_eq!(got[0].0.rebalances, got[1].0.rebalances);
@@ -440,6 +426,22 @@ fn on_ranks(ranks: usize, o: &ductmix_study::RunOptions, stop_at: u64) -> Result
             .collect::<Vec<_>>()
             .into_iter()
             .collect::<Result<(), String>>()
+    })
+}
+
+/// `f` on `ranks` in-process ranks of one thread each; their results in
+/// rank order.
+fn on_world_ranks<R: Send>(ranks: usize, f: impl Fn(Arc<dyn Communicator>) -> R + Sync) -> Vec<R> {
+    let comms = ThreadComm::group(ranks);
+    std::thread::scope(|s| {
+        let hs: Vec<_> = comms
+            .into_iter()
+            .map(|c| {
+                let f = &f;
+                s.spawn(move || one_thread(|| f(Arc::new(c))))
+            })
+            .collect();
+        hs.into_iter().map(|h| h.join().unwrap()).collect()
     })
 }
 
@@ -777,24 +779,12 @@ fn a_failure_on_one_rank_stops_every_rank_with_the_same_report() {
         };
         let serial = one_thread(|| start().advance(3000).expect_err("the run must fail"));
         for ranks in [2, 3] {
-            let comms = ThreadComm::group(ranks);
-            let errs: Vec<_> = std::thread::scope(|s| {
-                let hs: Vec<_> = comms
-                    .into_iter()
-                    .map(|c| {
-                        s.spawn(move || {
-                            one_thread(|| {
-                                let comm: Arc<dyn Communicator> = Arc::new(c);
-                                start()
-                                    .split(comm)
-                                    .unwrap()
-                                    .advance(3000)
-                                    .expect_err("split")
-                            })
-                        })
-                    })
-                    .collect();
-                hs.into_iter().map(|h| h.join().unwrap()).collect()
+            let errs = on_world_ranks(ranks, |comm| {
+                start()
+                    .split(comm)
+                    .unwrap()
+                    .advance(3000)
+                    .expect_err("split")
             });
             for e in &errs {
                 assert_eq!(e, &errs[0], "{ranks} ranks: the ranks report differently");

@@ -228,6 +228,17 @@ pub(crate) fn next_bounds(counts: &[[u64; 2]]) -> (Vec<usize>, bool) {
     }
 }
 
+/// Every rank's pair of numbers, in rank order.
+fn allgather_pair(comm: &dyn Communicator, mine: [u64; 2]) -> Vec<[u64; 2]> {
+    comm.allgather(bytemuck::cast_slice(&mine))
+        .iter()
+        .map(|m| {
+            let v = from_bytes::<u64>(m);
+            [v[0], v[1]]
+        })
+        .collect()
+}
+
 /// A failure on some rank, as every rank reports it.
 /// The x-layers whose cell starts the search of a rank reads: its own
 /// layers and one on each side (across a periodic face), as ranges of
@@ -1018,14 +1029,7 @@ impl<const D: usize> World<D> {
                 mine[(*s == RESERVOIR) as usize] += 1;
             }
         }
-        let counts: Vec<[u64; 2]> = comm
-            .allgather(bytemuck::cast_slice(&mine))
-            .iter()
-            .map(|m| {
-                let v = from_bytes::<u64>(m);
-                [v[0], v[1]]
-            })
-            .collect();
+        let counts = allgather_pair(comm.as_ref(), mine);
         let total: usize = counts.iter().map(|c| (c[0] + c[1]) as usize).sum();
         let rc = self.cutoff();
         let periodic = self.periodic();
@@ -1135,15 +1139,7 @@ impl<const D: usize> World<D> {
             (Some(&a), Some(&b)) => (a as usize / per_layer, b as usize / per_layer),
             _ => (usize::MAX, 0),
         };
-        let mine = [lf as u64, ll as u64];
-        let ranges: Vec<[u64; 2]> = comm
-            .allgather(bytemuck::cast_slice(&mine))
-            .iter()
-            .map(|m| {
-                let v = from_bytes::<u64>(m);
-                [v[0], v[1]]
-            })
-            .collect();
+        let ranges = allgather_pair(comm.as_ref(), [lf as u64, ll as u64]);
         let wants = |r: usize, layer: usize| {
             let [a, b] = ranges[r];
             if a == u64::MAX {
