@@ -11,8 +11,10 @@
 //! list (and so the set of pairs) is fixed until the next build, and a
 //! particle moves at most skin/2 relative to the common motion, so the
 //! slab streams with the flow and its ghosts remain the right ones. At the
-//! build the particles are sorted again, the cuts are placed anew by count
-//! (the load balance), and the particles that changed owner migrate.
+//! build the particles are sorted again, the cuts are placed anew (the load
+//! balance, `next_bounds`: they follow the particles until the shares drift
+//! 2 % of the mean beyond the balanced ones, then are balanced by count),
+//! and the particles that changed owner migrate.
 //!
 //! The global blocks of `BLOCK` positions are the same at any rank count,
 //! and every sum is either within one block in a fixed order, or over the
