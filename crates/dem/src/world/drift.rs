@@ -11,6 +11,15 @@ pub(crate) const EV_ENTERED: u8 = 2;
 pub(crate) const EV_REMOVED: u8 = 4;
 pub(crate) const EV_ESCAPE: u8 = 8;
 
+/// The drag's update of a chunk's rows, found before the row loop: the seen
+/// velocity, the slip after the closing kick, and the slip factor.
+#[derive(Default)]
+struct DragRows<const D: usize> {
+    us: Vec<Vect<D>>,
+    slip: Vec<Vect<D>>,
+    k: Vec<f64>,
+}
+
 /// Per-chunk result of the drift pass.
 pub(crate) struct DriftChunk<const D: usize> {
     pub(crate) velocity_sum: Vect<D>,
@@ -282,6 +291,32 @@ impl<const D: usize> DriftKernel<'_, D> {
                 poison = f64::NAN;
             }
         }
+        // With the drag, the closing half kick and the drag's factors of the
+        // whole chunk come first (`FluidAt::close_step`'s operations, in
+        // three loops): the factor's root and division then overlap across
+        // the rows, instead of each row's waiting on its own in the row loop.
+        let mut drag = DragRows::<D>::default();
+        if DRAG && close && !FLAT {
+            let law = self.fluid.drag.expect("the drag's kernel has a drag law");
+            drag.us.resize(n, Vect::<D>::zeros());
+            drag.slip.resize(n, Vect::<D>::zeros());
+            let mut speed = vec![0.0f64; n];
+            for li in 0..n {
+                if ss[li] == RESERVOIR {
+                    continue;
+                }
+                let v1 = vs[li] + h * fs[li];
+                vs[li] = v1;
+                if al[li] {
+                    let us = self.fluid.seen_velocity(&xs[li], base + li, ts[li]);
+                    let slip = us - v1;
+                    drag.us[li] = us;
+                    drag.slip[li] = slip;
+                    speed[li] = slip.norm();
+                }
+            }
+            drag.k = speed.iter().map(|&s| law.slip_factor(s, dt)).collect();
+        }
         // The general row loop (the flat path above has done every row). As
         // there, the rows without a face action or an event run in an inner
         // loop without a call; it leaves the row that needs one to the
@@ -302,19 +337,11 @@ impl<const D: usize> DriftKernel<'_, D> {
                 let f: [f64; D] = fs[li].into();
                 if close {
                     if DRAG {
-                        let mut vv = Vect::<D>::from(v);
-                        self.fluid.close_step(
-                            &mut vv,
-                            &fs[li],
-                            &xs[li],
-                            base + li,
-                            sp,
-                            ts[li],
-                            alive,
-                            h,
-                            dt,
-                        );
-                        v = vv.into();
+                        // The closing kick is in `v` already (above); the
+                        // drag's update with the factor found above.
+                        if sp != RESERVOIR && alive {
+                            v = (drag.us[li] - drag.k[li] * drag.slip[li]).into();
+                        }
                     } else if sp != RESERVOIR {
                         for k in 0..D {
                             v[k] += h * f[k];
