@@ -292,30 +292,37 @@ impl<const D: usize> DriftKernel<'_, D> {
             }
         }
         // With the drag, the closing half kick and the drag's factors of the
-        // whole chunk come first (`FluidAt::close_step`'s operations, in
-        // three loops): the factor's root and division then overlap across
-        // the rows, instead of each row's waiting on its own in the row loop.
+        // whole chunk come first (`FluidAt::close_step` in its two parts,
+        // with the factors of all rows between them): the factor's root and
+        // division then overlap across the rows, instead of each row's
+        // waiting on its own in the row loop.
         let mut drag = DragRows::<D>::default();
         if DRAG && close && !FLAT {
-            let law = self.fluid.drag.expect("the drag's kernel has a drag law");
             drag.us.resize(n, Vect::<D>::zeros());
             drag.slip.resize(n, Vect::<D>::zeros());
-            let mut speed = vec![0.0f64; n];
+            drag.k.resize(n, 0.0);
+            let mut law = None;
             for li in 0..n {
-                if ss[li] == RESERVOIR {
-                    continue;
-                }
-                let v1 = vs[li] + h * fs[li];
-                vs[li] = v1;
-                if al[li] {
-                    let us = self.fluid.seen_velocity(&xs[li], base + li, ts[li]);
-                    let slip = us - v1;
+                let mut v = vs[li];
+                let (sp, t, alive) = (ss[li], ts[li], al[li]);
+                let kick =
+                    self.fluid
+                        .closing_kick(&mut v, &fs[li], &xs[li], base + li, sp, t, alive, h);
+                if let Some((l, us, slip)) = kick {
+                    law = Some(l);
                     drag.us[li] = us;
                     drag.slip[li] = slip;
-                    speed[li] = slip.norm();
+                    drag.k[li] = slip.norm();
+                }
+                vs[li] = v;
+            }
+            // The slips' magnitudes become the factors (a removed or reservoir
+            // row's is unused).
+            if let Some(law) = law {
+                for k in &mut drag.k {
+                    *k = law.slip_factor(*k, dt);
                 }
             }
-            drag.k = speed.iter().map(|&s| law.slip_factor(s, dt)).collect();
         }
         // The general row loop (the flat path above has done every row). As
         // there, the rows without a face action or an event run in an inner

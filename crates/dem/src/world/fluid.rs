@@ -142,15 +142,42 @@ impl<'a, const D: usize> FluidAt<'a, D> {
         half_dt_over_m: f64,
         dt: f64,
     ) {
-        if species == RESERVOIR {
-            return;
-        }
-        *v += half_dt_over_m * f;
-        if let (Some(law), true) = (self.drag, alive) {
-            let us = self.seen_velocity(x, i, tracer);
-            let slip = us - *v;
+        if let Some((law, us, slip)) =
+            self.closing_kick(v, f, x, i, species, tracer, alive, half_dt_over_m)
+        {
             let k = law.slip_factor(slip.norm(), dt);
             *v = us - k * slip;
+        }
+    }
+
+    /// The first part of `close_step`: the second half kick (box particles
+    /// only), then, where the drag acts (a live box particle), its law, the
+    /// seen velocity and the slip after the kick; the drag's update is then
+    /// v = u_s − k(|slip|) slip. The drift's chunks find the factors k of
+    /// all their rows between the two parts.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn closing_kick(
+        &self,
+        v: &mut Vect<D>,
+        f: &Vect<D>,
+        x: &Vect<D>,
+        i: usize,
+        species: u8,
+        tracer: u32,
+        alive: bool,
+        half_dt_over_m: f64,
+    ) -> Option<(DragLaw, Vect<D>, Vect<D>)> {
+        if species == RESERVOIR {
+            return None;
+        }
+        *v += half_dt_over_m * f;
+        match (self.drag, alive) {
+            (Some(law), true) => {
+                let us = self.seen_velocity(x, i, tracer);
+                Some((law, us, us - *v))
+            }
+            _ => None,
         }
     }
 }
