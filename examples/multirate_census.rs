@@ -3,6 +3,7 @@
 //! H/dt and what bounded H, from the fill through `--transits` transits.
 //! Run: cargo run --release --example multirate_census -- configs/paper-2d.toml \
 //!        --set domain.length=[0.005,0.002] --set flow.r_lambda=100 --transits 1.5
+//! (a 3D scene, such as configs/paper-3d.toml, runs in 3D).
 use ductmix::dem::World;
 use ductmix::dem::world::MultiRate;
 use ductmix::study::{build::world_with_duct, load_resolved};
@@ -22,7 +23,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let r = load_resolved(&path, &set)?;
-    let mut w: World<2> = world_with_duct(&r, None)?;
+    match r.scene.dimension {
+        3 => census::<3>(&r, transits),
+        _ => census::<2>(&r, transits),
+    }
+}
+
+/// The census of a scene in `D` dimensions.
+fn census<const D: usize>(
+    r: &ductmix::scene::Resolved,
+    transits: f64,
+) -> Result<(), Box<dyn std::error::Error>> {
+    let mut w: World<D> = world_with_duct(r, None)?;
     if w.cfg.multirate.is_none() {
         w.cfg.multirate = Some(MultiRate::default());
     }
@@ -35,7 +47,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         w.box_count()
     );
     println!(
-        "transits  fine%   H/dt   redone  limited_by[need,tracer,skin,drag,reach,members]  wall[s]"
+        "transits  fine%   H/dt   redone  limited_by[need,tracer,skin,drag,reach,members]  macro%  members%  groups  wall[s]"
     );
     let mut done = 0u64;
     while done < total {
@@ -56,13 +68,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let lim: Vec<u64> = (0..6)
             .map(|k| a.limited_by[k] - before.limited_by[k])
             .collect();
+        // The share of the window's steps in macro steps, and within them
+        // the members' share of the particles and the groups per macro step.
+        let macro_dt = (a.macro_dt_steps - before.macro_dt_steps) as f64;
+        let fixed = (a.fixed_steps - before.fixed_steps) as f64;
+        let n = w.p.len() as f64;
+        let macro_fine = (a.fine_particle_steps - before.fine_particle_steps) - fixed * n;
         println!(
-            "{:8.2} {:6.2} {:6.1} {:6}   {:?}  {:.2}",
+            "{:8.2} {:6.2} {:6.1} {:6}   {:?}  {:6.1}  {:7.2}  {:6.1}  {:.2}",
             done as f64 / transit_steps,
             100.0 * fine,
             ratio,
             a.redone - before.redone,
             lim,
+            100.0 * macro_dt / (macro_dt + fixed).max(1.0),
+            100.0 * macro_fine / (macro_dt * n).max(1.0),
+            (a.group_sum - before.group_sum) / macros.max(1.0),
             t.elapsed().as_secs_f64()
         );
     }

@@ -37,8 +37,9 @@ const MAGIC: &[u8; 8] = b"DUCTMIXK";
 /// version 7 state would go on with other round-off than the run that
 /// wrote it, and its onset sums are not exact); 9 since the MSD's sums are
 /// exact (they accumulate per MPI rank and add up at a checkpoint) and a
-/// split run may write its checkpoint as an index and one part per rank.
-pub const FORMAT_VERSION: u32 = 9;
+/// split run may write its checkpoint as an index and one part per rank;
+/// 10 with the multi-rate plan's cap on H (`World::ratio_hint`).
+pub const FORMAT_VERSION: u32 = 10;
 
 const HEADER: usize = 8 + 4 + 1 + 1 + 2 + 8 + 8;
 

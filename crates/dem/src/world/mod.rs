@@ -215,6 +215,10 @@ pub struct World<const D: usize> {
     /// that a stop request cut short: a resumed run finishes the stretch
     /// before it plans again, as the uninterrupted run did.
     fixed_left: u64,
+    /// The largest H/dt the next multi-rate plan tries (0: no cap): where
+    /// the groups of the latest plans closed, after a longer trial made too
+    /// many members (multi-rate module).
+    ratio_hint: u64,
     /// Wall time per phase, when profiling is on (`Some`); not serialised.
     #[serde(skip)]
     pub profile: Option<PhaseTimes>,
@@ -281,6 +285,7 @@ impl<const D: usize> World<D> {
             removed: 0,
             need_rebuild: true,
             fixed_left: 0,
+            ratio_hint: 0,
             dead: 0,
             mean_velocity: Vect::zeros(),
             drift_bound: 0.0,

@@ -111,6 +111,10 @@ const SMALL_GROUP: usize = 8;
 /// their pairs; chains of lasting contacts grow by a few members a round.
 const MAX_GROWTH_ROUNDS: usize = 256;
 
+/// Plans tried at a shorter H before a macro step gives way to fixed steps
+/// [-]: each costs about one plan's passes over the list.
+const MAX_PLAN_DEPTH: u32 = 3;
+
 /// What one macro step does.
 enum Plan<const D: usize> {
     /// k steps of the fixed scheme.
@@ -235,8 +239,31 @@ impl<const D: usize> World<D> {
                 self.check_approach()?;
             }
             let mut why = None;
-            let plan = self.plan(left, mr, half_skin, 0, energy_bound, &mut why);
+            // A cap on H from the last plans whose groups grew too large
+            // (`ratio_hint`), so that a plan does not start each macro step
+            // far above the H where its groups close.
+            let capped = if self.ratio_hint > 0 {
+                left.min(self.ratio_hint)
+            } else {
+                left
+            };
+            let mut closed_at = None;
+            let plan = self.plan(
+                capped,
+                mr,
+                half_skin,
+                0,
+                energy_bound,
+                &mut why,
+                &mut closed_at,
+            );
             energy_bound = false;
+            if capped < left && why == Some(0) {
+                why = Some(5);
+            }
+            if let (Plan::Fixed(_), Some(c)) = (&plan, closed_at) {
+                self.ratio_hint = c.max(MIN_RATIO);
+            }
             if let Some(w) = why {
                 self.multirate.limited_by[w] += 1;
             }
@@ -267,6 +294,14 @@ impl<const D: usize> World<D> {
                         energy_bound = true;
                         continue;
                     };
+                    // The cap follows the H where the groups closed after a
+                    // shorter trial, and grows by a quarter after a macro
+                    // step it limited.
+                    if let Some(c) = closed_at {
+                        self.ratio_hint = c;
+                    } else if self.ratio_hint > 0 && k >= self.ratio_hint {
+                        self.ratio_hint = (k + k / 4 + 1).min(mr.max_ratio.max(1));
+                    }
                     self.multirate.macro_steps += 1;
                     self.multirate.macro_dt_steps += k;
                     self.multirate.particle_steps += k as f64 * n_p;
@@ -439,6 +474,7 @@ impl<const D: usize> World<D> {
         depth: u32,
         energy_bound: bool,
         why: &mut Option<usize>,
+        closed_at: &mut Option<u64>,
     ) -> Plan<D> {
         let dt = self.cfg.dt;
         let mut k = left.min(mr.max_ratio.max(1));
@@ -805,6 +841,7 @@ impl<const D: usize> World<D> {
                 }
             }
             let mut changed = false;
+            let too_many = members_list.len() as f64 > mr.fallback_fraction * n as f64;
             for &(i, j) in &grown {
                 for q in [i as usize, j as usize] {
                     if !member[q] {
@@ -825,13 +862,47 @@ impl<const D: usize> World<D> {
                 closed = true;
                 break;
             }
+            // Too many members already: no need to close the groups.
+            if too_many {
+                break;
+            }
         }
         if !closed {
+            // The groups grow with H (a member's reach is ∝ H): a shorter
+            // macro step may close them.
+            *closed_at = Some(k / 2);
+            if k / 2 >= MIN_RATIO && depth < MAX_PLAN_DEPTH {
+                return self.plan(
+                    k / 2,
+                    mr,
+                    half_skin,
+                    depth + 1,
+                    energy_bound,
+                    why,
+                    closed_at,
+                );
+            }
             return Plan::Fixed(k);
         }
         let members = member.iter().filter(|&&m| m).count();
         if members as f64 > mr.fallback_fraction * n as f64 {
             *why = Some(5);
+            // The members grow faster than H (in 3D at ρv = 0.2 on the
+            // paper's box at Rλ = 200: 4.6 % of the particles at H = 102 dt,
+            // 8.6 % at 175, 27 % at 336): a shorter macro step, rather than
+            // all of this one's steps at dt.
+            *closed_at = Some(k / 2);
+            if k / 2 >= MIN_RATIO && depth < MAX_PLAN_DEPTH {
+                return self.plan(
+                    k / 2,
+                    mr,
+                    half_skin,
+                    depth + 1,
+                    energy_bound,
+                    why,
+                    closed_at,
+                );
+            }
             return Plan::Fixed(k);
         }
         // The members must stay within the list's skin too.
@@ -844,10 +915,10 @@ impl<const D: usize> World<D> {
             *why = Some(4);
             // E grows faster than H: the shorter step fits.
             let k2 = (k as f64 * 0.9 * room.max(0.0) / member_drift).floor() as u64;
-            if k2 < MIN_RATIO || depth > 0 {
+            if k2 < MIN_RATIO || depth >= MAX_PLAN_DEPTH {
                 return Plan::Fixed(MIN_RATIO.min(left));
             }
-            return self.plan(k2, mr, half_skin, depth + 1, energy_bound, why);
+            return self.plan(k2, mr, half_skin, depth + 1, energy_bound, why, closed_at);
         }
         let mut group_of = vec![u32::MAX; n];
         let mut local = vec![0u32; n];
@@ -888,6 +959,9 @@ impl<const D: usize> World<D> {
                     }
                 }
             }
+        }
+        if closed_at.is_some() {
+            *closed_at = Some(k);
         }
         Plan::Macro {
             k,

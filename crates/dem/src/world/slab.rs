@@ -1589,6 +1589,7 @@ impl<const D: usize> World<D> {
             fastest_approach: self.fastest_approach,
             multirate: self.multirate.clone(),
             fixed_left: self.fixed_left,
+            ratio_hint: self.ratio_hint,
             profile: None,
             inbox: Vec::new(),
             slab: None,
