@@ -867,30 +867,17 @@ impl<const D: usize> World<D> {
                 break;
             }
         }
-        if !closed {
-            // The groups grow with H (a member's reach is ∝ H): a shorter
-            // macro step may close them.
-            *closed_at = Some(k / 2);
-            if k / 2 >= MIN_RATIO && depth < MAX_PLAN_DEPTH {
-                return self.plan(
-                    k / 2,
-                    mr,
-                    half_skin,
-                    depth + 1,
-                    energy_bound,
-                    why,
-                    closed_at,
-                );
-            }
-            return Plan::Fixed(k);
-        }
         let members = member.iter().filter(|&&m| m).count();
-        if members as f64 > mr.fallback_fraction * n as f64 {
-            *why = Some(5);
-            // The members grow faster than H (in 3D at ρv = 0.2 on the
-            // paper's box at Rλ = 200: 4.6 % of the particles at H = 102 dt,
-            // 8.6 % at 175, 27 % at 336): a shorter macro step, rather than
-            // all of this one's steps at dt.
+        let over_share = members as f64 > mr.fallback_fraction * n as f64;
+        if !closed || over_share {
+            if over_share {
+                *why = Some(5);
+            }
+            // The members grow faster than H (a member's reach is ∝ H; in 3D
+            // at ρv = 0.2 on the paper's box at Rλ = 200: 4.6 % of the
+            // particles at H = 102 dt, 8.6 % at 175, 27 % at 336), and groups
+            // that did not close may close at a shorter H: try one, rather
+            // than all of this one's steps at dt.
             *closed_at = Some(k / 2);
             if k / 2 >= MIN_RATIO && depth < MAX_PLAN_DEPTH {
                 return self.plan(
