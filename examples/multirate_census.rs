@@ -47,7 +47,7 @@ fn census<const D: usize>(
         w.box_count()
     );
     println!(
-        "transits  fine%   H/dt   redone  limited_by[need,tracer,skin,drag,reach,members]  macro%  members%  groups  wall[s]"
+        "transits  fine%   H/dt   redone  limited_by[need,tracer,skin,drag,reach,members]  macro%  groups  wall[s]"
     );
     let mut done = 0u64;
     while done < total {
@@ -68,21 +68,18 @@ fn census<const D: usize>(
         let lim: Vec<u64> = (0..6)
             .map(|k| a.limited_by[k] - before.limited_by[k])
             .collect();
-        // The share of the window's steps in macro steps, and within them
-        // the members' share of the particles and the groups per macro step.
+        // The share of the window's steps in macro steps, and the groups
+        // per macro step.
         let macro_dt = (a.macro_dt_steps - before.macro_dt_steps) as f64;
         let fixed = (a.fixed_steps - before.fixed_steps) as f64;
-        let n = w.p.len() as f64;
-        let macro_fine = (a.fine_particle_steps - before.fine_particle_steps) - fixed * n;
         println!(
-            "{:8.2} {:6.2} {:6.1} {:6}   {:?}  {:6.1}  {:7.2}  {:6.1}  {:.2}",
+            "{:8.2} {:6.2} {:6.1} {:6}   {:?}  {:6.1}  {:6.1}  {:.2}",
             done as f64 / transit_steps,
             100.0 * fine,
             ratio,
             a.redone - before.redone,
             lim,
             100.0 * macro_dt / (macro_dt + fixed).max(1.0),
-            100.0 * macro_fine / (macro_dt * n).max(1.0),
             (a.group_sum - before.group_sum) / macros.max(1.0),
             t.elapsed().as_secs_f64()
         );

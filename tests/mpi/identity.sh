@@ -5,9 +5,9 @@
 # threads, in 2D and 3D, and the paper's channel (inflow and outflow) at 2
 # and 3 ranks, a duct scene at 2 and 3 ranks, and a run killed on 2 ranks and
 # resumed on 3; multi-rate stepping, which the slabs do not handle yet, is
-# refused with exit code 2 and the reason; `bench mpi
-# --smoke` and `bench mpi --reference --smoke` run. Installs OpenMPI and libclang (Debian) when missing. Run by
-# .ci/run after the README's test command.
+# refused with exit code 2 and the reason; `bench mpi --smoke` and
+# `bench mpi --reference --smoke` run. Installs OpenMPI and libclang (Debian)
+# when missing. Run by .ci/run after the README's test command.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 if ! dpkg -s openmpi-bin libopenmpi-dev libclang-dev >/dev/null 2>&1; then

@@ -345,25 +345,33 @@ fn max(v: &[f64]) -> f64 {
     v.iter().cloned().fold(0.0, f64::max)
 }
 
+/// `bench mpi` runs its measurements under mpirun: it needs the MPI build.
+fn require_mpi_build(mpi_build: bool) -> Result<(), CliError> {
+    if mpi_build {
+        return Ok(());
+    }
+    Err(CliError::Input(
+        "bench mpi needs the MPI build of ductmix: cargo build --release -p ductmix-cli --features mpi (with Debian's openmpi-bin, libopenmpi-dev and libclang-dev)".into(),
+    ))
+}
+
 /// `bench mpi --reference`: the 3D reference workloads of `bench dem` on 1
 /// and 2 ranks × 1 thread, alternating with LAMMPS on 1 and 2 ranks from the
 /// same start (its decks and skins), `rounds` rounds; the best of each. Each
 /// measurement times the workload's own steps (2,000) after 20 of warm-up.
 pub fn bench_mpi_reference(o: &MpiBench, mpi_build: bool) -> Result<(), CliError> {
-    if !mpi_build {
-        return Err(CliError::Input(
-            "bench mpi needs the MPI build of ductmix: cargo build --release -p ductmix-cli --features mpi (with Debian's openmpi-bin, libopenmpi-dev and libclang-dev)".into(),
-        ));
-    }
+    require_mpi_build(mpi_build)?;
     let works: Vec<&Workload> = reference_workloads().collect();
     // [workload][ranks - 1]: (ductmix, LAMMPS) best rates.
     let mut best = vec![[[0.0f64; 2]; 2]; works.len()];
     let mut per_round = vec![[[Vec::new(), Vec::new()], [Vec::new(), Vec::new()]]; works.len()];
+    // The starts the ranks and LAMMPS read, written once.
+    for w in &works {
+        peer_start(w)
+            .ok_or_else(|| CliError::Io(format!("the start of {} could not be written", w.tag)))?;
+    }
     for round in 0..o.rounds.max(1) {
         for (wi, w) in works.iter().enumerate() {
-            peer_start(w).ok_or_else(|| {
-                CliError::Io(format!("the start of {} could not be written", w.tag))
-            })?;
             for ranks in [1usize, 2] {
                 let l = Layout {
                     ranks,
@@ -454,11 +462,7 @@ pub fn bench_mpi_reference(o: &MpiBench, mpi_build: bool) -> Result<(), CliError
 /// The driver: every layout of both workloads in alternating rounds, LAMMPS
 /// beside the collision workload, the table, the fit and the prediction.
 pub fn bench_mpi(o: &MpiBench, mpi_build: bool) -> Result<(), CliError> {
-    if !mpi_build {
-        return Err(CliError::Input(
-            "bench mpi needs the MPI build of ductmix: cargo build --release -p ductmix-cli --features mpi (with Debian's openmpi-bin, libopenmpi-dev and libclang-dev)".into(),
-        ));
-    }
+    require_mpi_build(mpi_build)?;
     let steps = o.steps.unwrap_or(if o.smoke { 30 } else { 200 });
     let oversub = o.smoke;
     let layouts = [

@@ -465,7 +465,12 @@ impl<const D: usize> World<D> {
         r
     }
 
-    /// The next macro step: H and its groups, or fixed steps.
+    /// The next macro step: H and its groups, or fixed steps. `left` caps
+    /// H/dt; `depth` counts the shorter trials so far. Where a trial at a
+    /// longer H made too many members or groups that did not close,
+    /// `closed_at` is set to the H/dt of the shorter trial after it, and to
+    /// the H/dt of the macro step planned in the end (the cap of the next
+    /// plans, `World::ratio_hint`).
     fn plan(
         &self,
         left: u64,

@@ -188,9 +188,10 @@ pub(crate) fn balanced_bounds(total: usize, ranks: usize) -> Vec<usize> {
 
 /// Imbalance of the shares' particle counts above which a build moves the
 /// cuts back to equal counts [-]: how far the largest share exceeds that of
-/// the balanced cuts, over the mean share. Below it the cuts follow the particles: each rank keeps the ones it
-/// held, and only those that crossed a slab face relative to their
-/// neighbours, entered from the reservoir or were refilled into it migrate.
+/// the balanced cuts, over the mean share. Below it the cuts follow the
+/// particles: each rank keeps the ones it held, and only those that crossed
+/// a slab face relative to their neighbours, entered from the reservoir or
+/// were refilled into it migrate.
 /// Balanced cuts would also shift every cut q by the entries and exits
 /// before it, about (P − 1)/2 times the entries of a build interval in all,
 /// a cost that grows with the rank count. Two per cent: a rank's step is at
@@ -203,7 +204,8 @@ pub(crate) const REBALANCE_ABOVE: f64 = 0.02;
 /// the front of the order) and then each rank's box particles in rank order,
 /// rounded to the nearest multiple of `BLOCK`; they are kept while their
 /// largest share exceeds that of the balanced cuts by at most
-/// `REBALANCE_ABOVE` of the mean, otherwise the cuts are balanced by count. Returns the cuts and whether they were balanced anew.
+/// `REBALANCE_ABOVE` of the mean, otherwise the cuts are balanced by count.
+/// Returns the cuts and whether they were balanced anew.
 pub(crate) fn next_bounds(counts: &[[u64; 2]]) -> (Vec<usize>, bool) {
     let ranks = counts.len();
     let total: u64 = counts.iter().map(|c| c[0] + c[1]).sum();
@@ -672,13 +674,13 @@ impl<const D: usize> World<D> {
         self.slab.as_ref().map(|s| (self.p.len(), s.ghosts.x.len()))
     }
 
-    /// What this rank has exchanged with the others so far (`None` for a
-    /// world that is not split).
     /// What the builds did to the cuts (`None` unless split).
     pub fn balance(&self) -> Option<BalanceStats> {
         self.slab.as_ref().map(|s| s.balance)
     }
 
+    /// What this rank has exchanged with the others so far (`None` for a
+    /// world that is not split).
     pub fn traffic(&self) -> Option<ductmix_core::comm::Traffic> {
         self.slab.as_ref().map(|s| s.comm.traffic())
     }
