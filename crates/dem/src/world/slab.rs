@@ -875,16 +875,12 @@ impl<const D: usize> World<D> {
         // Entries of another pool step match nothing (rows not asked for
         // would otherwise keep old fluctuations under a current tracer).
         if c.pool_step != Some(steps_done) {
-            c.tracer.clear();
+            c.rows.clear();
         }
-        c.tracer.resize(n, u32::MAX);
-        c.base.resize(n, Vect::<D>::zeros());
-        c.delta.resize(n, Vect::<D>::zeros());
+        c.rows.resize(n, SeenRow::NONE);
         for (&i, &(q, j)) in rows.iter().zip(&slot) {
             let r = &replies[q][j * 2 * D..(j + 1) * 2 * D];
-            c.tracer[i] = self.p.tracer[i];
-            c.base[i] = Vect::<D>::from_fn(|k, _| r[k]);
-            c.delta[i] = Vect::<D>::from_fn(|k, _| r[D + k] - r[k]);
+            c.rows[i] = SeenRow::new(self.p.tracer[i], &r[..D], &r[D..]);
         }
         c.pool_step = Some(steps_done);
     }
@@ -1121,15 +1117,11 @@ impl<const D: usize> World<D> {
         if old.pool_step.is_some() && self.pool.is_some() {
             let c = &mut self.seen;
             c.pool_step = old.pool_step;
-            c.tracer = vec![u32::MAX; n_new];
-            c.base = vec![Vect::<D>::zeros(); n_new];
-            c.delta = vec![Vect::<D>::zeros(); n_new];
+            c.rows = vec![SeenRow::NONE; n_new];
             for &i in &pick[me] {
-                if i < old.tracer.len() {
+                if let Some(&row) = old.rows.get(i) {
                     let k = pos[i] as usize - bounds[me];
-                    c.tracer[k] = old.tracer[i];
-                    c.base[k] = old.base[i];
-                    c.delta[k] = old.delta[i];
+                    c.rows[k] = row;
                 }
             }
         }
@@ -1318,7 +1310,7 @@ impl<const D: usize> World<D> {
         let current = self.pool.as_ref().map(|p| p.steps_done) == self.seen.pool_step;
         if self.pool_is_shared() && current {
             let stale: Vec<usize> = (0..self.p.len())
-                .filter(|&i| self.seen.tracer.get(i) != Some(&self.p.tracer[i]))
+                .filter(|&i| self.seen.tracer(i) != Some(self.p.tracer[i]))
                 .collect();
             self.fetch_seen(Some(&stale));
         } else {
