@@ -92,6 +92,12 @@ const CASES: &[Case] = &[
         overrides: &[],
     },
     Case {
+        label: "3d-rl300",
+        dimension: 3,
+        rl: 300.0,
+        overrides: &[],
+    },
+    Case {
         label: "3d-dense-rl100",
         dimension: 3,
         rl: 100.0,

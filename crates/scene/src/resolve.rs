@@ -106,7 +106,10 @@ pub const MAX_NAME_CHARS: usize = 200;
 /// (Rλ = 250), and at 33 (Rλ = 300) three quarters of the work fall back;
 /// in the steady state (a transit after the fill) it falls back at every
 /// estimate of 74 and below and costs what the fixed step costs (0.93-1.26×,
-/// noise), so the choice is harmless where the scheme cannot save.
+/// noise), so the choice is harmless where the scheme cannot save. On the
+/// paper's 3D box at Rλ = 300 (estimate 33) it ran at 0.75× the fixed step
+/// after a quarter transit (`--case 3d-rl300`), so the threshold holds in
+/// 3D too.
 pub const AUTO_MIN_RATIO: f64 = 40.0;
 
 /// The stepping scheme a scene runs with, and why.
