@@ -82,14 +82,18 @@ impl<const D: usize> SeenCache<D> {
     /// Reorder with the particles (`order[k]` = the old index of the new k)
     /// of which there are `n`: particles inserted since the gather get
     /// entries that match no tracer (they read the pool until the next).
+    /// The new rows are gathered straight from the old (growing the old
+    /// first would double its allocation for a moment).
     pub(crate) fn permute(&mut self, order: &[usize], n: usize) {
         if self.pool_step.is_none() {
             return;
         }
-        if self.rows.len() != n {
-            self.rows.resize(n, SeenRow::NONE);
-        }
-        self.rows = order.par_iter().map(|&i| self.rows[i]).collect();
+        debug_assert!(self.rows.len() <= n);
+        let rows = &self.rows;
+        self.rows = order
+            .par_iter()
+            .map(|&i| rows.get(i).copied().unwrap_or(SeenRow::NONE))
+            .collect();
     }
 
     /// The tracer entry `i` was gathered for (none past the end).
@@ -287,15 +291,13 @@ impl<const D: usize> World<D> {
         };
         let prev = &self.pool_prev;
         let c = &mut self.seen;
-        c.rows = self
-            .p
-            .tracer
-            .par_iter()
-            .map(|&t| {
-                let l = t as usize * D;
-                SeenRow::new(t, &prev[l..l + D], &pool.u[l..l + D])
-            })
-            .collect();
+        // Into the rows' own allocation (a second array of rows beside the
+        // first would raise the peak memory by a row per particle).
+        c.rows.clear();
+        c.rows.par_extend(self.p.tracer.par_iter().map(|&t| {
+            let l = t as usize * D;
+            SeenRow::new(t, &prev[l..l + D], &pool.u[l..l + D])
+        }));
         c.pool_step = Some(pool.steps_done);
     }
 
