@@ -79,21 +79,51 @@ impl<const D: usize> SeenRow<D> {
 }
 
 impl<const D: usize> SeenCache<D> {
-    /// Reorder with the particles (`order[k]` = the old index of the new k)
-    /// of which there are `n`: particles inserted since the gather get
-    /// entries that match no tracer (they read the pool until the next).
-    /// The new rows are gathered straight from the old (growing the old
-    /// first would double its allocation for a moment).
+    /// Reorder with the particles (`order[k]` = the old index of the new k;
+    /// the indices left out are dropped) of which there are `n`: particles
+    /// inserted since the gather get entries that match no tracer (they read
+    /// the pool until the next). Where no row is dropped, in place, cycle by
+    /// cycle: a second array of rows for the new order would be the run's
+    /// peak memory (56 bytes per sphere: 529 against 475 bytes per particle
+    /// in `ductmix bench memory`), the cycles need one byte per particle.
+    /// Where rows are dropped (outflow), gathered into a new array: the
+    /// order is then not a permutation of the rows, and completing it for
+    /// the cycles cost the paper's 2D scene 3 % of its all-effects step.
     pub(crate) fn permute(&mut self, order: &[usize], n: usize) {
         if self.pool_step.is_none() {
             return;
         }
-        debug_assert!(self.rows.len() <= n);
-        let rows = &self.rows;
-        self.rows = order
-            .par_iter()
-            .map(|&i| rows.get(i).copied().unwrap_or(SeenRow::NONE))
-            .collect();
+        let rows = &mut self.rows;
+        if order.len() != n.max(rows.len()) {
+            let old = &*rows;
+            *rows = order
+                .par_iter()
+                .map(|&i| old.get(i).copied().unwrap_or(SeenRow::NONE))
+                .collect();
+            return;
+        }
+        if rows.len() < n {
+            rows.reserve_exact(n - rows.len());
+            rows.resize(n, SeenRow::NONE);
+        }
+        let mut done = vec![false; n];
+        for start in 0..n {
+            if done[start] {
+                continue;
+            }
+            let first = rows[start];
+            let mut j = start;
+            loop {
+                done[j] = true;
+                let from = order[j];
+                if from == start {
+                    rows[j] = first;
+                    break;
+                }
+                rows[j] = rows[from];
+                j = from;
+            }
+        }
     }
 
     /// The tracer entry `i` was gathered for (none past the end).
