@@ -459,3 +459,60 @@ impl<const D: usize> World<D> {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A cache of `len` rows whose entries name their old position.
+    fn cache(len: usize) -> SeenCache<3> {
+        SeenCache {
+            pool_step: Some(7),
+            rows: (0..len)
+                .map(|i| SeenRow {
+                    base: Vect::<3>::new(i as f64, 0.5, -1.0),
+                    delta: Vect::<3>::new(-(i as f64), 2.0, 0.25),
+                    tracer: i as u32,
+                })
+                .collect(),
+        }
+    }
+
+    /// What `permute` must give: row k is old row `order[k]`, or no entry
+    /// for a particle inserted after the gather.
+    fn gathered(c: &SeenCache<3>, order: &[usize]) -> Vec<(u32, [f64; 6])> {
+        order
+            .iter()
+            .map(|&i| c.rows.get(i).copied().unwrap_or(SeenRow::NONE))
+            .map(|r| {
+                let mut v = [0.0; 6];
+                v[..3].copy_from_slice(r.base.as_slice());
+                v[3..].copy_from_slice(r.delta.as_slice());
+                (r.tracer, v)
+            })
+            .collect()
+    }
+
+    /// The in-place reorder (a permutation, with and without particles
+    /// inserted since the gather) and the gathering one (particles
+    /// dropped) both give each particle its own old row.
+    #[test]
+    fn reordering_the_seen_cache_keeps_each_row_with_its_particle() {
+        let mut rng = CounterRng::new(11, StreamKind::TracerBinding, 3);
+        for (rows, n, keep) in [(1000, 1000, 1000), (990, 1000, 1000), (1000, 1000, 930)] {
+            let mut order: Vec<usize> = (0..n).collect();
+            // A shuffle (Fisher–Yates), then near-sorted runs as after a build.
+            for i in (1..n).rev() {
+                order.swap(i, rng.below(i as u64 + 1) as usize);
+            }
+            order[..n / 2].sort_unstable();
+            order.truncate(keep);
+            let mut c = cache(rows);
+            let want = gathered(&c, &order);
+            c.permute(&order, n);
+            let got: Vec<_> = (0..c.rows.len()).map(|k| gathered(&c, &[k])[0]).collect();
+            assert_eq!(got.len(), keep);
+            assert_eq!(got, want, "rows {rows}, particles {n}, kept {keep}");
+        }
+    }
+}
