@@ -86,9 +86,10 @@ impl<const D: usize> SeenCache<D> {
     /// cycle: a second array of rows for the new order would be the run's
     /// peak memory (56 bytes per sphere: 529 against 475 bytes per particle
     /// in `ductmix bench memory`), the cycles need one byte per particle.
-    /// Where rows are dropped (outflow), gathered into a new array: the
-    /// order is then not a permutation of the rows, and completing it for
-    /// the cycles cost the paper's 2D scene 3 % of its all-effects step.
+    /// Where rows are dropped (outflow), gathered into a new array as
+    /// before: the order is then not a permutation of the rows (completing
+    /// it for the cycles needs an index per row, and was not measured to
+    /// pay).
     pub(crate) fn permute(&mut self, order: &[usize], n: usize) {
         if self.pool_step.is_none() {
             return;
@@ -174,12 +175,13 @@ impl<'a, const D: usize> FluidAt<'a, D> {
             None => self.u_mean,
         };
         if let Some(pool) = self.pool {
-            us += match self.seen {
-                Some(c) if c.tracer(i) == Some(tracer) => {
-                    let r = &c.rows[i];
-                    r.base + self.frac * r.delta
-                }
-                _ => {
+            let row = self
+                .seen
+                .and_then(|c| c.rows.get(i))
+                .filter(|r| r.tracer == tracer);
+            us += match row {
+                Some(r) => r.base + self.frac * r.delta,
+                None => {
                     let t = (tracer as usize)
                         .checked_sub(self.pool_first)
                         .filter(|&t| t < pool.len())
