@@ -257,6 +257,51 @@ pub fn paper_table(
         .collect()
 }
 
+/// A spread of particle radii: each particle's radius is drawn uniformly
+/// from [r(1 − s), r(1 + s)] about the scene's radius r (the mean radius).
+/// Equal disks crystallise above ρv ≈ 0.70; a spread frustrates the
+/// triangular order, and dense packings up to random close packing (0.84
+/// for disks) become reachable (docs/MODEL.md §2). Every size-dependent
+/// quantity follows the particle's radius r_i: the contact distance
+/// r_i + r_j, the wall distance r_i, the mass m (r_i/r)^e and the drag law's
+/// constants (quadratic K ∝ 1/r_i, Stokes τ_i ∝ r_i², Schiller–Naumann both).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SizeSpread {
+    /// Relative half-width s of the uniform radius distribution, 0 < s ≤ 0.5 [-].
+    pub half_width: f64,
+    /// Exponent e of the mass in the radius: 3 for spheres and the 2D
+    /// sphere-mass convention, 2 for the 2D disk mass [-].
+    pub mass_exponent: i32,
+}
+
+impl SizeSpread {
+    /// The largest radius r(1 + s) [m].
+    pub fn max_radius(&self, r: f64) -> f64 {
+        r * (1.0 + self.half_width)
+    }
+    /// The smallest radius r(1 − s) [m].
+    pub fn min_radius(&self, r: f64) -> f64 {
+        r * (1.0 - self.half_width)
+    }
+    /// A radius from a uniform draw `u` in [0, 1) [m].
+    pub fn radius(&self, r: f64, u: f64) -> f64 {
+        r * (1.0 + self.half_width * (2.0 * u - 1.0))
+    }
+    /// The mean particle volume over the distribution in units of the
+    /// volume at the mean radius, ⟨(r_i/r)^D⟩ = ((1+s)^{D+1} − (1−s)^{D+1}) /
+    /// (2s(D+1)) [-]: the particle count of a volume fraction divides by it.
+    pub fn mean_volume_factor(&self, d: usize) -> f64 {
+        let s = self.half_width;
+        let e = d as i32 + 1;
+        ((1.0 + s).powi(e) - (1.0 - s).powi(e)) / (2.0 * s * e as f64)
+    }
+    /// The mass of a particle of radius ratio ρ = r_i/r over the mass at r [-].
+    #[inline(always)]
+    pub fn mass_ratio(&self, rho: f64) -> f64 {
+        rho.powi(self.mass_exponent)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

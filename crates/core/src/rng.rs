@@ -30,6 +30,10 @@ pub enum StreamKind {
     ParticleTracer = 6,
     /// Random insertion at the inflow of a duct scene, by step.
     DuctInsertion = 7,
+    /// The radius of a particle with a size spread, by particle id.
+    ParticleSize = 8,
+    /// The radii of the reservoir's pattern with a size spread.
+    PatternSize = 9,
     Test = 99,
 }
 

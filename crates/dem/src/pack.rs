@@ -14,6 +14,7 @@
 
 use ductmix_core::rng::CounterRng;
 use ductmix_core::space::{Vect, rsa_jamming};
+use rayon::prelude::*;
 
 /// The region to fill: [lo, hi] per axis; centres keep a distance r from
 /// every non-periodic bound.
@@ -447,6 +448,403 @@ fn lattice<const D: usize>(
     Ok(pts)
 }
 
+/// Residual overlap a compressed packing may keep, in units of the
+/// smallest radius: its contact force is k × 1e-6 r, far below any drag or
+/// contact force of a run (at the paper's k = 1 N/m and r = 10 µm, 1e-11 N).
+pub const PACKING_OVERLAP_TOLERANCE: f64 = 1e-6;
+
+/// The most relaxation iterations a compressed packing may take (each is
+/// one pass over the particles' neighbours).
+const RELAX_ITERATIONS: usize = 200_000;
+
+/// Relaxation iterations over which the largest overlap must fall by 0.1 %,
+/// or the packing is taken as jammed (a jammed packing settles to fixed
+/// overlaps; one below jamming may creep for a while, then loses them).
+const STALL_ITERATIONS: usize = 10_000;
+
+/// Place particles of the given radii (a size spread) without overlap, to
+/// within `PACKING_OVERLAP_TOLERANCE` of the smallest radius: random
+/// sequential addition below its jamming limit (the largest particles
+/// first), above it a compressed random packing: random centres whose
+/// overlaps relax to zero by FIRE minimisation (Bitzek et al., 2006) of the
+/// harmonic overlap energy Σ ½ (r_i + r_j − d)², with each centre kept r_i
+/// from the non-periodic bounds. Below the spread's jamming point (ρv ≈
+/// 0.84-0.85 for disks with s = 0.2-0.3) the energy reaches zero; at or
+/// above it the error says how far the overlaps stayed. Deterministic for a
+/// given stream (one thread, a fixed order).
+pub fn pack_sized<const D: usize>(
+    region: &Region<D>,
+    radii: &[f64],
+    volume_fraction: f64,
+    rng: &mut CounterRng,
+) -> Result<Vec<Vect<D>>, String> {
+    let n = radii.len();
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    let r_max = radii.iter().cloned().fold(0.0, f64::max);
+    let r_min = radii.iter().cloned().fold(f64::INFINITY, f64::min);
+    for k in 0..D {
+        if !region.periodic[k] && region.hi[k] - region.lo[k] < 2.0 * r_max {
+            return Err(format!(
+                "the region is {:e} m wide along axis {k}, narrower than the largest particle ({:e} m across)",
+                region.hi[k] - region.lo[k],
+                2.0 * r_max
+            ));
+        }
+    }
+    let grid = SizedGrid::new(region, r_max, n);
+    // Random sequential addition, the largest first.
+    if volume_fraction < RSA_FRACTION * rsa_jamming(D) {
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| radii[b].total_cmp(&radii[a]).then(a.cmp(&b)));
+        let mut pts = vec![Vect::<D>::zeros(); n];
+        let mut placed: Vec<usize> = Vec::with_capacity(n);
+        let mut cells: Vec<Vec<u32>> = vec![Vec::new(); grid.total];
+        let mut tries = 0usize;
+        'next: for &i in &order {
+            loop {
+                tries += 1;
+                if tries > 200 * n + 1000 {
+                    break 'next;
+                }
+                let mut x = Vect::<D>::zeros();
+                for k in 0..D {
+                    let (a, w) = span(region, radii[i], k);
+                    x[k] = a + w * rng.uniform();
+                }
+                let c = grid.cell(&x);
+                let mut free = true;
+                grid.around(c, |q| {
+                    for &j in &cells[q] {
+                        let j = j as usize;
+                        let d = grid.separation(&x, &pts[j]);
+                        free &= d.norm_squared() >= (radii[i] + radii[j]).powi(2);
+                    }
+                });
+                if free {
+                    pts[i] = x;
+                    cells[grid.flat(c)].push(i as u32);
+                    placed.push(i);
+                    continue 'next;
+                }
+            }
+        }
+        if placed.len() == n {
+            return Ok(pts);
+        }
+    }
+    // A compressed random packing: uniform centres at a lower density
+    // (radii scaled down), relaxed, then compressed in small steps of ρv
+    // (radii grown), relaxed after each: a slow compression jams later than
+    // one quench from the final density.
+    // Jamming is a matter of chance near the jamming point (more so in a
+    // small region between walls): new random centres, alternately
+    // compressed and quenched at once, before giving up.
+    let (mut start, mut phi, mut worst) = (0.0, 0.0, f64::INFINITY);
+    for attempt in 0..PACKING_ATTEMPTS {
+        let mut x: Vec<Vect<D>> = (0..n)
+            .map(|i| {
+                let mut p = Vect::<D>::zeros();
+                for k in 0..D {
+                    let (a, w) = span(region, radii[i], k);
+                    p[k] = a + w * rng.uniform();
+                }
+                p
+            })
+            .collect();
+        start = if attempt % 2 == 0 {
+            COMPRESSION_START[D - 2].min(volume_fraction)
+        } else {
+            volume_fraction
+        };
+        phi = start;
+        loop {
+            let last = phi >= volume_fraction;
+            let scale = (phi / volume_fraction).powf(1.0 / D as f64);
+            let scaled: Vec<f64> = radii.iter().map(|r| r * scale).collect();
+            let tol = if last {
+                PACKING_OVERLAP_TOLERANCE
+            } else {
+                COMPRESSION_TOLERANCE
+            } * r_min;
+            let converged;
+            (converged, worst) = relax(region, &grid, &mut x, &scaled, tol);
+            if last && converged {
+                // Within the bounds exactly (a move of at most the tolerance).
+                for (xi, &ri) in x.iter_mut().zip(radii) {
+                    for k in 0..D {
+                        if !region.periodic[k] {
+                            let (a, w) = span(region, ri, k);
+                            xi[k] = xi[k].clamp(a, a + w);
+                        }
+                    }
+                }
+                return Ok(x);
+            }
+            if last || !converged {
+                break;
+            }
+            phi = (phi + COMPRESSION_STEP).min(volume_fraction);
+        }
+    }
+    Err(format!(
+        "cannot pack {n} particles of radii {r_min:e}-{r_max:e} m at ρv = {volume_fraction} in {PACKING_ATTEMPTS} attempts: in the last (from ρv = {start}) the relaxation stalled at ρv = {phi:.3} with the largest overlap still {:.2e} of the smallest radius (the tolerance is {PACKING_OVERLAP_TOLERANCE:e}): ρv is at or above this spread's jamming point; lower particles.volume_fraction or widen particles.size_spread",
+        worst / r_min
+    ))
+}
+
+/// Random starts a compressed packing tries before it gives up.
+const PACKING_ATTEMPTS: usize = 4;
+
+/// The volume fraction a compressed packing starts from (disks, spheres):
+/// well below jamming, where the relaxation is quick.
+const COMPRESSION_START: [f64; 2] = [0.7, 0.5];
+
+/// The step of ρv between two relaxations of a compressed packing.
+const COMPRESSION_STEP: f64 = 0.005;
+
+/// The overlap an intermediate stage of the compression relaxes to, in
+/// units of the smallest radius.
+const COMPRESSION_TOLERANCE: f64 = 1e-3;
+
+/// FIRE minimisation (Bitzek et al., 2006) of the overlap energy of the
+/// particles `x` with `radii` (unit masses; forces are overlaps [m], the
+/// time unit makes a spring's period 2π), until the largest overlap is at
+/// most `tol` [m] or the relaxation stalls; returns whether it converged and
+/// the largest overlap [m].
+fn relax<const D: usize>(
+    region: &Region<D>,
+    grid: &SizedGrid<D>,
+    x: &mut [Vect<D>],
+    radii: &[f64],
+    tol: f64,
+) -> (bool, f64) {
+    let n = x.len();
+    let mut v = vec![Vect::<D>::zeros(); n];
+    let mut f = vec![Vect::<D>::zeros(); n];
+    let (alpha0, f_inc, f_dec, f_alpha, n_min) = (0.1, 1.1, 0.5, 0.99, 5);
+    // Stable below 2/√λ_max, λ_max ≈ 2z ≈ 12-24 (z neighbours).
+    let (mut dt, dt_max) = (0.05, 0.3);
+    let mut alpha = alpha0;
+    let mut since_negative = 0;
+    let mut worst = f64::INFINITY;
+    // The largest overlap at the last checkpoint.
+    let mut checkpoint = f64::INFINITY;
+    for it in 0..RELAX_ITERATIONS {
+        worst = grid.overlap_forces(region, x, radii, &mut f);
+        if worst <= tol {
+            return (true, worst);
+        }
+        if it % STALL_ITERATIONS == STALL_ITERATIONS - 1 {
+            if worst > 0.999 * checkpoint {
+                break;
+            }
+            checkpoint = worst;
+        }
+        // Semi-implicit Euler with FIRE's velocity mixing.
+        let mut power = 0.0;
+        let (mut vv, mut ff) = (0.0, 0.0);
+        for i in 0..n {
+            v[i] += dt * f[i];
+            power += v[i].dot(&f[i]);
+            vv += v[i].norm_squared();
+            ff += f[i].norm_squared();
+        }
+        let scale = if ff > 0.0 { (vv / ff).sqrt() } else { 0.0 };
+        for i in 0..n {
+            v[i] = (1.0 - alpha) * v[i] + alpha * scale * f[i];
+        }
+        if power > 0.0 {
+            since_negative += 1;
+            if since_negative > n_min {
+                dt = (dt * f_inc).min(dt_max);
+                alpha *= f_alpha;
+            }
+        } else {
+            since_negative = 0;
+            dt *= f_dec;
+            alpha = alpha0;
+            for vi in &mut v {
+                *vi = Vect::<D>::zeros();
+            }
+        }
+        for i in 0..n {
+            x[i] += dt * v[i];
+            for k in 0..D {
+                if region.periodic[k] {
+                    let (a, w) = span(region, radii[i], k);
+                    x[i][k] = a + (x[i][k] - a).rem_euclid(w);
+                }
+            }
+        }
+    }
+    (false, worst)
+}
+
+/// The cells of a sized packing: at least 2 r_max wide, at most a few per
+/// particle.
+struct SizedGrid<const D: usize> {
+    lo: [f64; D],
+    len: [f64; D],
+    periodic: [bool; D],
+    n: [usize; D],
+    width: [f64; D],
+    total: usize,
+}
+
+impl<const D: usize> SizedGrid<D> {
+    fn new(region: &Region<D>, r_max: f64, particles: usize) -> Self {
+        let mut n = [1usize; D];
+        let mut width = [0.0; D];
+        let len: [f64; D] = std::array::from_fn(|k| region.hi[k] - region.lo[k]);
+        for k in 0..D {
+            n[k] = ((len[k] / (2.0 * r_max)).floor().min(1e9) as usize).max(1);
+        }
+        let cap = 4 * particles + 1024;
+        while n
+            .iter()
+            .try_fold(1usize, |a, &c| a.checked_mul(c))
+            .is_none_or(|t| t > cap)
+        {
+            let k = (0..D).max_by_key(|&k| n[k]).unwrap_or(0);
+            n[k] = (n[k] / 2).max(1);
+        }
+        for k in 0..D {
+            width[k] = len[k] / n[k] as f64;
+        }
+        Self {
+            lo: region.lo,
+            len,
+            periodic: region.periodic,
+            n,
+            width,
+            total: n.iter().product(),
+        }
+    }
+    fn cell(&self, x: &Vect<D>) -> [usize; D] {
+        std::array::from_fn(|k| {
+            (((x[k] - self.lo[k]) / self.width[k]).max(0.0) as usize).min(self.n[k] - 1)
+        })
+    }
+    fn flat(&self, c: [usize; D]) -> usize {
+        let mut f = 0;
+        for k in (0..D).rev() {
+            f = f * self.n[k] + c[k];
+        }
+        f
+    }
+    /// Calls `visit` with each distinct cell next to `c` (and `c`).
+    fn around(&self, c: [usize; D], mut visit: impl FnMut(usize)) {
+        let mut seen = [usize::MAX; 27];
+        let mut count = 0;
+        'cells: for m in 0..3usize.pow(D as u32) {
+            let mut mm = m;
+            let mut cc = [0usize; D];
+            for k in 0..D {
+                let j = c[k] as i64 + (mm % 3) as i64 - 1;
+                mm /= 3;
+                let nk = self.n[k] as i64;
+                if self.periodic[k] {
+                    cc[k] = j.rem_euclid(nk) as usize;
+                } else if j < 0 || j >= nk {
+                    continue 'cells;
+                } else {
+                    cc[k] = j as usize;
+                }
+            }
+            let q = self.flat(cc);
+            if seen[..count].contains(&q) {
+                continue;
+            }
+            seen[count] = q;
+            count += 1;
+            visit(q);
+        }
+    }
+    /// x − y with the nearest periodic image.
+    fn separation(&self, x: &Vect<D>, y: &Vect<D>) -> Vect<D> {
+        let mut d = x - y;
+        for k in 0..D {
+            if self.periodic[k] {
+                d[k] -= self.len[k] * (d[k] / self.len[k]).round();
+            }
+        }
+        d
+    }
+    /// The overlap forces (r_i + r_j − d) n on every particle, in a fixed
+    /// order; returns the largest overlap [m].
+    fn overlap_forces(
+        &self,
+        region: &Region<D>,
+        x: &[Vect<D>],
+        radii: &[f64],
+        f: &mut [Vect<D>],
+    ) -> f64 {
+        let mut start = vec![0u32; self.total + 1];
+        let cells: Vec<usize> = x.iter().map(|p| self.flat(self.cell(p))).collect();
+        for &c in &cells {
+            start[c + 1] += 1;
+        }
+        for c in 0..self.total {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut members = vec![0u32; x.len()];
+        for (i, &c) in cells.iter().enumerate() {
+            members[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+        // Each particle's force on its own (in parallel, the same sums in
+        // the same order whatever the threads).
+        let worst = f
+            .par_iter_mut()
+            .enumerate()
+            .map(|(i, fo)| {
+                let mut worst: f64 = 0.0;
+                let c = self.cell(&x[i]);
+                let mut fi = Vect::<D>::zeros();
+                self.around(c, |q| {
+                    for &j in &members[start[q] as usize..start[q + 1] as usize] {
+                        let j = j as usize;
+                        if j == i {
+                            continue;
+                        }
+                        let d = self.separation(&x[i], &x[j]);
+                        let sigma = radii[i] + radii[j];
+                        let rr = d.norm_squared();
+                        if rr < sigma * sigma {
+                            let dist = rr.sqrt();
+                            let delta = sigma - dist;
+                            worst = worst.max(delta);
+                            fi += delta / dist.max(1e-300) * d;
+                        }
+                    }
+                });
+                // The non-periodic bounds push like a particle would.
+                for k in 0..D {
+                    if self.periodic[k] {
+                        continue;
+                    }
+                    let below = region.lo[k] + radii[i] - x[i][k];
+                    if below > 0.0 {
+                        worst = worst.max(below);
+                        fi[k] += below;
+                    }
+                    let above = x[i][k] - (region.hi[k] - radii[i]);
+                    if above > 0.0 {
+                        worst = worst.max(above);
+                        fi[k] -= above;
+                    }
+                }
+                *fo = fi;
+                worst
+            })
+            .reduce(|| 0.0, f64::max);
+        worst
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -467,6 +865,172 @@ mod tests {
             }
         }
         g
+    }
+
+    /// The deepest overlap of a sized packing over the smallest radius, and
+    /// whether every centre keeps its own radius from the walls.
+    fn sized_overlap<const D: usize>(
+        p: &[Vect<D>],
+        radii: &[f64],
+        region: &Region<D>,
+    ) -> (f64, bool) {
+        let mut worst: f64 = 0.0;
+        for i in 0..p.len() {
+            for j in i + 1..p.len() {
+                let mut d = p[i] - p[j];
+                for k in 0..D {
+                    if region.periodic[k] {
+                        let l = region.hi[k] - region.lo[k];
+                        d[k] -= l * (d[k] / l).round();
+                    }
+                }
+                worst = worst.max(radii[i] + radii[j] - d.norm());
+            }
+        }
+        let inside = p.iter().zip(radii).all(|(x, &r)| {
+            (0..D).all(|k| {
+                region.periodic[k]
+                    || (x[k] >= region.lo[k] + r * (1.0 - 1e-12)
+                        && x[k] <= region.hi[k] - r * (1.0 - 1e-12))
+            })
+        });
+        let r_min = radii.iter().cloned().fold(f64::INFINITY, f64::min);
+        (worst / r_min, inside)
+    }
+
+    /// A size spread packs without overlap (to the stated tolerance) inside
+    /// the walls, by random sequential addition when dilute and by the
+    /// compressed random packing up to ρv = 0.83 for disks (above the
+    /// triangular lattice's reach for these radii, just below random close
+    /// packing) and 0.58 for spheres; the volume fraction is the one asked
+    /// for; far above jamming the error says so.
+    #[test]
+    fn a_size_spread_packs_up_to_random_close_packing() {
+        let r = 1e-5;
+        let spread = |n: usize, s: f64, seed: u64| -> Vec<f64> {
+            let mut rng = CounterRng::new(seed, StreamKind::Test, 7);
+            (0..n)
+                .map(|_| r * (1.0 + s * (2.0 * rng.uniform() - 1.0)))
+                .collect()
+        };
+        let region = Region::<2> {
+            lo: [0.0, 0.0],
+            hi: [4e-4, 3e-4],
+            periodic: [true, false],
+        };
+        let area = 4e-4 * 3e-4;
+        for (phi, s) in [(0.3, 0.2), (0.7, 0.2), (0.83, 0.3)] {
+            // n from the mean area ⟨π r_i²⟩ = π r² (1 + s²/3).
+            let n = (phi * area / (std::f64::consts::PI * r * r * (1.0 + s * s / 3.0))).round()
+                as usize;
+            let radii = spread(n, s, 1);
+            let mut rng = CounterRng::new(1, StreamKind::Test, 0);
+            let p = pack_sized(&region, &radii, phi, &mut rng).unwrap();
+            let (worst, inside) = sized_overlap(&p, &radii, &region);
+            assert!(
+                worst <= 3.0 * PACKING_OVERLAP_TOLERANCE,
+                "φ = {phi}: overlap {worst:e} r_min"
+            );
+            assert!(
+                inside,
+                "φ = {phi}: a centre is closer to a wall than its radius"
+            );
+            let got: f64 = radii
+                .iter()
+                .map(|r| std::f64::consts::PI * r * r)
+                .sum::<f64>()
+                / area;
+            assert!((got / phi - 1.0).abs() < 0.03, "φ = {phi}: packed {got}");
+        }
+        let region3 = Region::<3> {
+            lo: [0.0; 3],
+            hi: [1.5e-4, 1.5e-4, 1.5e-4],
+            periodic: [true, false, true],
+        };
+        let vol = 1.5e-4 * 1.5e-4 * 1.5e-4;
+        let n =
+            (0.58 * vol / (4.0 / 3.0 * std::f64::consts::PI * r * r * r * 1.04)).round() as usize;
+        let radii = spread(n, 0.2, 2);
+        let mut rng = CounterRng::new(2, StreamKind::Test, 0);
+        let p = pack_sized(&region3, &radii, 0.58, &mut rng).unwrap();
+        let (worst, inside) = sized_overlap(&p, &radii, &region3);
+        assert!(
+            worst <= 3.0 * PACKING_OVERLAP_TOLERANCE && inside,
+            "spheres: {worst:e}"
+        );
+        // Far above jamming: a clear error, not a packing with overlaps.
+        let small = Region::<2> {
+            lo: [0.0, 0.0],
+            hi: [2e-4, 1.5e-4],
+            periodic: [true, false],
+        };
+        let n = (0.95 * 3e-8 / (std::f64::consts::PI * r * r)).round() as usize;
+        let radii = spread(n, 0.1, 3);
+        let mut rng = CounterRng::new(3, StreamKind::Test, 0);
+        let e = pack_sized(&small, &radii, 0.95, &mut rng).unwrap_err();
+        assert!(
+            e.contains("jamming point") && e.contains("size_spread"),
+            "{e}"
+        );
+    }
+
+    /// The mean local hexatic order ⟨|ψ6|⟩ of disks, neighbours within
+    /// 1.4 × the pair's contact distance (the definition of the structure
+    /// analysis), periodic along x and y (l × 0.75 l).
+    fn local_psi6(p: &[Vect<2>], radii: &[f64], lx: f64) -> f64 {
+        let mut sum = 0.0;
+        for i in 0..p.len() {
+            let (mut re, mut im, mut n) = (0.0, 0.0, 0);
+            for j in 0..p.len() {
+                if i == j {
+                    continue;
+                }
+                let mut d = p[j] - p[i];
+                d[0] -= lx * (d[0] / lx).round();
+                d[1] -= 0.75 * lx * (d[1] / (0.75 * lx)).round();
+                if d.norm() < 1.4 * (radii[i] + radii[j]) {
+                    let th = d[1].atan2(d[0]);
+                    re += (6.0 * th).cos();
+                    im += (6.0 * th).sin();
+                    n += 1;
+                }
+            }
+            if n > 0 {
+                sum += (re * re + im * im).sqrt() / n as f64;
+            }
+        }
+        sum / p.len() as f64
+    }
+
+    /// Equal disks at ρv = 0.8 can only be packed as a crystal (the
+    /// triangular lattice: local |ψ6| near 1); a size spread of r(1 ± 0.2)
+    /// packs them at the same ρv without that order (a dense disk fluid has
+    /// 0.3-0.6), which is what makes random close packing reachable.
+    #[test]
+    fn a_size_spread_packs_dense_disks_without_crystalline_order() {
+        let r = 1e-5;
+        let region = Region::<2> {
+            lo: [0.0, 0.0],
+            hi: [4e-4, 3e-4],
+            periodic: [true, true],
+        };
+        let area = 4e-4 * 3e-4;
+        let phi = 0.8;
+        let n_equal = (phi * area / (std::f64::consts::PI * r * r)).round() as usize;
+        let mut rng = CounterRng::new(4, StreamKind::Test, 0);
+        let lattice = pack(&region, r, n_equal, phi, &mut rng).unwrap();
+        let equal = local_psi6(&lattice, &vec![r; n_equal], 4e-4);
+        let s = 0.2;
+        let n =
+            (phi * area / (std::f64::consts::PI * r * r * (1.0 + s * s / 3.0))).round() as usize;
+        let mut draw = CounterRng::new(4, StreamKind::Test, 1);
+        let radii: Vec<f64> = (0..n)
+            .map(|_| r * (1.0 + s * (2.0 * draw.uniform() - 1.0)))
+            .collect();
+        let p = pack_sized(&region, &radii, phi, &mut rng).unwrap();
+        let spread = local_psi6(&p, &radii, 4e-4);
+        assert!(equal > 0.85, "equal disks: local |ψ6| = {equal}");
+        assert!(spread < 0.65, "a size spread: local |ψ6| = {spread}");
     }
 
     #[test]

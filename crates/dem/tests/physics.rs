@@ -312,6 +312,184 @@ fn effects_that_are_off_do_nothing() {
     assert!(n > 100);
 }
 
+/// Unequal particles (a size spread): a head-on collision of radii 0.8 r
+/// and 1.2 r conserves momentum with the masses m (r_i/r)³, touches at
+/// r_i + r_j, and rebounds with the restitution of the pair's own reduced
+/// mass m_eff = m_1 m_2/(m_1 + m_2); against a wall a particle touches at
+/// its own radius. In 2D and 3D.
+#[test]
+fn unequal_particles_collide_with_their_own_masses_and_radii() {
+    use ductmix_dem::world::SizeSpread;
+    fn run<const D: usize>(gamma: f64) -> (f64, f64, f64) {
+        let dt = contact_time() / 2000.0;
+        let mut cfg = periodic_cfg::<D>(40.0 * R, dt, 1.0, gamma);
+        cfg.sizes = Some(SizeSpread {
+            half_width: 0.25,
+            mass_exponent: 3,
+        });
+        let mut w = World::<D>::new(cfg).unwrap();
+        let (r1, r2) = (0.8 * R, 1.2 * R);
+        let mut x = Vect::<D>::repeat(20.0 * R);
+        x[0] = 20.0 * R - r1 - 0.05 * R;
+        let mut v = Vect::<D>::zeros();
+        v[0] = 0.1;
+        w.add_sized_particle(x, v, Some(1), r1).unwrap();
+        x[0] = 20.0 * R + r2 + 0.05 * R;
+        v[0] = -0.1;
+        w.add_sized_particle(x, v, Some(2), r2).unwrap();
+        let (m1, m2) = (mass() * 0.8f64.powi(3), mass() * 1.2f64.powi(3));
+        // Touching at r1 + r2: no force at a gap of 0.1 r, contact after it.
+        w.advance(((0.09 * R / 0.2) / dt) as u64).unwrap();
+        assert_eq!(w.potential_energy(), 0.0, "{D}D: touching before r1 + r2");
+        let steps = ((3.0 * contact_time() + 0.2 * R / 0.1) / dt) as u64;
+        w.advance(steps).unwrap();
+        let (a, b) = if w.p.id[0] == 0 { (0, 1) } else { (1, 0) };
+        let (va, vb) = (w.p.v[a][0], w.p.v[b][0]);
+        let p_before = (m1 - m2) * 0.1;
+        let p_after = m1 * va + m2 * vb;
+        let e = (vb - va) / 0.2;
+        let e_pair = restitution(m1 * m2 / (m1 + m2), 1.0, gamma);
+        (((p_after - p_before) / (m2 * 0.1)).abs(), e, e_pair)
+    }
+    for gamma in [1e-6, 3e-6] {
+        for (dp, e, want) in [run::<2>(gamma), run::<3>(gamma)] {
+            assert!(dp < 1e-12, "momentum changed by {dp:e} of m_2 v");
+            assert!((e - want).abs() < 1e-3, "restitution {e} vs {want}");
+            // The equal pair's restitution differs by more than the tolerance.
+            let equal = restitution(mass() / 2.0, 1.0, gamma);
+            assert!((want - equal).abs() > 5e-3, "{want} vs equal {equal}");
+        }
+    }
+    // A wall: a particle of 1.2 r at 1.1 r from a wall feels it, one of
+    // 0.8 r at 1.1 r does not; the large one bounces back.
+    fn wall<const D: usize>(radius: f64) -> f64 {
+        let dt = contact_time() / 200.0;
+        let mut faces = vec![[FaceKind::Periodic; 2]; D];
+        faces[1] = [FaceKind::Wall; 2];
+        let mut cfg = WorldConfig::collisions_only(
+            [40.0 * R; D],
+            faces,
+            R,
+            mass(),
+            dt,
+            Some(ContactLaw {
+                stiffness: 1.0,
+                damping: 0.0,
+                skin: 0.25 * R,
+            }),
+        );
+        cfg.sizes = Some(SizeSpread {
+            half_width: 0.25,
+            mass_exponent: 3,
+        });
+        let mut w = World::<D>::new(cfg).unwrap();
+        let mut x = Vect::<D>::repeat(20.0 * R);
+        x[1] = 1.1 * R;
+        w.add_sized_particle(x, Vect::<D>::zeros(), Some(1), radius)
+            .unwrap();
+        w.advance(2000).unwrap();
+        w.p.v[0][1]
+    }
+    for radius in [0.8 * R, 1.2 * R] {
+        let (v2, v3) = (wall::<2>(radius), wall::<3>(radius));
+        for v in [v2, v3] {
+            if radius > 1.1 * R {
+                assert!(v > 0.0, "r_i = {radius:e}: not pushed off the wall ({v})");
+            } else {
+                assert_eq!(v, 0.0, "r_i = {radius:e}: pushed at a gap");
+            }
+        }
+    }
+    // Out of the spread's bounds: refused.
+    let mut cfg = periodic_cfg::<2>(40.0 * R, 1e-7, 1.0, 0.0);
+    cfg.sizes = Some(SizeSpread {
+        half_width: 0.25,
+        mass_exponent: 3,
+    });
+    let mut w = World::<2>::new(cfg).unwrap();
+    let e = w
+        .add_sized_particle(Vect::<2>::repeat(2e-4), Vect::<2>::zeros(), None, 1.3 * R)
+        .unwrap_err();
+    assert!(e.contains("outside the size spread"), "{e}");
+}
+
+/// The drag of a particle of radius ρr: Stokes τ_i ∝ r_i², quadratic K ∝
+/// 1/r_i, Schiller–Naumann both, against the law built at r_i itself.
+#[test]
+fn the_drag_follows_each_particles_radius() {
+    use ductmix_dem::DragLaw;
+    use ductmix_dem::world::SizeSpread;
+    fn run<const D: usize>(law: DragLaw, sized: Option<f64>, dt: f64, steps: u64) -> f64 {
+        let mut cfg = WorldConfig {
+            drag: Some(law),
+            mean_velocity: 2.0,
+            ..WorldConfig::collisions_only(
+                [1.0; D],
+                vec![[FaceKind::Periodic; 2]; D],
+                R,
+                mass(),
+                dt,
+                None,
+            )
+        };
+        if sized.is_some() {
+            cfg.sizes = Some(SizeSpread {
+                half_width: 0.3,
+                mass_exponent: 3,
+            });
+        }
+        let mut w = World::<D>::new(cfg).unwrap();
+        match sized {
+            Some(r) => {
+                w.add_sized_particle(Vect::<D>::repeat(0.5), Vect::<D>::zeros(), Some(1), r)
+                    .unwrap();
+            }
+            None => {
+                w.add_particle(Vect::<D>::repeat(0.5), Vect::<D>::zeros(), Some(1));
+            }
+        }
+        w.advance(steps).unwrap();
+        w.p.v[0][0]
+    }
+    let (nu, rho_f) = (1.64e-5, 1.14);
+    for ri in [0.7 * R, 1.3 * R] {
+        let laws = [
+            (
+                DragLaw::stokes(R, RHO, nu, rho_f),
+                DragLaw::stokes(ri, RHO, nu, rho_f),
+            ),
+            (
+                DragLaw::quadratic(R, RHO, rho_f, 0.45),
+                DragLaw::quadratic(ri, RHO, rho_f, 0.45),
+            ),
+            (
+                DragLaw::schiller_naumann(R, RHO, nu, rho_f),
+                DragLaw::schiller_naumann(ri, RHO, nu, rho_f),
+            ),
+        ];
+        for (at_r, at_ri) in laws {
+            let tau = at_ri.relaxation_time(2.0);
+            let (dt, steps) = (tau / 50.0, 60);
+            let sized = run::<2>(at_r, Some(ri), dt, steps);
+            let own = run::<2>(at_ri, None, dt, steps);
+            let equal = run::<2>(at_r, None, dt, steps);
+            assert!(
+                (sized / own - 1.0).abs() < 1e-12,
+                "{at_r:?} at {ri:e}: {sized} vs {own}"
+            );
+            assert!(
+                (sized / equal - 1.0).abs() > 1e-3,
+                "{at_r:?}: the radius changed nothing"
+            );
+            let sized3 = run::<3>(at_r, Some(ri), dt, steps);
+            assert!(
+                (sized3 / own - 1.0).abs() < 1e-12,
+                "3D {at_r:?}: {sized3} vs {own}"
+            );
+        }
+    }
+}
+
 /// A particle released at rest in a uniform stream U relaxes as the analytic
 /// solutions say, in 2D and 3D, also with a step far above the relaxation
 /// time: Stokes v = U(1 − e^{−t/τ_i}); quadratic Δ = U/(1 + K U t).

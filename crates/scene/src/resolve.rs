@@ -24,13 +24,15 @@ pub struct Resolved {
     pub params: FlowParameters,
     /// Particle mass m [kg] (2D by the scene's convention).
     pub mass: f64,
-    /// Volume (2D: area) of one particle for ρv [m³ or m²].
+    /// Volume (2D: area) of one particle for ρv, the mean ⟨V_i⟩ with a size
+    /// spread [m³ or m²].
     pub particle_volume: f64,
     /// Box volume (2D: area) [m³ or m²].
     pub box_volume: f64,
     /// Mean particle count at the target ρv.
     pub mean_particles: f64,
-    /// Pair contact time π√(m_eff/k) with m_eff = m/2 [s], if collisions are on.
+    /// Pair contact time π√(m_eff/k) with m_eff = m/2 (of the smallest
+    /// particles with a size spread) [s], if collisions are on.
     pub contact_time: Option<f64>,
     /// DEM time step [s].
     pub dt: f64,
@@ -168,6 +170,24 @@ fn stepping_scheme(
             scheme: SteppingScheme::Fixed,
             estimated_ratio: 0.0,
             reason: "no collisions: the step is already the flow's own".into(),
+        });
+    }
+    if let Some(sp) = s.particles.size_spread {
+        if asked == SteppingScheme::MultiRate {
+            return Err(InputError::new(
+                "time.scheme",
+                "multi-rate",
+                format!(
+                    "multi-rate stepping does not handle a size spread yet (particles.size_spread = {sp}; its contact bounds assume equal radii): use time.scheme = \"fixed\" or \"auto\""
+                ),
+            ));
+        }
+        return Ok(Stepping {
+            scheme: SteppingScheme::Fixed,
+            estimated_ratio: 0.0,
+            reason: format!(
+                "a size spread (particles.size_spread = {sp}): the multi-rate scheme does not handle it yet"
+            ),
         });
     }
     let e = &s.effects;
@@ -385,6 +405,22 @@ fn check_particles(s: &Scene, d: usize) -> Result<(), InputError> {
             "must be a finite number >= 0",
         ));
     }
+    if let Some(sp) = p.size_spread {
+        if !(sp.is_finite() && sp > 0.0 && sp <= 0.5) {
+            return Err(InputError::new(
+                "particles.size_spread",
+                sp,
+                "must be in (0, 0.5]: the relative half-width s of the radii r(1 ± s) (leave it out for equal particles)",
+            ));
+        }
+        if p.initial == InitialState::LammpsData {
+            return Err(InputError::new(
+                "particles.size_spread",
+                sp,
+                "does not apply to an initial state read from a LAMMPS data file (initial = \"lammps-data\"), whose atoms have one diameter: remove one of the two",
+            ));
+        }
+    }
     if p.volume_fraction >= rcp {
         return Err(InputError::new(
             "particles.volume_fraction",
@@ -560,6 +596,20 @@ fn flow_parameters(s: &Scene, warnings: &mut Vec<String>) -> Result<FlowParamete
     Ok(params)
 }
 
+/// The scene's size spread with the mass exponent of its convention
+/// (`None`: equal particles).
+pub fn size_spread(s: &Scene, d: usize) -> Option<ductmix_core::params::SizeSpread> {
+    s.particles
+        .size_spread
+        .map(|half_width| ductmix_core::params::SizeSpread {
+            half_width,
+            mass_exponent: match (d, s.particles.mass_2d) {
+                (2, Mass2d::Disk) => 2,
+                _ => 3,
+            },
+        })
+}
+
 /// The particle mass, the volumes and the mean particle count.
 fn volumes(s: &Scene, d: usize) -> Result<(f64, f64, f64, f64), InputError> {
     let p = &s.particles;
@@ -568,7 +618,10 @@ fn volumes(s: &Scene, d: usize) -> Result<(f64, f64, f64, f64), InputError> {
         (2, Mass2d::Disk) => std::f64::consts::PI * p.radius * p.radius * p.density,
         _ => 4.0 / 3.0 * std::f64::consts::PI * p.radius.powi(3) * p.density,
     };
-    let particle_volume = ball_volume(d, p.radius);
+    // The mean particle volume: with a size spread ⟨V_i⟩, so that ρv
+    // counts the particles' own volumes.
+    let particle_volume =
+        ball_volume(d, p.radius) * size_spread(s, d).map_or(1.0, |sp| sp.mean_volume_factor(d));
     let box_volume: f64 = s.domain.length.iter().product();
     let mean_particles = p.volume_fraction * box_volume / particle_volume;
     if mean_particles > MAX_PARTICLES {
@@ -789,7 +842,10 @@ fn stepping(
         if let Some(skin) = c.skin {
             positive("effects.collisions.skin", skin)?;
         }
-        contact = Some(contact_time(mass / 2.0, c.stiffness, 0.0));
+        // With a size spread, the shortest contact: two of the smallest.
+        let smallest =
+            size_spread(s, s.dimension).map_or(1.0, |sp| sp.mass_ratio(1.0 - sp.half_width));
+        contact = Some(contact_time(smallest * mass / 2.0, c.stiffness, 0.0));
     }
     let dt = match s.time.step {
         Some(h) => {

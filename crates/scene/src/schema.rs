@@ -287,6 +287,15 @@ pub struct Particles {
     /// Velocity of inserted and initial particles [m/s]; default ⟨u_s⟩.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub inflow_velocity: Option<f64>,
+    /// A spread of radii [-]: each particle's radius is drawn uniformly from
+    /// [r(1 − s), r(1 + s)], 0 < s ≤ 0.5, about the mean `radius` r; mass,
+    /// contact distance and drag follow each particle's own radius. Default:
+    /// none (equal particles, as in the paper). Equal disks crystallise above
+    /// ρv ≈ 0.70; a spread of s ≈ 0.2-0.3 keeps them disordered and packs
+    /// them up to random close packing (0.84 for disks).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(range(min = 0.0, max = 0.5))]
+    pub size_spread: Option<f64>,
 }
 
 /// The carrier fluid.
@@ -933,6 +942,7 @@ impl Scene {
                 radius: 1e-5,
                 density: 3000.0,
                 volume_fraction: 0.2,
+                size_spread: Some(0.2),
                 mass_2d: Mass2d::Sphere,
                 initial: InitialState::Random,
                 initial_data: Some("x".into()),

@@ -109,3 +109,49 @@ fn the_default_is_not_written_so_scenes_written_before_it_keep_their_text() {
     let v = serde_json::to_value(&r.scene).unwrap();
     assert_eq!(v["time"]["scheme"], "fixed");
 }
+
+/// A size spread: its bounds are checked with the key and the value; the
+/// step follows the contact time of the two smallest particles (m_eff of
+/// radius r(1 − s), t_c ∝ (1 − s)^{3/2}); ρv counts the mean volume
+/// ⟨(r_i/r)²⟩ = 1 + s²/3 of disks; auto keeps the fixed step, and an explicit
+/// multi-rate scheme is refused.
+#[test]
+fn a_size_spread_is_checked_and_shortens_the_step() {
+    for bad in ["0.0", "0.6", "-0.1"] {
+        let e = resolved("paper-2d.toml", &[&format!("particles.size_spread={bad}")]).unwrap_err();
+        assert!(
+            e.contains("particles.size_spread") && e.contains("(0, 0.5]"),
+            "{e}"
+        );
+    }
+    let equal = resolved("paper-2d.toml", &["flow.r_lambda=300"]).unwrap();
+    let s = 0.2;
+    let spread = resolved(
+        "paper-2d.toml",
+        &["flow.r_lambda=300", &format!("particles.size_spread={s}")],
+    )
+    .unwrap();
+    let tc = |r: &Resolved| r.contact_time.unwrap();
+    assert!((tc(&spread) / tc(&equal) - (1.0f64 - s).powf(1.5)).abs() < 1e-12);
+    assert!((spread.dt / equal.dt - (1.0f64 - s).powf(1.5)).abs() < 1e-12);
+    assert!((spread.particle_volume / equal.particle_volume - (1.0 + s * s / 3.0)).abs() < 1e-12);
+    assert_eq!(
+        spread.stepping.scheme,
+        SteppingScheme::Fixed,
+        "{}",
+        spread.stepping.reason
+    );
+    let e = resolved(
+        "paper-2d.toml",
+        &[
+            "flow.r_lambda=300",
+            "particles.size_spread=0.2",
+            "time.scheme=multi-rate",
+        ],
+    )
+    .unwrap_err();
+    assert!(
+        e.contains("time.scheme") && e.contains("size spread"),
+        "{e}"
+    );
+}

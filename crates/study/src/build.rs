@@ -138,6 +138,7 @@ pub fn config_with_duct<const D: usize>(r: &Resolved, duct: Option<&DuctInput>) 
         faces,
         radius: p.radius,
         mass: r.mass,
+        sizes: ductmix_scene::resolve::size_spread(&r.scene, D),
         dt: r.dt,
         contact,
         drag,

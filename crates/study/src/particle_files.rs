@@ -23,8 +23,10 @@ pub struct ParticleRows {
     pub seen: Vec<[f64; 3]>,
     /// Particles touched now.
     pub contacts: Vec<u32>,
-    /// Particle radius [m] (one size).
+    /// Particle radius [m] (the scene's; the mean of a size spread).
     pub radius: f64,
+    /// Each particle's radius [m].
+    pub radii: Vec<f64>,
     /// Particle density [kg/m³].
     pub density: f64,
     /// Simulated time [s] and step.
@@ -51,6 +53,7 @@ impl ParticleRows {
             seen: recs.iter().map(|r| three(&r.seen)).collect(),
             contacts: recs.iter().map(|r| r.contacts).collect(),
             radius: w.cfg.radius,
+            radii: recs.iter().map(|r| r.radius).collect(),
             density,
             time: w.time,
             step: w.step,
@@ -110,12 +113,7 @@ pub fn vtp_bytes(rows: &ParticleRows) -> Vec<u8> {
             1,
             i32s(rows.species.iter().map(|&s| s as i32)),
         ),
-        block(
-            "Float64",
-            "radius",
-            1,
-            f64s(std::iter::repeat_n(rows.radius, n)),
-        ),
+        block("Float64", "radius", 1, f64s(rows.radii.iter().copied())),
         block("Float64", "velocity", 3, vec3(&rows.v)),
         block("Float64", "seen_fluid_velocity", 3, vec3(&rows.seen)),
         block(
@@ -251,7 +249,7 @@ pub fn lammps_dump(rows: &ParticleRows) -> String {
         let _ = writeln!(
             s,
             "{} {} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}",
-            rows.id[i], rows.species[i], x[0], x[1], x[2], v[0], v[1], v[2], rows.radius
+            rows.id[i], rows.species[i], x[0], x[1], x[2], v[0], v[1], v[2], rows.radii[i]
         );
     }
     s
@@ -286,7 +284,7 @@ pub fn lammps_data(rows: &ParticleRows, comment: &str) -> String {
             .map(|i| ductmix_dem::lammps::DataAtom {
                 id: rows.id[i] + 1,
                 kind: rows.species[i] as u32,
-                diameter: 2.0 * rows.radius,
+                diameter: 2.0 * rows.radii[i],
                 density: rows.density,
                 x: rows.x[i],
                 v: rows.v[i],
@@ -322,6 +320,7 @@ mod tests {
             seen: vec![[1.1, 0.0, 0.0]; 3],
             contacts: vec![1, 1, 0],
             radius: 1e-5,
+            radii: vec![1e-5; 3],
             density: 3000.0,
             time: 1.25e-3,
             step: 321,

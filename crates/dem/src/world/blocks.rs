@@ -86,6 +86,12 @@ struct BlockKernel<'a, const D: usize> {
     /// Gravity force m g [N].
     mg: Vect<D>,
     r: f64,
+    /// Each particle's radius with a size spread (empty for equal
+    /// particles) [m], and the spread (its mass exponent).
+    radius: &'a [f64],
+    sizes: Option<SizeSpread>,
+    /// The largest radius [m] (r for equal particles).
+    r_max: f64,
     /// Contact distance squared (2r)² [m²].
     d2: f64,
     /// The step [s]: a pair in contact whose centres were 2r or more apart
@@ -110,6 +116,15 @@ impl<const D: usize> BlockKernel<'_, D> {
         (b * BLOCK, ((b + 1) * BLOCK).min(self.n))
     }
 
+    /// m_i/m of particle `i` (with a size spread) [-].
+    #[inline(always)]
+    fn mass_ratio(&self, i: usize) -> f64 {
+        match self.sizes {
+            Some(s) => s.mass_ratio(self.radius[i] / self.r),
+            None => 1.0,
+        }
+    }
+
     /// The pairs owned by block `b`, its forces accumulated in `fb` (its
     /// rows, zeroed here): on the block's own particles directly, on other
     /// blocks of the share to their inbox, on other shares to `outbox`.
@@ -117,7 +132,7 @@ impl<const D: usize> BlockKernel<'_, D> {
     /// particles, so the liveness tests compile out.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn pairs<const GUARD: bool>(
+    fn pairs<const GUARD: bool, const SIZED: bool>(
         &self,
         b: usize,
         (lo, x, v): (usize, &[Vect<D>], &[Vect<D>]),
@@ -134,8 +149,14 @@ impl<const D: usize> BlockKernel<'_, D> {
         let mut bad = None;
         // Gravity first (the order of every sum is fixed: gravity, the
         // block's pairs, the other blocks' pairs, the walls).
-        for f in fb.iter_mut() {
-            *f = self.mg;
+        if SIZED {
+            for (li, f) in fb.iter_mut().enumerate() {
+                *f = self.mass_ratio(plo + li) * self.mg;
+            }
+        } else {
+            for f in fb.iter_mut() {
+                *f = self.mg;
+            }
         }
         let (e0, e1) = (self.start[plo] as usize, self.start[phi] as usize);
         for (&i, &j) in self.owner[e0..e1].iter().zip(&self.index[e0..e1]) {
@@ -155,12 +176,20 @@ impl<const D: usize> BlockKernel<'_, D> {
             let mut d = x[li] - xj;
             self.images.apply(&mut d);
             let rr = d.norm_squared();
+            // The contact distance r_i + r_j (2r for equal particles) and
+            // the pair's mean radius, the unit of δ/r.
+            let (sigma, r_pair, d2) = if SIZED {
+                let s = self.radius[i] + self.radius[j];
+                (s, 0.5 * s, s * s)
+            } else {
+                (2.0 * r, r, d2)
+            };
             if rr < d2 {
                 let vj = if local { v[lj] } else { ghost(self.gv) };
                 let dist = rr.sqrt();
-                let delta = 2.0 * r - dist;
-                if delta > r && bad.is_none() {
-                    bad = Some((i, j, delta / r));
+                let delta = sigma - dist;
+                if delta > r_pair && bad.is_none() {
+                    bad = Some((i, j, delta / r_pair));
                 }
                 let n = d / dist.max(1e-300);
                 let v_rel = v[li] - vj;
@@ -175,7 +204,7 @@ impl<const D: usize> BlockKernel<'_, D> {
                     outbox.push((j as u32, -fij));
                 }
                 contacts += 1.0;
-                maxo = maxo.max(delta / r);
+                maxo = maxo.max(delta / r_pair);
             }
         }
         BlockResult {
@@ -192,7 +221,7 @@ impl<const D: usize> BlockKernel<'_, D> {
     /// done: the contributions of other blocks (in owner order) and the
     /// walls, then (fused pass) the kick and drift.
     #[inline(always)]
-    fn finish<const GUARD: bool>(
+    fn finish<const GUARD: bool, const SIZED: bool>(
         &self,
         b: usize,
         (xb, vb, fb): (&mut [Vect<D>], &mut [Vect<D>], &mut [Vect<D>]),
@@ -211,6 +240,9 @@ impl<const D: usize> BlockKernel<'_, D> {
                 continue;
             }
             let (xi, vi) = (&xb[li], &vb[li]);
+            // With a size spread the walls are at r_i (the bounds are at
+            // r_max, so that the test stays conservative).
+            let ri = if SIZED { self.radius[i] } else { r };
             let mut near = false;
             for &k in &self.wall_axes[..self.n_wall_axes] {
                 near |= (xi[k] < self.wall_lo[k]) | (xi[k] > self.wall_hi[k]);
@@ -219,19 +251,32 @@ impl<const D: usize> BlockKernel<'_, D> {
                 continue;
             }
             for k in 0..D {
-                if xi[k] < self.wall_lo[k] {
-                    let delta = r - xi[k];
+                let (lo, hi) = if SIZED {
+                    let excess = self.r_max - ri;
+                    (self.wall_lo[k] - excess, self.wall_hi[k] + excess)
+                } else {
+                    (self.wall_lo[k], self.wall_hi[k])
+                };
+                if xi[k] < lo {
+                    let delta = ri - xi[k];
                     fi[k] += law.wall_force(delta, vi[k]);
-                    maxo = maxo.max(delta / r);
+                    maxo = maxo.max(delta / ri);
                 }
-                if xi[k] > self.wall_hi[k] {
-                    let delta = xi[k] - self.wall_hi[k];
+                if xi[k] > hi {
+                    let delta = xi[k] - hi;
                     fi[k] -= law.wall_force(delta, -vi[k]);
-                    maxo = maxo.max(delta / r);
+                    maxo = maxo.max(delta / ri);
                 }
             }
         }
         res.max_overlap = maxo;
+        // With a size spread the rows hold F m/m_i, so that every kick
+        // (dt/2m) F gives the particle's own acceleration F/m_i.
+        if SIZED {
+            for (li, fi) in fb.iter_mut().enumerate() {
+                *fi /= self.mass_ratio(plo + li);
+            }
+        }
         if let Some(dk) = self.drift {
             let rows = DriftRows {
                 xs: xb,
@@ -257,7 +302,7 @@ impl<const D: usize> BlockKernel<'_, D> {
     /// block finished here live only in a block-sized scratch (in the
     /// fastest cache): the world's `f` is rewritten by the closing force
     /// pass of `advance`.
-    fn share<const GUARD: bool>(
+    fn share<const GUARD: bool, const SIZED: bool>(
         &self,
         s: ShareRows<'_, D>,
     ) -> (Vec<BlockResult<D>>, Vec<Contribution<D>>) {
@@ -282,10 +327,10 @@ impl<const D: usize> BlockKernel<'_, D> {
             } else {
                 &mut f[ro.clone()]
             };
-            let mut res = self.pairs::<GUARD>(b, (lo, x, v), fb, (b0, inbox), &mut outbox);
+            let mut res = self.pairs::<GUARD, SIZED>(b, (lo, x, v), fb, (b0, inbox), &mut outbox);
             if done_here {
                 let rows = (&mut x[ro.clone()], &mut v[ro], fb);
-                self.finish::<GUARD>(b, rows, &mut inbox[b - b0], &mut res);
+                self.finish::<GUARD, SIZED>(b, rows, &mut inbox[b - b0], &mut res);
             }
             out.push(res);
         }
@@ -368,6 +413,8 @@ impl<const D: usize> World<D> {
         }
         debug_assert!(!(fused && guard), "the fused pass needs every row live");
         let r = self.cfg.radius;
+        let r_max = self.cfg.max_radius();
+        let sized = self.p.sized();
         let mut wall_lo = [f64::NEG_INFINITY; D];
         let mut wall_hi = [f64::INFINITY; D];
         let mut wall_axes = [0usize; D];
@@ -375,10 +422,10 @@ impl<const D: usize> World<D> {
         for k in 0..D {
             let [lo, hi] = self.cfg.faces[k].map(|f| f == FaceKind::Wall);
             if lo {
-                wall_lo[k] = r;
+                wall_lo[k] = r_max;
             }
             if hi {
-                wall_hi[k] = self.cfg.lengths[k] - r;
+                wall_hi[k] = self.cfg.lengths[k] - r_max;
             }
             if lo || hi {
                 wall_axes[n_wall_axes] = k;
@@ -415,6 +462,9 @@ impl<const D: usize> World<D> {
                 ghost_at: &ghost_at,
                 mg,
                 r,
+                radius: &self.p.radius,
+                sizes: self.cfg.sizes.filter(|_| sized),
+                r_max,
                 d2: 4.0 * r * r,
                 dt: self.cfg.dt,
                 law: c,
@@ -448,12 +498,11 @@ impl<const D: usize> World<D> {
                     });
                 }
             }
-            let shares = stable_chunk_map(items, |_, s| {
-                if guard {
-                    kernel.share::<true>(s)
-                } else {
-                    kernel.share::<false>(s)
-                }
+            let shares = stable_chunk_map(items, |_, s| match (guard, sized) {
+                (true, false) => kernel.share::<true, false>(s),
+                (false, false) => kernel.share::<false, false>(s),
+                (true, true) => kernel.share::<true, true>(s),
+                (false, true) => kernel.share::<false, true>(s),
             });
             // After the region: the contributions across shares (in share
             // order, which is owner order), then the deferred blocks.
@@ -486,10 +535,11 @@ impl<const D: usize> World<D> {
                 let (plo, phi) = (b * BLOCK, ((b + 1) * BLOCK).min(n));
                 let rows = (&mut x[plo..phi], &mut v[plo..phi], &mut f[plo..phi]);
                 let (ib, res) = (&mut inbox[b], &mut results[b]);
-                if guard {
-                    kernel.finish::<true>(b, rows, ib, res);
-                } else {
-                    kernel.finish::<false>(b, rows, ib, res);
+                match (guard, sized) {
+                    (true, false) => kernel.finish::<true, false>(b, rows, ib, res),
+                    (false, false) => kernel.finish::<false, false>(b, rows, ib, res),
+                    (true, true) => kernel.finish::<true, true>(b, rows, ib, res),
+                    (false, true) => kernel.finish::<false, true>(b, rows, ib, res),
                 }
             }
             results

@@ -92,6 +92,8 @@ impl Default for MultiRate {
     }
 }
 
+pub use ductmix_core::params::SizeSpread;
+
 /// Everything the world needs, resolved from a scene.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WorldConfig<const D: usize> {
@@ -99,8 +101,13 @@ pub struct WorldConfig<const D: usize> {
     pub lengths: [f64; D],
     /// Faces [min, max] per axis.
     pub faces: Vec<[FaceKind; 2]>,
+    /// Radius r [m]: every particle's, or the mean of a size spread.
     pub radius: f64,
+    /// Mass of a particle of radius r [kg].
     pub mass: f64,
+    /// A spread of radii about `radius`; `None`: equal particles.
+    #[serde(default)]
+    pub sizes: Option<SizeSpread>,
     /// DEM step [s].
     pub dt: f64,
     pub contact: Option<ContactLaw>,
@@ -122,6 +129,22 @@ pub struct WorldConfig<const D: usize> {
 }
 
 impl<const D: usize> WorldConfig<D> {
+    /// The largest radius of any particle [m].
+    pub fn max_radius(&self) -> f64 {
+        self.sizes
+            .map_or(self.radius, |s| s.max_radius(self.radius))
+    }
+    /// The smallest radius of any particle [m].
+    pub fn min_radius(&self) -> f64 {
+        self.sizes
+            .map_or(self.radius, |s| s.min_radius(self.radius))
+    }
+    /// The mean particle volume [m³] (m² in 2D).
+    pub fn mean_particle_volume(&self) -> f64 {
+        ductmix_core::space::ball_volume(D, self.radius)
+            * self.sizes.map_or(1.0, |s| s.mean_volume_factor(D))
+    }
+
     /// A box with the given faces and contact law and no other effect: no
     /// drag, turbulence, gravity or inflow (override fields as needed).
     pub fn collisions_only(
@@ -137,6 +160,7 @@ impl<const D: usize> WorldConfig<D> {
             faces,
             radius,
             mass,
+            sizes: None,
             dt,
             contact,
             drag: None,

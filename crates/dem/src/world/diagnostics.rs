@@ -22,7 +22,8 @@ impl<const D: usize> World<D> {
         let (Some((speed, a, b)), Some(c)) = (self.fastest_approach, self.cfg.contact) else {
             return Ok(());
         };
-        let r = self.cfg.radius;
+        // The smallest radius decides (a size spread).
+        let r = self.cfg.min_radius();
         if speed * self.cfg.dt > 0.5 * r {
             let m_eff = 0.5 * self.cfg.mass;
             return Err(NumericalFailure {
@@ -100,8 +101,14 @@ impl<const D: usize> World<D> {
                 let mut d = self.p.x[i] - x_of(j);
                 images.apply(&mut d);
                 let dist = d.norm();
-                if dist < 2.0 * r {
-                    let o = ContactLaw::overlap_ratio(r, dist).min(0.9999);
+                // δ over the pair's mean radius (r for equal particles).
+                let rp = if self.p.sized() {
+                    0.5 * (self.p.radius[i] + self.p.radius[j])
+                } else {
+                    r
+                };
+                if dist < 2.0 * rp {
+                    let o = ContactLaw::overlap_ratio(rp, dist).min(0.9999);
                     hist[(o * 1000.0) as usize] += 1;
                 }
             }
@@ -127,12 +134,21 @@ impl<const D: usize> World<D> {
             .par_chunks(BLOCK)
             .zip(self.p.species.par_chunks(BLOCK))
             .zip(self.p.alive.par_chunks(BLOCK))
-            .map(|((v, s), a)| {
+            .enumerate()
+            .map(|(b, ((v, s), a))| {
                 v.iter()
                     .zip(s)
                     .zip(a)
-                    .filter(|((_, s), a)| **a && **s != RESERVOIR)
-                    .map(|((v, _), _)| 0.5 * m * v.norm_squared())
+                    .enumerate()
+                    .filter(|(_, ((_, s), a))| **a && **s != RESERVOIR)
+                    .map(|(li, ((v, _), _))| {
+                        let mi = if self.p.sized() {
+                            self.mass(b * BLOCK + li)
+                        } else {
+                            m
+                        };
+                        0.5 * mi * v.norm_squared()
+                    })
                     .sum::<f64>()
             })
             .collect();
@@ -197,12 +213,32 @@ impl<const D: usize> World<D> {
         self.slab.as_ref().map(|s| &s.comm)
     }
 
+    /// The radius of particle `i` [m]: its own with a size spread.
+    #[inline]
+    pub fn radius(&self, i: usize) -> f64 {
+        if self.p.sized() {
+            self.p.radius[i]
+        } else {
+            self.cfg.radius
+        }
+    }
+
+    /// The mass of particle `i` [kg]: m (r_i/r)^e with a size spread.
+    #[inline]
+    pub fn mass(&self, i: usize) -> f64 {
+        match self.cfg.sizes {
+            Some(s) if self.p.sized() => {
+                self.cfg.mass * s.mass_ratio(self.p.radius[i] / self.cfg.radius)
+            }
+            _ => self.cfg.mass,
+        }
+    }
+
     /// Elastic energy stored in the contacts and walls, Σ ½ k δ² [J].
     pub fn potential_energy(&self) -> f64 {
         let Some(c) = self.cfg.contact else {
             return 0.0;
         };
-        let r = self.cfg.radius;
         let lengths = self.cfg.lengths;
         let images = Images::new(lengths, self.periodic());
         let mut e = 0.0;
@@ -217,11 +253,12 @@ impl<const D: usize> World<D> {
                 }
                 let mut d = self.p.x[i] - self.p.x[j];
                 images.apply(&mut d);
-                let delta = 2.0 * r - d.norm();
+                let delta = self.radius(i) + self.radius(j) - d.norm();
                 if delta > 0.0 {
                     e += c.energy(delta);
                 }
             }
+            let r = self.radius(i);
             for k in 0..D {
                 if self.cfg.faces[k][0] == FaceKind::Wall && self.p.x[i][k] < r {
                     e += c.energy(r - self.p.x[i][k]);
@@ -259,6 +296,8 @@ pub struct ParticleRecord<const D: usize> {
     pub seen: Vect<D>,
     /// Particles it overlaps now.
     pub contacts: u32,
+    /// Radius [m] (the scene's, or the particle's own with a size spread).
+    pub radius: f64,
 }
 
 impl<const D: usize> World<D> {
@@ -286,6 +325,7 @@ impl<const D: usize> World<D> {
                     Vect::zeros()
                 },
                 contacts: c,
+                radius: self.radius(i),
             })
             .collect()
     }
@@ -293,7 +333,7 @@ impl<const D: usize> World<D> {
     /// Overlapping neighbours of each particle of `idx` (among `idx`), from a
     /// cell grid of cell size 2r with the periodic axes wrapped.
     fn contact_counts(&self, idx: &[usize]) -> Vec<u32> {
-        let r = self.cfg.radius;
+        let r = self.cfg.max_radius();
         let lengths = self.cfg.lengths;
         let periodic = self.periodic();
         let images = Images::new(lengths, periodic);
@@ -343,7 +383,7 @@ impl<const D: usize> World<D> {
                     }
                     let mut d = self.p.x[i] - self.p.x[idx[b]];
                     images.apply(&mut d);
-                    if d.norm() < 2.0 * r {
+                    if d.norm() < self.radius(i) + self.radius(idx[b]) {
                         out[a] += 1;
                     }
                 }

@@ -126,8 +126,13 @@ impl<const D: usize> DriftKernel<'_, D> {
     /// the particle was mirrored (bit k for axis k).
     #[cold]
     #[inline(never)]
-    pub(crate) fn faces(&self, x: &mut [f64; D], v: &mut [f64; D]) -> (u8, u8, u8) {
-        let (r, lengths, faces) = (self.r, self.lengths, self.faces);
+    pub(crate) fn faces(&self, x: &mut [f64; D], v: &mut [f64; D], i: usize) -> (u8, u8, u8) {
+        let (lengths, faces) = (self.lengths, self.faces);
+        // A reflecting face mirrors the centre at the particle's radius.
+        let r = match self.fluid.sizes {
+            Some((radius, _)) => radius[i],
+            None => self.r,
+        };
         let mut ev = 0u8;
         let mut axis = 0u8;
         let mut mirrored = 0u8;
@@ -276,7 +281,7 @@ impl<const D: usize> DriftKernel<'_, D> {
                 let mut v = [0.0; D];
                 x.copy_from_slice(xc);
                 v.copy_from_slice(vc);
-                let (ev, axis, m) = self.faces(&mut x, &mut v);
+                let (ev, axis, m) = self.faces(&mut x, &mut v, base + li);
                 xc.copy_from_slice(&x);
                 vc.copy_from_slice(&v);
                 if track {
@@ -319,8 +324,14 @@ impl<const D: usize> DriftKernel<'_, D> {
             // The slips' magnitudes become the factors (a removed or reservoir
             // row's is unused).
             if let Some(law) = law {
-                for k in &mut drag.k {
-                    *k = law.slip_factor(*k, dt);
+                if self.fluid.sizes.is_some() {
+                    for (li, k) in drag.k.iter_mut().enumerate() {
+                        *k = self.fluid.slip_factor_of(&law, base + li, *k, dt);
+                    }
+                } else {
+                    for k in &mut drag.k {
+                        *k = law.slip_factor(*k, dt);
+                    }
                 }
             }
         }
@@ -394,7 +405,7 @@ impl<const D: usize> DriftKernel<'_, D> {
             // escape).
             let (mut ev, mut axis, mut mirrored) = (EV_ENTERED, 0u8, 0u8);
             if outside {
-                (ev, axis, mirrored) = self.faces(&mut x, &mut v);
+                (ev, axis, mirrored) = self.faces(&mut x, &mut v, base + li);
             }
             if track {
                 let vi = if ss[li] == RESERVOIR { v_res } else { v };
@@ -491,12 +502,14 @@ impl<const D: usize> World<D> {
         let fluid = self.fluid_at(self.time);
         // What needs a face action (see `DriftKernel::faces`): leaving a
         // periodic axis, passing a reflecting or inflow face by r (by 0 on
-        // x), the outflow face, or going through a contact wall.
+        // x; by the largest radius with a size spread), the outflow face,
+        // or going through a contact wall.
+        let r_max = self.cfg.max_radius();
         let mut inside_lo = [f64::NEG_INFINITY; D];
         let mut inside_hi = [f64::INFINITY; D];
         for k in 0..D {
             let l = lengths[k];
-            let (lo, hi) = if k == 0 { (0.0, l) } else { (r, l - r) };
+            let (lo, hi) = if k == 0 { (0.0, l) } else { (r_max, l - r_max) };
             let [fmin, fmax] = faces[k];
             if fmin == FaceKind::Periodic {
                 inside_lo[k] = 0.0;

@@ -24,6 +24,27 @@ pub(crate) struct FluidAt<'a, const D: usize> {
     /// of the pool, and its particles read their tracers from the cache,
     /// which the ranks fill for each other.
     pub(crate) pool_first: usize,
+    /// With a size spread: each particle's radius [m] and the radius r of
+    /// the drag law's constants [m].
+    pub(crate) sizes: Option<(&'a [f64], f64)>,
+}
+
+impl<const D: usize> FluidAt<'_, D> {
+    /// The drag's slip factor of particle `i` at slip `s` [m/s] over `h`
+    /// [s]. With a size spread the law of radius r_i = ρ r is the law of r
+    /// at slip ρ s over h/ρ² (every law here: Stokes τ ∝ r², quadratic
+    /// K ∝ 1/r, and Schiller–Naumann's Bernoulli equation in u = ρ s and
+    /// t/ρ²; docs/MODEL.md §3).
+    #[inline(always)]
+    pub(crate) fn slip_factor_of(&self, law: &DragLaw, i: usize, s: f64, h: f64) -> f64 {
+        match self.sizes {
+            Some((radius, r)) => {
+                let rho = radius[i] / r;
+                law.slip_factor(rho * s, h / (rho * rho))
+            }
+            None => law.slip_factor(s, h),
+        }
+    }
 }
 
 /// The pool fluctuation seen by each particle at the two tracer times of
@@ -162,6 +183,7 @@ impl<'a, const D: usize> FluidAt<'a, D> {
             },
             seen: None,
             pool_first: 0,
+            sizes: None,
         }
     }
 
@@ -216,7 +238,7 @@ impl<'a, const D: usize> FluidAt<'a, D> {
         if let Some((law, us, slip)) =
             self.closing_kick(v, f, x, i, species, tracer, alive, half_dt_over_m)
         {
-            let k = law.slip_factor(slip.norm(), dt);
+            let k = self.slip_factor_of(&law, i, slip.norm(), dt);
             *v = us - k * slip;
         }
     }
@@ -282,6 +304,9 @@ impl<const D: usize> World<D> {
             }
         }
         f.pool_first = self.pool_first();
+        if self.p.sized() {
+            f.sizes = Some((&self.p.radius, self.cfg.radius));
+        }
         f
     }
 

@@ -9,7 +9,7 @@ impl<const D: usize> World<D> {
     fn reservoir_region(cfg: &WorldConfig<D>) -> (Region<D>, usize, f64) {
         let r = cfg.radius;
         let lx = cfg.lengths[0];
-        let cutoff = 2.0 * r + cfg.contact.map(|c| c.skin).unwrap_or(0.0);
+        let cutoff = 2.0 * cfg.max_radius() + cfg.contact.map(|c| c.skin).unwrap_or(0.0);
         let length = (40.0 * r).max(4.0 * cutoff).min(lx.max(4.0 * r));
         let mut lo = [0.0; D];
         let mut hi = cfg.lengths;
@@ -20,14 +20,12 @@ impl<const D: usize> World<D> {
         periodic[0] = true;
         let region = Region { lo, hi, periodic };
         let vol: f64 = (0..D).map(|k| hi[k] - lo[k]).product();
-        let pv = ductmix_core::space::ball_volume(D, r);
-        let n = (cfg.volume_fraction * vol / pv).round() as usize;
+        let n = (cfg.volume_fraction * vol / cfg.mean_particle_volume()).round() as usize;
         (region, n, length)
     }
 
     /// The initial fill's region and particle count.
     fn fill_region(cfg: &WorldConfig<D>) -> (Region<D>, usize) {
-        let r = cfg.radius;
         let mut lo = [0.0; D];
         let hi = cfg.lengths;
         let mut periodic: [bool; D] =
@@ -35,13 +33,12 @@ impl<const D: usize> World<D> {
         if cfg.faces[0][0] == FaceKind::Inflow {
             periodic[0] = false;
             // The reservoir's centres reach up to x = 0: keep the fill's
-            // centres at x ≥ 2r so the two packings do not overlap.
-            lo[0] = cfg.radius;
+            // centres at x ≥ r_max + r_i so the two packings do not overlap.
+            lo[0] = cfg.max_radius();
         }
         let region = Region { lo, hi, periodic };
         let vol: f64 = cfg.lengths.iter().product();
-        let n =
-            (cfg.volume_fraction * vol / ductmix_core::space::ball_volume(D, r)).round() as usize;
+        let n = (cfg.volume_fraction * vol / cfg.mean_particle_volume()).round() as usize;
         (region, n)
     }
 
@@ -50,6 +47,34 @@ impl<const D: usize> World<D> {
     /// jittered lattice, and how much room its sites leave.
     pub fn describe_packings(cfg: &WorldConfig<D>) -> Vec<(&'static str, String)> {
         let r = cfg.radius;
+        if let Some(s) = cfg.sizes {
+            let how = if cfg.volume_fraction
+                < crate::pack::RSA_FRACTION * ductmix_core::space::rsa_jamming(D)
+            {
+                "random sequential addition"
+            } else {
+                "a compressed random packing (random centres, overlaps relaxed to zero)"
+            };
+            let text = format!(
+                "{how} of radii {:.3e}-{:.3e} m (r(1 ± {})): disordered",
+                s.min_radius(r),
+                s.max_radius(r),
+                s.half_width
+            );
+            if cfg.faces[0][0] == FaceKind::Inflow && cfg.duct.is_none() {
+                return vec![
+                    (
+                        "initial fill",
+                        format!(
+                            "the inflow's pattern repeated along x every {:.3e} m",
+                            Self::reservoir_region(cfg).2
+                        ),
+                    ),
+                    ("inflow", text),
+                ];
+            }
+            return vec![("initial fill", text)];
+        }
         let (fill, n_fill) = Self::fill_region(cfg);
         let mut v = vec![(
             "initial fill",
@@ -69,11 +94,29 @@ impl<const D: usize> World<D> {
         let r = self.cfg.radius;
         let (region, n, length) = Self::reservoir_region(&self.cfg);
         let mut rng = CounterRng::new(self.cfg.seed, StreamKind::Insertion, 0);
-        let mut pattern = pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?;
-        // Enter in order of decreasing x within a copy.
-        pattern.sort_by(|a, b| b[0].total_cmp(&a[0]));
+        let (mut pattern, mut radii) = match self.cfg.sizes {
+            None => (
+                pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?,
+                Vec::new(),
+            ),
+            Some(s) => {
+                let mut sizes = CounterRng::new(self.cfg.seed, StreamKind::PatternSize, 0);
+                let radii: Vec<f64> = (0..n).map(|_| s.radius(r, sizes.uniform())).collect();
+                let pts = pack_sized(&region, &radii, self.cfg.volume_fraction, &mut rng)
+                    .map_err(|e| format!("the inflow's reservoir: {e}"))?;
+                (pts, radii)
+            }
+        };
+        // Enter in order of decreasing x within a copy (ties by site).
+        let mut order: Vec<usize> = (0..pattern.len()).collect();
+        order.sort_by(|&a, &b| pattern[b][0].total_cmp(&pattern[a][0]).then(a.cmp(&b)));
+        pattern = order.iter().map(|&i| pattern[i]).collect();
+        if !radii.is_empty() {
+            radii = order.iter().map(|&i| radii[i]).collect();
+        }
         self.reservoir = Some(Reservoir {
             pattern,
+            radii,
             length,
             upstream_edge: 0.0,
         });
@@ -94,13 +137,15 @@ impl<const D: usize> World<D> {
         };
         while res.upstream_edge > -1.5 * res.length {
             let origin = res.upstream_edge - res.length;
-            for q in &res.pattern {
+            for (s, q) in res.pattern.iter().enumerate() {
                 let mut x = *q;
                 x[0] += origin;
                 let mut v = Vect::<D>::zeros();
                 v[0] = u;
                 if stores {
-                    self.p.push(self.next_id, RESERVOIR, x, v, f64::NAN);
+                    let radius = res.radii.get(s).copied();
+                    self.p
+                        .push_sized(self.next_id, RESERVOIR, x, v, f64::NAN, radius);
                 }
                 self.next_id += 1;
             }
@@ -113,9 +158,49 @@ impl<const D: usize> World<D> {
     /// velocity `inflow_velocity` along x, species by the half of y.
     pub fn fill_random(&mut self) -> Result<(), String> {
         let r = self.cfg.radius;
+        // With a size spread and an inflow, the reservoir's periodic pattern
+        // continued into the box (copies at x = 0, L_res, 2 L_res, …, the
+        // centres inside the box): what enters later is the same pattern,
+        // the copies meet without overlap as the pattern's own periodic
+        // images do, and a compressed packing of the whole box is avoided
+        // (its relaxation costs ~0.3 µs per particle and iteration).
+        if let (Some(_), Some(res)) = (self.cfg.sizes, self.reservoir.as_ref()) {
+            let (pattern, radii, length) = (res.pattern.clone(), res.radii.clone(), res.length);
+            let lx = self.cfg.lengths[0];
+            let mut sites = Vec::new();
+            let mut origin = 0.0;
+            while origin < lx {
+                for (q, &ri) in pattern.iter().zip(&radii) {
+                    let mut x = *q;
+                    x[0] += origin;
+                    if x[0] < lx {
+                        sites.push((x, ri));
+                    }
+                }
+                origin += length;
+            }
+            // In order of x, as a packing of the box would be added.
+            sites.sort_by(|a, b| a.0[0].total_cmp(&b.0[0]));
+            for (x, ri) in sites {
+                let mut v = Vect::<D>::zeros();
+                v[0] = self.cfg.inflow_velocity;
+                self.add_sized_particle(x, v, None, ri)?;
+            }
+            return Ok(());
+        }
         let (region, n) = Self::fill_region(&self.cfg);
         let mut rng = CounterRng::new(self.cfg.seed, StreamKind::InitialFill, 0);
-        let pts = pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?;
+        let pts = match self.cfg.sizes {
+            None => pack(&region, r, n, self.cfg.volume_fraction, &mut rng)?,
+            Some(_) => {
+                // The radii of the particles about to be added (by id).
+                let radii: Vec<f64> = (0..n as u64)
+                    .map(|k| self.radius_of_id(self.next_id + k))
+                    .collect();
+                pack_sized(&region, &radii, self.cfg.volume_fraction, &mut rng)
+                    .map_err(|e| format!("the initial fill: {e}"))?
+            }
+        };
         for x in pts {
             let mut v = Vect::<D>::zeros();
             v[0] = if self.field.0.is_some() {
@@ -128,6 +213,42 @@ impl<const D: usize> World<D> {
         Ok(())
     }
 
+    /// The radius of the particle numbered `id` with a size spread: a draw
+    /// from its own stream, so that it is the same however the particle is
+    /// added (equal particles: the configuration's) [m].
+    pub fn radius_of_id(&self, id: u64) -> f64 {
+        match self.cfg.sizes {
+            Some(s) => {
+                let u = CounterRng::new(self.cfg.seed, StreamKind::ParticleSize, id).uniform();
+                s.radius(self.cfg.radius, u)
+            }
+            None => self.cfg.radius,
+        }
+    }
+
+    /// Add one box particle of the given radius (a world with a size
+    /// spread; the radius within its bounds) and bind it.
+    pub fn add_sized_particle(
+        &mut self,
+        x: Vect<D>,
+        v: Vect<D>,
+        species: Option<u8>,
+        radius: f64,
+    ) -> Result<usize, String> {
+        let Some(_) = self.cfg.sizes else {
+            return Err("a particle of its own radius needs a world with a size spread".into());
+        };
+        let (lo, hi) = (self.cfg.min_radius(), self.cfg.max_radius());
+        if !(radius >= lo * (1.0 - 1e-12) && radius <= hi * (1.0 + 1e-12)) {
+            return Err(format!(
+                "radius {radius:e} m is outside the size spread's {lo:e}-{hi:e} m"
+            ));
+        }
+        let i = self.add_particle(x, v, species);
+        self.p.radius[i] = radius;
+        Ok(i)
+    }
+
     /// Add one box particle (species from y unless given) and bind it.
     pub fn add_particle(&mut self, x: Vect<D>, v: Vect<D>, species: Option<u8>) -> usize {
         let sp = species.unwrap_or(if x[1] < 0.5 * self.cfg.lengths[1] {
@@ -137,7 +258,8 @@ impl<const D: usize> World<D> {
         });
         let id = self.next_id;
         self.next_id += 1;
-        self.p.push(id, sp, x, v, self.time);
+        let radius = self.cfg.sizes.map(|_| self.radius_of_id(id));
+        self.p.push_sized(id, sp, x, v, self.time, radius);
         let i = self.p.len() - 1;
         self.bind_tracer(i);
         self.need_rebuild = true;
@@ -165,7 +287,8 @@ impl<const D: usize> World<D> {
             return;
         };
         let dt = self.cfg.dt * span as f64;
-        let r = self.cfg.radius;
+        // With a size spread, the clearances of the largest particle.
+        let r = self.cfg.max_radius();
         let mut rng = CounterRng::new(self.cfg.seed, StreamKind::DuctInsertion, self.step);
         // Poisson count with mean rate·dt (inversion; the mean is small).
         let lambda = duct.inflow_rate * dt;

@@ -24,7 +24,7 @@
 //! by a margin, so an x-slab with ghost layers maps onto it without a rewrite.
 
 use crate::drag::DragLaw;
-use crate::pack::{Region, describe_packing, pack};
+use crate::pack::{Region, describe_packing, pack, pack_sized};
 use ductmix_core::NumericalFailure;
 use ductmix_core::exact::ExactSum;
 use ductmix_core::rng::{CounterRng, StreamKind};
@@ -70,6 +70,10 @@ use threads::*;
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Reservoir<const D: usize> {
     pub pattern: Vec<Vect<D>>,
+    /// The radius of each pattern site with a size spread [m]; empty for
+    /// equal particles.
+    #[serde(default)]
+    pub radii: Vec<f64>,
     pub length: f64,
     /// x of the upstream edge of the upstream-most copy.
     pub upstream_edge: f64,
@@ -257,6 +261,17 @@ pub struct World<const D: usize> {
 impl<const D: usize> World<D> {
     /// An empty world (no particles yet).
     pub fn new(cfg: WorldConfig<D>) -> Result<Self, String> {
+        if let Some(s) = cfg.sizes {
+            if !(s.half_width > 0.0 && s.half_width <= 0.5) {
+                return Err(format!(
+                    "a size spread's half-width must be in (0, 0.5], not {}",
+                    s.half_width
+                ));
+            }
+            if cfg.multirate.is_some_and(|m| m.max_ratio > 1) && cfg.contact.is_some() {
+                return Err("multi-rate stepping does not handle a size spread yet (its contact bounds assume equal radii): set time.scheme = \"fixed\"".into());
+            }
+        }
         let pool = cfg
             .turbulence
             .map(|t| TracerPool::<D>::new(t.model, t.integrator, t.step, t.pool_size, cfg.seed));
@@ -334,7 +349,7 @@ impl<const D: usize> World<D> {
 
     /// Cutoff of the neighbour list: contact distance plus skin.
     fn cutoff(&self) -> f64 {
-        2.0 * self.cfg.radius + self.cfg.contact.map(|c| c.skin).unwrap_or(0.0)
+        2.0 * self.cfg.max_radius() + self.cfg.contact.map(|c| c.skin).unwrap_or(0.0)
     }
 
     /// One DEM step.

@@ -1057,7 +1057,7 @@ impl<const D: usize> World<D> {
                                 // particle (the plan made the others members).
                                 let mut x: [f64; D] = xc[li].into();
                                 let mut v: [f64; D] = vc[li].into();
-                                let _ = kernel.faces(&mut x, &mut v);
+                                let _ = kernel.faces(&mut x, &mut v, i);
                                 xc[li] = x.into();
                                 vc[li] = v.into();
                             }
@@ -1284,7 +1284,7 @@ impl<const D: usize> World<D> {
                     if outside {
                         let mut xa: [f64; D] = x[li].into();
                         let mut va: [f64; D] = v[li].into();
-                        let (ev, axis, mir) = kernel.faces(&mut xa, &mut va);
+                        let (ev, axis, mir) = kernel.faces(&mut xa, &mut va, idx[li]);
                         x[li] = xa.into();
                         v[li] = va.into();
                         mirrored = mir;

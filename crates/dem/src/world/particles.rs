@@ -23,6 +23,10 @@ pub struct Particles<const D: usize> {
     /// Lateral coordinate y at entry [m].
     pub entry_y: Vec<f64>,
     pub alive: Vec<bool>,
+    /// Radius of each particle [m] with a size spread; empty for equal
+    /// particles (the radius is then the configuration's).
+    #[serde(default)]
+    pub radius: Vec<f64>,
     /// Particle-bound tracer states, one per particle in the same order
     /// (duct scenes with turbulence; `None` otherwise).
     pub bound: Option<BoundTracers<D>>,
@@ -34,6 +38,32 @@ impl<const D: usize> Particles<D> {
     }
     pub fn is_empty(&self) -> bool {
         self.id.is_empty()
+    }
+    /// Whether the particles carry their own radii (a size spread).
+    #[inline(always)]
+    pub fn sized(&self) -> bool {
+        !self.radius.is_empty()
+    }
+    /// Append a particle; `radius` is its own with a size spread (`None`
+    /// for equal particles: then every particle must be pushed without).
+    pub(crate) fn push_sized(
+        &mut self,
+        id: u64,
+        species: u8,
+        x: Vect<D>,
+        v: Vect<D>,
+        t: f64,
+        radius: Option<f64>,
+    ) {
+        debug_assert!(
+            radius.is_some() == (self.radius.len() == self.id.len() && !self.id.is_empty())
+                || self.id.is_empty(),
+            "a world holds either equal particles or particles with their own radii"
+        );
+        if let Some(r) = radius {
+            self.radius.push(r);
+        }
+        self.push(id, species, x, v, t);
     }
     pub(crate) fn push(&mut self, id: u64, species: u8, x: Vect<D>, v: Vect<D>, t: f64) {
         self.id.push(id);
@@ -64,6 +94,9 @@ impl<const D: usize> Particles<D> {
         p(&mut self.entry_time, order);
         p(&mut self.entry_y, order);
         p(&mut self.alive, order);
+        if !self.radius.is_empty() {
+            p(&mut self.radius, order);
+        }
         if let Some(b) = &mut self.bound {
             b.permute(order);
         }

@@ -507,6 +507,9 @@ impl<const D: usize> World<D> {
         {
             return Err("multi-rate stepping cannot be split over ranks yet: set time.scheme = \"fixed\" or run on one rank".into());
         }
+        if self.cfg.sizes.is_some() && ranks > 1 {
+            return Err("a size spread (particles.size_spread) cannot be split over ranks yet (the ghosts and migrating particles do not carry their radii): run on one rank".into());
+        }
         let rc = self.cutoff();
         let width = self.cfg.lengths[0] / ranks as f64;
         if ranks > 1 && self.cfg.contact.is_some() && width < rc {
