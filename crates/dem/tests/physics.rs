@@ -282,6 +282,63 @@ fn insertion_holds_volume_fraction_without_overlap() {
     run::<3>(0.5);
 }
 
+/// With a size spread the inflow holds ρv too, counted with the mean volume
+/// ⟨(r_i/r)^D⟩: a compressed random reservoir (2D ρv = 0.8, beyond the
+/// equal disks' disordered limit; 3D ρv = 0.55) and the initial fill that
+/// repeats it, which meet without overlap (no contact at the start: the
+/// largest overlap after the first step stays at the packing's tolerance);
+/// every radius within the spread.
+#[test]
+fn a_size_spread_fills_and_feeds_the_channel_without_overlap() {
+    use ductmix_dem::world::SizeSpread;
+    fn run<const D: usize>(phi: f64) {
+        let mut cfg = channel_cfg::<D>(phi, true);
+        let spread = SizeSpread {
+            half_width: 0.2,
+            mass_exponent: 3,
+        };
+        cfg.sizes = Some(spread);
+        // The shortest contact: two disks of 0.8 r.
+        cfg.dt *= 0.8f64.powf(1.5);
+        let vol: f64 = cfg.lengths.iter().product();
+        let target =
+            phi * vol / (ductmix_core::space::ball_volume(D, R) * spread.mean_volume_factor(D));
+        let steps = (1.2 * cfg.lengths[0] / cfg.inflow_velocity / cfg.dt) as usize;
+        let mut w = World::<D>::new(cfg).unwrap();
+        w.fill_random().unwrap();
+        let filled = w.box_count() as f64;
+        assert!(
+            (filled / target - 1.0).abs() < 0.03,
+            "{D}D fill: {filled} vs {target}"
+        );
+        w.step_once().unwrap();
+        assert!(
+            w.contacts.max_overlap_ratio < 1e-5,
+            "{D}D ρv = {phi}: the packings overlap: {}",
+            w.contacts.max_overlap_ratio
+        );
+        let (mut sum, mut samples) = (0.0, 0.0);
+        for s in 0..steps {
+            w.step_once().unwrap();
+            if s > 5 * steps / 6 && s % 20 == 0 {
+                sum += w.box_count() as f64;
+                samples += 1.0;
+            }
+        }
+        let mean = sum / samples;
+        assert!(
+            (mean / target - 1.0).abs() < 0.03,
+            "{D}D ρv = {phi}: {mean} particles vs {target}"
+        );
+        assert!(
+            w.p.radius.iter().all(|&r| (0.8 * R..=1.2 * R).contains(&r)),
+            "{D}D: a radius outside the spread"
+        );
+    }
+    run::<2>(0.8);
+    run::<3>(0.55);
+}
+
 /// With turbulence off, particles fly straight and the species do not mix;
 /// with collisions off, no neighbour list is ever built.
 #[test]
