@@ -261,7 +261,7 @@ pub fn paper_table(
 /// from [r(1 − s), r(1 + s)] about the scene's radius r (the mean radius).
 /// Equal disks crystallise above ρv ≈ 0.70; a spread frustrates the
 /// triangular order, and dense packings up to random close packing (0.84
-/// for disks) become reachable (docs/MODEL.md §2). Every size-dependent
+/// for disks) become reachable (docs/MODEL.md §4, size spread). Every size-dependent
 /// quantity follows the particle's radius r_i: the contact distance
 /// r_i + r_j, the wall distance r_i, the mass m (r_i/r)^e and the drag law's
 /// constants (quadratic K ∝ 1/r_i, Stokes τ_i ∝ r_i², Schiller–Naumann both).
