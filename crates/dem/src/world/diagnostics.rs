@@ -127,7 +127,6 @@ impl<const D: usize> World<D> {
     /// The kinetic energy as an exact sum of per-block partial sums (the
     /// blocks are the same at any thread and rank count) [J].
     fn kinetic_energy_sum(&self) -> ExactSum {
-        let m = self.cfg.mass;
         let parts: Vec<f64> = self
             .p
             .v
@@ -141,14 +140,7 @@ impl<const D: usize> World<D> {
                     .zip(a)
                     .enumerate()
                     .filter(|(_, ((_, s), a))| **a && **s != RESERVOIR)
-                    .map(|(li, ((v, _), _))| {
-                        let mi = if self.p.sized() {
-                            self.mass(b * BLOCK + li)
-                        } else {
-                            m
-                        };
-                        0.5 * mi * v.norm_squared()
-                    })
+                    .map(|(li, ((v, _), _))| 0.5 * self.mass(b * BLOCK + li) * v.norm_squared())
                     .sum::<f64>()
             })
             .collect();

@@ -56,8 +56,7 @@ impl<const D: usize> Particles<D> {
         radius: Option<f64>,
     ) {
         debug_assert!(
-            radius.is_some() == (self.radius.len() == self.id.len() && !self.id.is_empty())
-                || self.id.is_empty(),
+            self.id.is_empty() || radius.is_some() == self.sized(),
             "a world holds either equal particles or particles with their own radii"
         );
         if let Some(r) = radius {
